@@ -1,0 +1,25 @@
+# swooper-rt --hil: the same daemon against the embedded pybullet twin.
+base: drone.yaml
+control:
+  controller: classical
+drivers:
+  mocap:
+    kind: twin
+    endpoint: tcp://127.0.0.1:5560
+  fc:
+    kind: twin
+    port: ""
+    acc_1g_lsb: 256
+  gripper:
+    kind: twin
+    pin_factory: mock
+safety:
+  min_battery_v: 0.0
+ground:
+  enabled: false
+  command_bind: tcp://127.0.0.1:5570
+  status_bind: tcp://127.0.0.1:5571
+  server_secret_key: ""
+  authorized_keys: []
+hil:
+  airframe: airframe/swooper.yaml

@@ -1,0 +1,161 @@
+"""Two clocks behind one interface.
+
+:class:`WallClock` is the monotonic clock of the running event loop (flight and
+realtime HIL). :class:`SimClock` is a lockstep simulated clock: time only moves
+when every registered participant task is waiting on the clock, and then jumps
+to the earliest deadline, calling the ``on_advance`` hooks (the HIL twin steps
+its physics there). A lockstep run is therefore deterministic and as fast as
+the computation allows.
+
+The core never reads time itself; it is handed ``t`` by the loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+from collections.abc import Callable
+from typing import Protocol
+
+
+class Clock(Protocol):
+    """What drivers and the control loop need from a clock."""
+
+    def now(self) -> float:
+        """Current time in seconds (arbitrary epoch, monotonic)."""
+        ...
+
+    async def sleep_until(self, t: float) -> None:
+        """Return once ``now() >= t``."""
+        ...
+
+    async def sleep(self, dt: float) -> None:
+        """Return after ``dt`` seconds."""
+        ...
+
+
+class WallClock:
+    """Monotonic wall clock (the event loop's own time base)."""
+
+    def now(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    async def sleep_until(self, t: float) -> None:
+        delay = t - self.now()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        else:
+            await asyncio.sleep(0)
+
+    async def sleep(self, dt: float) -> None:
+        await asyncio.sleep(max(dt, 0.0))
+
+
+class LockstepDeadlock(RuntimeError):
+    """Raised when no participant waits on the clock and none can run."""
+
+
+class SimClock:
+    """Lockstep simulated clock.
+
+    Usage: every task that must be in lockstep calls :meth:`participant` once
+    (it returns a context manager); inside it the task only blocks on
+    :meth:`sleep_until` / :meth:`sleep`. :meth:`run` advances time whenever all
+    participants are waiting. ``on_advance(t_from, t_to)`` hooks run
+    synchronously before waiters at ``t_to`` are released.
+    """
+
+    def __init__(self, start: float = 0.0) -> None:
+        self._now = start
+        self._heap: list[tuple[float, int, asyncio.Future[None]]] = []
+        self._seq = itertools.count()
+        self._participants = 0
+        self._waiting = 0
+        self._changed: asyncio.Event | None = None
+        self._hooks: list[Callable[[float, float], None]] = []
+        self._stopped = False
+
+    def now(self) -> float:
+        return self._now
+
+    def add_advance_hook(self, hook: Callable[[float, float], None]) -> None:
+        self._hooks.append(hook)
+
+    def participant(self) -> _Participant:
+        return _Participant(self)
+
+    def _event(self) -> asyncio.Event:
+        if self._changed is None:
+            self._changed = asyncio.Event()
+        return self._changed
+
+    async def sleep(self, dt: float) -> None:
+        await self.sleep_until(self._now + max(dt, 0.0))
+
+    async def sleep_until(self, t: float) -> None:
+        if t <= self._now:
+            await asyncio.sleep(0)
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        heapq.heappush(self._heap, (t, next(self._seq), fut))
+        self._waiting += 1
+        self._event().set()
+        try:
+            await fut
+        except asyncio.CancelledError:
+            if not fut.done() or fut.cancelled():
+                self._waiting -= 1
+            raise
+
+    def stop(self) -> None:
+        self._stopped = True
+        self._event().set()
+
+    async def run(self, until: float | None = None) -> None:
+        """Advance time until ``until`` (or :meth:`stop`)."""
+        event = self._event()
+        while not self._stopped:
+            while self._waiting < self._participants or self._participants == 0:
+                if self._stopped:
+                    return
+                event.clear()
+                await event.wait()
+            # drop futures of cancelled sleepers
+            while self._heap and self._heap[0][2].done():
+                heapq.heappop(self._heap)  # cancelled sleeper, already uncounted
+            if not self._heap:
+                raise LockstepDeadlock("all participants wait but no deadline is pending")
+            t_next = self._heap[0][0]
+            if until is not None and t_next > until:
+                self._advance(until)
+                return
+            self._advance(t_next)
+            while self._heap and self._heap[0][0] <= self._now:
+                _, _, fut = heapq.heappop(self._heap)
+                if not fut.done():
+                    fut.set_result(None)
+                    self._waiting -= 1
+            # let the released tasks run until they wait again
+            await asyncio.sleep(0)
+
+    def _advance(self, t: float) -> None:
+        if t > self._now:
+            t_from = self._now
+            for hook in self._hooks:
+                hook(t_from, t)
+            self._now = t
+
+
+class _Participant:
+    def __init__(self, clock: SimClock) -> None:
+        self._clock = clock
+
+    def __enter__(self) -> SimClock:
+        self._clock._participants += 1
+        self._clock._event().set()
+        return self._clock
+
+    def __exit__(self, *exc: object) -> None:
+        self._clock._participants -= 1
+        self._clock._event().set()

@@ -1,0 +1,504 @@
+"""Typed configuration loaded from YAML, validated with file and key path.
+
+A config file is a mapping whose keys are the fields of :class:`Config`. It may
+name a ``base:`` file (relative to itself) whose values it overrides, key by
+key. Every error is a :class:`ConfigError` naming the file, the key path and
+what was expected, e.g.::
+
+    hil.yaml: safety.geofence.max[2]: expected a number, got 'high'
+
+Unknown keys are errors: a typo must never fall back silently to a default.
+The CLI turns a :class:`ConfigError` into exit code 2 before anything starts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, located by file and key path."""
+
+    def __init__(self, file: str, key: str, message: str) -> None:
+        self.file = file
+        self.key = key
+        self.message = message
+        where = f"{file}: {key}: " if key else f"{file}: "
+        super().__init__(where + message)
+
+
+def rng(default: Any, lo: float | None = None, hi: float | None = None, **kw: Any) -> Any:
+    """A dataclass field with an inclusive numeric range checked on load."""
+    if isinstance(default, list):
+        default = tuple(default)
+    return field(default=default, metadata={"lo": lo, "hi": hi, **kw})
+
+
+Vec3 = tuple[float, float, float]
+
+# --------------------------------------------------------------------------- schema
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    rate_hz: float = rng(30.0, 1.0, 500.0)
+    overrun_fraction: float = rng(0.5, 0.05, 10.0)
+    """A tick whose compute exceeds this fraction of the period counts as an overrun."""
+    controller: Literal["policy", "classical"] = "classical"
+    policy_file: str = "bundled"
+    """``bundled`` (the policy shipped in the package) or a path relative to this file."""
+
+
+@dataclass(frozen=True)
+class MocapDriverConfig:
+    kind: Literal["zmq", "twin", "fake"] = "zmq"
+    endpoint: str = "tcp://127.0.0.1:5560"
+    drone_body: str = "drone"
+    object_body: str = "object"
+    latency_s: float = rng(0.005, 0.0, 0.5)
+    """Transport latency subtracted from the receive time to date a pose."""
+    rcvhwm: int = rng(100, 1, 100000)
+
+
+@dataclass(frozen=True)
+class FcDriverConfig:
+    kind: Literal["msp", "twin", "fake"] = "msp"
+    port: str = "/dev/serial0"
+    """Serial device path or ``socket://host:port`` (Betaflight SITL: socket://127.0.0.1:5761)."""
+    baudrate: int = rng(115200, 9600, 2000000)
+    receiver: Literal["msp", "msp_override"] = "msp"
+    rc_rate_hz: float = rng(50.0, 25.0, 100.0)
+    imu_rate_hz: float = rng(100.0, 10.0, 1000.0)
+    attitude_rate_hz: float = rng(10.0, 0.0, 100.0)
+    analog_rate_hz: float = rng(2.0, 0.0, 50.0)
+    status_rate_hz: float = rng(5.0, 0.0, 50.0)
+    request_timeout_s: float = rng(0.1, 0.005, 5.0)
+    retries: int = rng(3, 0, 20)
+    channel_map: str = "AETR"
+    """First four RC channels: A(ileron)=roll, E(levator)=pitch, T(hrottle), R(udder)=yaw."""
+    n_channels: int = rng(8, 5, 18)
+    arm_channel: int = rng(4, 4, 17)
+    """0-based channel index of the ARM switch (4 = AUX1)."""
+    arm_us: int = rng(1900, 885, 2115)
+    disarm_us: int = rng(1000, 885, 2115)
+    acc_1g_lsb: float = rng(2048.0, 1.0, 100000.0)
+    gyro_lsb_per_dps: float = rng(16.384, 0.1, 1000.0)
+
+
+@dataclass(frozen=True)
+class GripperDriverConfig:
+    kind: Literal["gpiozero", "twin", "fake"] = "gpiozero"
+    pin: int = rng(18, 0, 53)
+    pin_factory: Literal["pigpio", "lgpio", "rpigpio", "native", "mock"] = "pigpio"
+    closed_pulse_s: float = rng(0.0010, 0.0005, 0.0025)
+    open_pulse_s: float = rng(0.0020, 0.0005, 0.0025)
+    frame_s: float = rng(0.020, 0.0025, 0.05)
+    close_time_s: float = rng(0.1, 0.0, 5.0)
+    """Full open -> closed travel time; the command slew limit."""
+    failsafe: Literal["hold", "open", "closed"] = "hold"
+
+
+@dataclass(frozen=True)
+class DriversConfig:
+    mocap: MocapDriverConfig = field(default_factory=MocapDriverConfig)
+    fc: FcDriverConfig = field(default_factory=FcDriverConfig)
+    gripper: GripperDriverConfig = field(default_factory=GripperDriverConfig)
+
+
+@dataclass(frozen=True)
+class RateProfileConfig:
+    """The flight controller's rate profile (Betaflight RC_TUNING), per axis roll, pitch, yaw.
+
+    On the drone the link driver reads it from the FC at start and refuses to
+    fly when it disagrees with this one; the HIL twin flies this one.
+    """
+
+    rates_type: Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"] = "ACTUAL"
+    rc_rate: Vec3 = rng([7, 7, 7], 0, 255)
+    expo: Vec3 = rng([0, 0, 0], 0, 100)
+    super_rate: Vec3 = rng([67, 67, 67], 0, 255)
+    rate_limit: Vec3 = rng([1998, 1998, 1998], 200, 1998)
+    deadband_us: int = rng(0, 0, 100)
+    yaw_deadband_us: int = rng(0, 0, 100)
+    yaw_reversed: bool = True
+    """Betaflight reverses yaw stick sense by default (stick right = yaw rate negative in FLU)."""
+    thr_mid: int = rng(50, 0, 100)
+    thr_expo: int = rng(0, 0, 100)
+    thr_hover: int = rng(50, 0, 100)
+    min_check_us: int = rng(1050, 885, 1500)
+    max_check_us: int = rng(1900, 1500, 2115)
+
+
+@dataclass(frozen=True)
+class EstimationConfig:
+    mocap_rate_min_hz: float = rng(80.0, 1.0, 1000.0)
+    mocap_rate_max_hz: float = rng(250.0, 1.0, 2000.0)
+    mocap_timeout_s: float = rng(0.1, 0.005, 5.0)
+    object_timeout_s: float = rng(0.5, 0.005, 60.0)
+    imu_timeout_s: float = rng(0.1, 0.005, 5.0)
+    max_position_jump_m: float = rng(0.25, 0.001, 10.0)
+    max_speed_mps: float = rng(8.0, 0.1, 50.0)
+    position_noise_m: float = rng(0.002, 1e-5, 1.0)
+    accel_noise_mps2: float = rng(8.0, 1e-3, 200.0)
+    """Kalman process noise: white acceleration spectral density (m/s^2 / sqrt(Hz))."""
+    object_tilt_limit_deg: float = rng(30.0, 1.0, 90.0)
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    hover_height_m: float = rng(1.0, 0.2, 5.0)
+    takeoff_speed_mps: float = rng(0.5, 0.05, 3.0)
+    land_speed_mps: float = rng(0.4, 0.05, 3.0)
+    hover_settle_s: float = rng(1.5, 0.0, 30.0)
+    activation_max_pos_err_m: float = rng(0.15, 0.01, 2.0)
+    activation_max_speed_mps: float = rng(0.2, 0.01, 2.0)
+    grasp_offset_m: Vec3 = rng([0.0, 0.0, 0.16], -1.0, 1.0)
+    """Body origin relative to the object centre at the grasp point (world, m)."""
+    d_dist_m: float = rng(0.1, 0.005, 1.0)
+    d_yaw_deg: float = rng(15.0, 0.5, 180.0)
+    d_obj_m: float = rng(0.25, 0.01, 2.0)
+    terminal_offset_m: Vec3 = rng([0.8, 0.0, 0.3], -20.0, 20.0)
+    """Terminal point relative to the object's initial position (world, m)."""
+    terminal_yaw_deg: float = rng(0.0, -180.0, 180.0)
+    terminal_hold_s: float = rng(1.0, 0.0, 30.0)
+    approach_timeout_s: float = rng(8.0, 0.5, 120.0)
+    lift_timeout_s: float = rng(10.0, 0.5, 120.0)
+    grasp_detection: Literal["tracked", "timed"] = "tracked"
+    grasp_max_offset_m: float = rng(0.05, 0.001, 0.5)
+    """Tracked detection: object within this distance of the grasp point in the gripper frame."""
+    grasp_closed_width: float = rng(-0.2, -1.0, 1.0)
+    """Tracked detection: gripper at or below this normalised width."""
+    grasp_confirm_s: float = rng(0.1, 0.0, 5.0)
+    timed_grasp_s: float = rng(0.3, 0.0, 10.0)
+    """Timed fallback: grasp assumed this long after closing at the grasp point."""
+    land_touchdown_height_m: float = rng(0.05, 0.0, 1.0)
+    ground_height_m: float = rng(0.0, -10.0, 10.0)
+
+
+@dataclass(frozen=True)
+class GeofenceConfig:
+    min: Vec3 = rng([-3.0, -3.0, -0.1], -1000, 1000)
+    max: Vec3 = rng([3.0, 3.0, 3.0], -1000, 1000)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    geofence: GeofenceConfig = field(default_factory=GeofenceConfig)
+    max_tilt_deg: float = rng(60.0, 5.0, 89.0)
+    max_speed_mps: float = rng(4.0, 0.1, 30.0)
+    arm_max_tilt_deg: float = rng(10.0, 0.5, 45.0)
+    arm_max_speed_mps: float = rng(0.1, 0.01, 2.0)
+    min_battery_v: float = rng(0.0, 0.0, 60.0)
+    """0 disables the battery precondition."""
+    escalate_score: float = rng(3.0, 0.5, 100.0)
+    """Score at which the supervisor escalates one rung."""
+    score_decay_per_s: float = rng(1.0, 0.0, 100.0)
+    mocap_lost_s: float = rng(0.3, 0.01, 10.0)
+    """Mocap silent this long in flight -> blind level descent."""
+    blind_descent_mps: float = rng(0.3, 0.05, 2.0)
+    blind_descent_max_s: float = rng(8.0, 0.5, 60.0)
+    overrun_burst: int = rng(5, 1, 1000)
+    """Overruns within one second that count as a fault."""
+
+
+@dataclass(frozen=True)
+class OteConfig:
+    hover_throttle: float = rng(0.30, 0.02, 0.95)
+    """Initial mixer throttle (0..1) that holds hover; k0 = g / hover_throttle."""
+    forgetting: float = rng(0.998, 0.9, 1.0)
+    delay_s: float = rng(0.04, 0.0, 0.5)
+    """Command-to-acceleration delay used to pair commands with measurements."""
+    gain_min_frac: float = rng(0.6, 0.1, 1.0)
+    gain_max_frac: float = rng(1.6, 1.0, 10.0)
+    """Bounds of the estimated gain as fractions of the initial gain."""
+    outlier_mps2: float = rng(4.0, 0.1, 100.0)
+    min_throttle_update: float = rng(0.1, 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class FallbackConfig:
+    kp_pos: Vec3 = rng([4.0, 4.0, 6.0], 0.0, 100.0)
+    kd_vel: Vec3 = rng([3.0, 3.0, 4.0], 0.0, 100.0)
+    ki_pos_z: float = rng(1.0, 0.0, 50.0)
+    kp_att: float = rng(8.0, 0.0, 100.0)
+    kp_yaw: float = rng(3.0, 0.0, 100.0)
+    max_tilt_deg: float = rng(35.0, 1.0, 80.0)
+    max_rate: Vec3 = rng([6.0, 6.0, 3.0], 0.1, 35.0)
+    max_accel_mps2: float = rng(8.0, 0.5, 50.0)
+    max_thrust_mps2: float = rng(25.0, 1.0, 100.0)
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    rerun: Literal["off", "spawn", "connect", "save"] = "off"
+    rerun_url: str = "rerun+http://127.0.0.1:9876/proxy"
+    rerun_file: str = ""
+    queue_size: int = rng(256, 1, 100000)
+    log_dir: str = ""
+    """Flight recorder directory (empty: no recording)."""
+
+
+@dataclass(frozen=True)
+class GroundConfig:
+    enabled: bool = False
+    command_bind: str = "tcp://127.0.0.1:5570"
+    status_bind: str = "tcp://127.0.0.1:5571"
+    status_rate_hz: float = rng(10.0, 0.1, 100.0)
+    server_secret_key: str = ""
+    """Path (relative to this file) of the drone's CURVE secret key file; empty: no CURVE."""
+    authorized_keys: list[str] = field(default_factory=list)
+    """Ground-station CURVE public keys (z85) or key-file paths allowed to command."""
+
+
+@dataclass(frozen=True)
+class HilConfig:
+    airframe: str = "airframe/swooper.yaml"
+    """Airframe file of the twin, relative to this file."""
+    physics_hz: float = rng(240.0, 60.0, 2000.0)
+    mocap_rate_hz: float = rng(150.0, 10.0, 1000.0)
+    mocap_noise_m: float = rng(0.001, 0.0, 0.1)
+    mocap_latency_s: float = rng(0.005, 0.0, 0.5)
+    imu_gyro_noise: float = rng(0.01, 0.0, 1.0)
+    imu_accel_noise: float = rng(0.1, 0.0, 10.0)
+    command_latency_s: float = rng(0.01, 0.0, 0.5)
+    battery_sag_per_min: float = rng(0.02, 0.0, 0.5)
+    """Fractional thrust-gain loss per minute of flight."""
+    max_mission_s: float = rng(60.0, 1.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class Config:
+    control: ControlConfig = field(default_factory=ControlConfig)
+    drivers: DriversConfig = field(default_factory=DriversConfig)
+    rates: RateProfileConfig = field(default_factory=RateProfileConfig)
+    estimation: EstimationConfig = field(default_factory=EstimationConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    ote: OteConfig = field(default_factory=OteConfig)
+    fallback: FallbackConfig = field(default_factory=FallbackConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    hil: HilConfig = field(default_factory=HilConfig)
+    source: str = field(default="", metadata={"internal": True})
+    """Path of the file this config was loaded from (set by the loader)."""
+
+    def resolve(self, relative: str) -> Path:
+        """A path named in the config, resolved against the config file's folder."""
+        p = Path(relative).expanduser()
+        if p.is_absolute() or not self.source:
+            return p
+        return Path(self.source).parent / p
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def _describe(value: Any) -> str:
+    if isinstance(value, str):
+        return repr(value)
+    if value is None:
+        return "null"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a mapping"
+    if isinstance(value, list):
+        return "a list"
+    return repr(value)
+
+
+def _join(path: str, key: str) -> str:
+    return f"{path}.{key}" if path else key
+
+
+def convert(value: Any, tp: Any, file: str, path: str, meta: dict | None = None) -> Any:
+    """Check ``value`` against the type ``tp`` and build it; raise ConfigError on mismatch."""
+    meta = meta or {}
+    origin = get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build_dataclass(tp, value, file, path)
+    if origin is Literal:
+        options = get_args(tp)
+        if value not in options:
+            opts = ", ".join(repr(o) for o in options)
+            raise ConfigError(file, path, f"expected one of {opts}, got {_describe(value)}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        args = get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return convert(value, inner[0], file, path, meta)
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(
+                file, path, f"expected a list of {len(args)} numbers, got {_describe(value)}"
+            )
+        if len(value) != len(args):
+            raise ConfigError(
+                file, path, f"expected a list of {len(args)} values, got {len(value)}"
+            )
+        return tuple(
+            convert(v, a, file, f"{path}[{i}]", meta)
+            for i, (v, a) in enumerate(zip(value, args, strict=True))
+        )
+    if origin is list:
+        (arg,) = get_args(tp)
+        if not isinstance(value, list):
+            raise ConfigError(file, path, f"expected a list, got {_describe(value)}")
+        return [convert(v, arg, file, f"{path}[{i}]", meta) for i, v in enumerate(value)]
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(file, path, f"expected true or false, got {_describe(value)}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(file, path, f"expected an integer, got {_describe(value)}")
+        _check_range(value, meta, file, path)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(file, path, f"expected a number, got {_describe(value)}")
+        if not math.isfinite(value):
+            raise ConfigError(file, path, f"expected a finite number, got {value}")
+        _check_range(value, meta, file, path)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(file, path, f"expected a string, got {_describe(value)}")
+        return value
+    raise TypeError(f"unsupported config type {tp!r} at {path}")  # schema bug, not user error
+
+
+def _check_range(value: float, meta: dict, file: str, path: str) -> None:
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        raise ConfigError(file, path, f"expected a value in [{lo}, {hi}], got {value}")
+
+
+def _build_dataclass(cls: Any, value: Any, file: str, path: str) -> Any:
+    if not isinstance(value, dict):
+        raise ConfigError(
+            file, path or "(top level)", f"expected a mapping, got {_describe(value)}"
+        )
+    hints = get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if not f.metadata.get("internal")}
+    kwargs = {}
+    for key, item in value.items():
+        if not isinstance(key, str):
+            raise ConfigError(file, _join(path, str(key)), "keys must be strings")
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(file, _join(path, key), f"unknown key (known keys: {known})")
+        kwargs[key] = convert(item, hints[key], file, _join(path, key), dict(fields[key].metadata))
+    return cls(**kwargs)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_yaml(path: Path, display: str) -> dict:
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(display, "", "file not found") from None
+    except OSError as exc:
+        raise ConfigError(display, "", f"cannot read: {exc.strerror}") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(display, "", f"invalid YAML{where}: {problem}") from None
+    if raw is None:
+        return {}
+    if not isinstance(raw, dict):
+        raise ConfigError(display, "(top level)", f"expected a mapping, got {_describe(raw)}")
+    return raw
+
+
+def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+    display = path.name
+    if path.resolve() in seen:
+        raise ConfigError(display, "base", "circular base files")
+    raw = _read_yaml(path, display)
+    base_name = raw.pop("base", None)
+    convert(raw, Config, display, "")  # validate this file on its own
+    if base_name is None:
+        return raw
+    if not isinstance(base_name, str):
+        raise ConfigError(display, "base", f"expected a file name, got {_describe(base_name)}")
+    base = _load_raw(path.parent / base_name, (*seen, path.resolve()))
+    return _merge(base, raw)
+
+
+def _cross_check(cfg: Config, file: str) -> None:
+    g = cfg.safety.geofence
+    for i in range(3):
+        if g.min[i] >= g.max[i]:
+            raise ConfigError(
+                file, f"safety.geofence.min[{i}]", f"must be below geofence.max[{i}] ({g.max[i]})"
+            )
+    e = cfg.estimation
+    if e.mocap_rate_min_hz >= e.mocap_rate_max_hz:
+        raise ConfigError(file, "estimation.mocap_rate_min_hz", "must be below mocap_rate_max_hz")
+    fc = cfg.drivers.fc
+    if sorted(fc.channel_map) != sorted("AETR"):
+        raise ConfigError(
+            file,
+            "drivers.fc.channel_map",
+            f"expected a permutation of 'AETR', got {fc.channel_map!r}",
+        )
+    if fc.arm_channel >= fc.n_channels:
+        raise ConfigError(
+            file, "drivers.fc.arm_channel", f"must be below n_channels ({fc.n_channels})"
+        )
+    if fc.rc_rate_hz < cfg.control.rate_hz:
+        raise ConfigError(
+            file,
+            "drivers.fc.rc_rate_hz",
+            f"must be at least control.rate_hz ({cfg.control.rate_hz})",
+        )
+
+
+def load_config(path: str | Path) -> Config:
+    """Load and validate a config file (and its ``base`` chain)."""
+    path = Path(path)
+    raw = _load_raw(path)
+    cfg = convert(raw, Config, path.name, "")
+    _cross_check(cfg, path.name)
+    return dataclasses.replace(cfg, source=str(path.resolve()))
+
+
+def find_config(name_or_path: str) -> Path:
+    """A config given by path, or by name in the shipped ``config/`` folder."""
+    p = Path(name_or_path)
+    if p.exists():
+        return p
+    for candidate in (CONFIG_DIR / name_or_path, CONFIG_DIR / f"{name_or_path}.yaml"):
+        if candidate.exists():
+            return candidate
+    return p
+
+
+def default_config_path(hil: bool = False) -> Path:
+    return CONFIG_DIR / ("hil.yaml" if hil else "drone.yaml")

@@ -1,0 +1,1 @@
+"""Control: policy contract, mission, fallback controller, safety, CTBR -> RC (pure, no I/O)."""

@@ -1,0 +1,113 @@
+"""The policy's observation and action contract (paper eq. 1; docs/architecture.md).
+
+Observation, 17 floats, in this order::
+
+    p - p_d (3, world) | roll, pitch (2) | wrap(yaw - yaw_d) (1) |
+    v (3, world) | omega (3, body FLU) | a_{t-1} (5)
+
+Action, 5 floats in [-1, 1]: ``[thrust, rate_x, rate_y, rate_z, gripper]``.
+The scale factors that turn it into SI belong to the policy file
+(:class:`ActionScaling`); the same scaling encodes a fallback command back into
+an action so that ``a_{t-1}`` is always the action actually applied.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from swooper_rt.estimation.rotations import wrap_angle
+from swooper_rt.samples import CtbrCommand, StateEstimate
+
+GRAVITY = 9.80665
+
+OBS_LAYOUT: tuple[str, ...] = (
+    "pos_err_x", "pos_err_y", "pos_err_z",
+    "roll", "pitch", "yaw_err",
+    "vel_x", "vel_y", "vel_z",
+    "omega_x", "omega_y", "omega_z",
+    "prev_thrust", "prev_rate_x", "prev_rate_y", "prev_rate_z", "prev_gripper",
+)  # fmt: skip
+ACTION_LAYOUT: tuple[str, ...] = ("thrust", "rate_x", "rate_y", "rate_z", "gripper")
+OBS_DIM = len(OBS_LAYOUT)
+ACT_DIM = len(ACTION_LAYOUT)
+
+
+@dataclass(frozen=True)
+class ActionScaling:
+    """Affine map from the normalised action to SI.
+
+    thrust [m/s^2] = thrust_offset + thrust_scale * a[0];
+    rates [rad/s] = rate_scale * a[1:4] (body FLU);
+    gripper width (normalised) = a[4].
+    """
+
+    thrust_offset: float = GRAVITY
+    thrust_scale: float = GRAVITY
+    rate_scale: tuple[float, float, float] = (6.0, 6.0, 3.0)
+
+    def to_dict(self) -> dict:
+        return {
+            "thrust_offset": self.thrust_offset,
+            "thrust_scale": self.thrust_scale,
+            "rate_scale": list(self.rate_scale),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ActionScaling:
+        rs = tuple(float(x) for x in d["rate_scale"])
+        if len(rs) != 3:
+            raise ValueError("rate_scale must have 3 values")
+        s = cls(float(d["thrust_offset"]), float(d["thrust_scale"]), rs)  # type: ignore[arg-type]
+        vals = (s.thrust_offset, s.thrust_scale, *s.rate_scale)
+        if not all(math.isfinite(v) for v in vals) or s.thrust_scale <= 0 or min(rs) <= 0:
+            raise ValueError("action scaling must be finite with positive scales")
+        return s
+
+
+def clip_action(a: np.ndarray) -> np.ndarray:
+    """The action clipped to [-1, 1]; non-finite entries are left for the caller to reject."""
+    return np.clip(a, -1.0, 1.0)
+
+
+def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
+    """Normalised action (already clipped) -> SI collective thrust, body rates, gripper width."""
+    return CtbrCommand(
+        thrust=scaling.thrust_offset + scaling.thrust_scale * float(a[0]),
+        rates=np.asarray(scaling.rate_scale) * np.asarray(a[1:4], dtype=float),
+        gripper=float(a[4]),
+    )
+
+
+def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
+    """SI command -> normalised action, clipped to [-1, 1] (inverse of :func:`decode_action`)."""
+    a = np.empty(ACT_DIM)
+    a[0] = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
+    a[1:4] = np.asarray(cmd.rates, dtype=float) / np.asarray(scaling.rate_scale)
+    a[4] = cmd.gripper
+    return clip_action(a)
+
+
+def build_observation(
+    est: StateEstimate, p_desired: np.ndarray, yaw_desired: float, prev_action: np.ndarray
+) -> np.ndarray:
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`)."""
+    obs = np.empty(OBS_DIM)
+    obs[0:3] = est.position - p_desired
+    obs[3] = est.euler[0]
+    obs[4] = est.euler[1]
+    obs[5] = wrap_angle(float(est.euler[2]) - yaw_desired)
+    obs[6:9] = est.velocity
+    obs[9:12] = est.omega
+    obs[12:17] = prev_action
+    return obs
+
+
+def choose_grasp_yaw(object_yaw: float, current_yaw: float) -> float:
+    """Grasp heading for a two-finger gripper: ``object_yaw`` or ``object_yaw + pi``,
+    whichever is nearer ``current_yaw``; result wrapped to [-pi, pi)."""
+    a = wrap_angle(object_yaw)
+    b = wrap_angle(object_yaw + math.pi)
+    return a if abs(wrap_angle(a - current_yaw)) <= abs(wrap_angle(b - current_yaw)) else b

@@ -1,0 +1,1 @@
+"""Drivers: thin asyncio adapters at the hardware edge (see drivers/base.py)."""

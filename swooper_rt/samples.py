@@ -1,0 +1,143 @@
+"""Plain data passed between drivers, estimation and control.
+
+Everything here is SI and in the project's frames (see docs/architecture.md):
+world = mocap frame, right-handed, z up; body = FLU (x forward, y left, z up).
+Quaternions are scalar-first ``(w, x, y, z)`` and rotate body vectors into the
+world frame. Timestamps ``t`` are seconds on the runtime's clock
+(:mod:`swooper_rt.clock`), never wall time read by the core.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass(frozen=True, slots=True)
+class PoseSample:
+    """One motion-capture pose of a rigid body.
+
+    ``t`` is the runtime clock at which the pose was valid (receive time minus
+    the configured transport latency); ``t_source`` is the mocap system's own
+    timestamp (used for ordering, duplicate detection and rate monitoring).
+    """
+
+    body: str
+    t: float
+    t_source: float
+    position: np.ndarray  # (3,) m, world
+    quaternion: np.ndarray  # (4,) w, x, y, z, body -> world
+    quality: float = 1.0
+    seq: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class ImuSample:
+    """Flight-controller IMU sample in body FLU.
+
+    ``gyro`` in rad/s, ``accel`` is specific force in m/s^2 (reads +g on z when
+    level and still).
+    """
+
+    t: float
+    gyro: np.ndarray  # (3,) rad/s, body FLU
+    accel: np.ndarray  # (3,) m/s^2, body FLU, specific force
+
+
+@dataclass(frozen=True, slots=True)
+class FcStatus:
+    """Flight-controller state reported by the link driver."""
+
+    t: float
+    armed: bool
+    arming_disable_flags: tuple[str, ...] = ()
+    battery_v: float | None = None
+    failsafe: bool = False
+    link_ok: bool = True
+    attitude: np.ndarray | None = None  # (3,) roll, pitch, yaw rad (ZYX), FC's own estimate
+
+
+@dataclass(frozen=True, slots=True)
+class CtbrCommand:
+    """Collective thrust + body rates + gripper, in SI.
+
+    ``thrust`` is mass-normalised collective thrust in m/s^2 along body z;
+    ``rates`` body rates in rad/s, FLU; ``gripper`` normalised width
+    (-1 closed, +1 open).
+    """
+
+    thrust: float
+    rates: np.ndarray  # (3,) rad/s, body FLU
+    gripper: float
+
+
+@dataclass(slots=True)
+class Inbox:
+    """Samples the driver tasks delivered since the last control tick.
+
+    Driver tasks append; the control tick drains. Single asyncio thread, so no
+    locking. Bounded: beyond ``limit`` samples per list the oldest are dropped
+    and counted (a stalled tick must not grow memory).
+    """
+
+    limit: int = 512
+    mocap: list[PoseSample] = field(default_factory=list)
+    imu: list[ImuSample] = field(default_factory=list)
+    fc_status: FcStatus | None = None
+    dropped: int = 0
+
+    def put_mocap(self, sample: PoseSample) -> None:
+        self._append(self.mocap, sample)
+
+    def put_imu(self, sample: ImuSample) -> None:
+        self._append(self.imu, sample)
+
+    def put_fc_status(self, status: FcStatus) -> None:
+        self.fc_status = status
+
+    def _append(self, items: list, sample: object) -> None:
+        items.append(sample)
+        if len(items) > self.limit:
+            del items[0]
+            self.dropped += 1
+
+    def drain(self) -> tuple[list[PoseSample], list[ImuSample], FcStatus | None]:
+        mocap, imu, status = self.mocap, self.imu, self.fc_status
+        self.mocap, self.imu = [], []
+        return mocap, imu, status
+
+
+@dataclass(frozen=True, slots=True)
+class StateEstimate:
+    """The drone's fused state at time ``t`` (world z-up, body FLU, SI).
+
+    ``mocap_age`` / ``imu_age`` are seconds since the last accepted sample of
+    each source (``inf`` before the first one); ``valid`` is False until the
+    first accepted mocap pose.
+    """
+
+    t: float
+    position: np.ndarray  # (3,) m, world
+    velocity: np.ndarray  # (3,) m/s, world
+    quaternion: np.ndarray  # (4,) w, x, y, z
+    euler: np.ndarray  # (3,) roll, pitch, yaw rad, ZYX
+    omega: np.ndarray  # (3,) rad/s, body FLU
+    accel: np.ndarray  # (3,) specific force m/s^2, body FLU (IMU)
+    mocap_age: float
+    imu_age: float
+    mocap_rate_hz: float
+    valid: bool
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectEstimate:
+    """The target object's pose at time ``t`` (last accepted mocap pose, held)."""
+
+    t: float
+    position: np.ndarray  # (3,) m, world
+    quaternion: np.ndarray  # (4,) w, x, y, z
+    yaw: float  # rad
+    tilt: float  # rad between the object's z axis and world z
+    age: float
+    valid: bool
