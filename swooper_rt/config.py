@@ -106,6 +106,8 @@ class GripperDriverConfig:
     close_time_s: float = rng(0.1, 0.0, 5.0)
     """Full open -> closed travel time; the command slew limit."""
     failsafe: Literal["hold", "open", "closed"] = "hold"
+    initial_width: float = rng(1.0, -1.0, 1.0)
+    """Normalised width commanded when the driver starts (-1 closed, +1 open)."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +154,20 @@ class EstimationConfig:
     accel_noise_mps2: float = rng(8.0, 1e-3, 200.0)
     """Kalman process noise: white acceleration spectral density (m/s^2 / sqrt(Hz))."""
     object_tilt_limit_deg: float = rng(30.0, 1.0, 90.0)
+    initial_velocity_std_mps: float = rng(1.0, 0.001, 50.0)
+    """Kalman prior on velocity at (re-)initialisation (1 sigma, m/s)."""
+    quaternion_norm_tolerance: float = rng(0.01, 1e-6, 0.5)
+    """Mocap quaternions whose norm differs from 1 by more than this are rejected."""
+    reinit_after_rejections: int = rng(15, 2, 10000)
+    """Consecutive jump/speed rejections of a self-consistent position that re-initialise."""
+    rate_window_s: float = rng(1.0, 0.05, 30.0)
+    """Sliding window (runtime clock, s) over which the mocap rate is measured."""
+    propagate_attitude_with_gyro: bool = True
+    """Rotate the last mocap attitude forward with the latest gyro up to the estimate time."""
+    max_gyro_radps: float = rng(40.0, 1.0, 200.0)
+    """IMU samples with a gyro axis beyond this magnitude are rejected (rad/s)."""
+    max_accel_mps2: float = rng(320.0, 10.0, 2000.0)
+    """IMU samples with a specific-force axis beyond this magnitude are rejected (m/s^2)."""
 
 
 @dataclass(frozen=True)
@@ -172,6 +188,8 @@ class MissionConfig:
     terminal_yaw_deg: float = rng(0.0, -180.0, 180.0)
     terminal_hold_s: float = rng(1.0, 0.0, 30.0)
     approach_timeout_s: float = rng(8.0, 0.5, 120.0)
+    object_tilt_abort_deg: float = rng(45.0, 1.0, 180.0)
+    """Abort the approach when the tracked object tilts beyond this (knocked over)."""
     lift_timeout_s: float = rng(10.0, 0.5, 120.0)
     grasp_detection: Literal["tracked", "timed"] = "tracked"
     grasp_max_offset_m: float = rng(0.05, 0.001, 0.5)

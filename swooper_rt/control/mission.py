@@ -1,0 +1,437 @@
+"""Mission phases and the desired pose the pilots fly (pure).
+
+IDLE -> ARMED -> TAKEOFF -> HOVER -> APPROACH -> GRASP -> LIFT -> TERMINAL -> LAND -> DISARMED,
+plus ABORT (fallback hover, then land). The paper's three grasp phases map onto
+the policy's desired pose: APPROACH and GRASP fly to the grasp point (above the
+object, at the object's yaw or yaw + pi, whichever is nearer the heading when
+the approach starts); once the grasp is detected the desired pose switches to
+the terminal point (LIFT). The learned or classical pilot flies
+APPROACH..LIFT; the fallback controller flies everything else.
+
+Operator commands (ground link or HIL autopilot): ``arm``, ``takeoff``,
+``grasp`` (optional target override), ``abort``, ``land``, ``disarm``, ``kill``.
+Each is accepted or rejected with a reason given the current phase.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+
+from swooper_rt.config import MissionConfig
+from swooper_rt.control.contract import choose_grasp_yaw
+from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
+from swooper_rt.samples import ObjectEstimate, StateEstimate
+
+
+class Phase(Enum):
+    IDLE = "IDLE"
+    ARMED = "ARMED"
+    TAKEOFF = "TAKEOFF"
+    HOVER = "HOVER"
+    APPROACH = "APPROACH"
+    GRASP = "GRASP"
+    LIFT = "LIFT"
+    TERMINAL = "TERMINAL"
+    LAND = "LAND"
+    DISARMED = "DISARMED"
+    ABORT = "ABORT"
+
+
+PILOT_PHASES = frozenset({Phase.APPROACH, Phase.GRASP, Phase.LIFT})
+FLYING_PHASES = frozenset(
+    {Phase.TAKEOFF, Phase.HOVER, Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL,
+     Phase.LAND, Phase.ABORT}
+)  # fmt: skip
+
+
+@dataclass(frozen=True, slots=True)
+class OperatorCommand:
+    name: str
+    target: tuple[float, float, float, float] | None = None
+    """For ``grasp``: object position override (m, world) and yaw (rad)."""
+
+
+@dataclass(frozen=True, slots=True)
+class CommandReply:
+    accepted: bool
+    reason: str
+    phase: str
+
+
+@dataclass(slots=True)
+class MissionOutput:
+    """What the mission asks of the pilots this tick."""
+
+    phase: Phase
+    position: np.ndarray  # desired body position, m, world
+    yaw: float  # desired yaw, rad
+    velocity: np.ndarray  # feed-forward velocity for the fallback controller, m/s
+    use_pilot: bool  # policy/classical pilot flies (else fallback)
+    armed: bool  # arm switch requested
+    gripper: float  # gripper width when the fallback flies (-1 closed, +1 open)
+    object_position: np.ndarray | None = None
+    object_yaw: float = 0.0
+    terminal: np.ndarray | None = None
+    events: list[str] = field(default_factory=list)
+
+
+@dataclass(slots=True)
+class _Targets:
+    grasp_point: np.ndarray | None = None
+    grasp_yaw: float = 0.0
+    object_position: np.ndarray | None = None
+    object_yaw: float = 0.0
+    terminal: np.ndarray | None = None
+    override: bool = False
+
+
+class Mission:
+    """The mission state machine. ``auto`` runs arm -> ... -> land without commands (HIL)."""
+
+    def __init__(self, cfg: MissionConfig, auto: bool = False) -> None:
+        self.cfg = cfg
+        self.auto = auto
+        self.phase = Phase.IDLE
+        self.t_phase = 0.0
+        self.hold_position = np.zeros(3)
+        self.hold_yaw = 0.0
+        self.home = np.zeros(3)
+        self.targets = _Targets()
+        self.grasped = False
+        self.lift_done = False
+        self.t_grasp: float | None = None
+        self.reason = ""
+        self._pending: list[OperatorCommand] = []
+        self._confirm_since: float | None = None
+        self._settled_since: float | None = None
+        self._close_since: float | None = None
+        self._events: list[str] = []
+        self._land_from = np.zeros(3)
+        self._gripper = 1.0
+        self._arm_ok = False
+        self._terminal_override: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ commands
+
+    def command(
+        self, cmd: OperatorCommand, arm_ok: bool = True, arm_reason: str = ""
+    ) -> CommandReply:
+        """Accept or reject an operator command given the phase (applied on the next step)."""
+        ok, reason = self._check(cmd, arm_ok, arm_reason)
+        if ok:
+            self._pending.append(cmd)
+        return CommandReply(ok, reason, self.phase.value)
+
+    def _check(self, cmd: OperatorCommand, arm_ok: bool, arm_reason: str) -> tuple[bool, str]:
+        p = self.phase
+        if cmd.name == "kill":
+            return True, "kill: disarm now"
+        if cmd.name == "arm":
+            if p == Phase.ARMED:
+                return True, "already armed"
+            if p not in (Phase.IDLE, Phase.DISARMED):
+                return False, f"cannot arm in {p.value}"
+            if not arm_ok:
+                return False, f"arming preconditions not met: {arm_reason}"
+            return True, "arming"
+        if cmd.name == "disarm":
+            if p in (Phase.IDLE, Phase.DISARMED):
+                return True, "already disarmed"
+            if p != Phase.ARMED:
+                return False, f"refusing to disarm in flight ({p.value}); use land or kill"
+            return True, "disarming"
+        if cmd.name == "takeoff":
+            if p in (Phase.TAKEOFF, Phase.HOVER):
+                return True, f"already {p.value}"
+            if p != Phase.ARMED:
+                return False, f"takeoff needs ARMED, phase is {p.value}"
+            return True, "taking off"
+        if cmd.name == "grasp":
+            if p in (Phase.APPROACH, Phase.GRASP) and cmd.target is None:
+                return True, f"already {p.value}"
+            if p != Phase.HOVER:
+                return False, f"grasp needs HOVER, phase is {p.value}"
+            if cmd.target is not None and not all(math.isfinite(v) for v in cmd.target):
+                return False, "target must be finite"
+            return True, "grasp requested"
+        if cmd.name == "land":
+            if p == Phase.LAND:
+                return True, "already landing"
+            if p not in FLYING_PHASES:
+                return False, f"not flying ({p.value})"
+            return True, "landing"
+        if cmd.name == "abort":
+            if p == Phase.ABORT:
+                return True, "already aborting"
+            if p not in FLYING_PHASES or p == Phase.LAND:
+                return False, f"nothing to abort in {p.value}"
+            return True, "aborting"
+        return False, f"unknown command {cmd.name!r}"
+
+    # ------------------------------------------------------------------ step
+
+    def _enter(self, phase: Phase, t: float, reason: str) -> None:
+        if phase != self.phase:
+            self._events.append(f"phase {self.phase.value} -> {phase.value}: {reason}")
+            self.phase = phase
+            self.t_phase = t
+            self.reason = reason
+
+    def abort(self, t: float, est: StateEstimate, reason: str) -> None:
+        """Enter ABORT from outside (safety supervisor): hover where we are, then land."""
+        if self.phase in FLYING_PHASES and self.phase not in (Phase.ABORT, Phase.LAND):
+            self.hold_position = est.position.copy()
+            self.hold_yaw = float(est.euler[2])
+            self._enter(Phase.ABORT, t, reason)
+
+    def land_now(self, t: float, est: StateEstimate, reason: str) -> None:
+        if self.phase in FLYING_PHASES and self.phase != Phase.LAND:
+            self._start_land(t, est, reason)
+
+    def kill(self, t: float, reason: str) -> None:
+        if self.phase != Phase.DISARMED:
+            self._enter(Phase.DISARMED, t, reason)
+
+    def _start_land(self, t: float, est: StateEstimate, reason: str) -> None:
+        self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
+        self.hold_yaw = float(est.euler[2])
+        self._enter(Phase.LAND, t, reason)
+
+    def _apply_commands(self, t: float, est: StateEstimate, obj: ObjectEstimate) -> None:
+        pending, self._pending = self._pending, []
+        for cmd in pending:
+            p = self.phase
+            if cmd.name == "kill":
+                self.kill(t, "operator kill")
+            elif cmd.name == "arm" and p in (Phase.IDLE, Phase.DISARMED):
+                self.home = est.position.copy()
+                self.hold_yaw = float(est.euler[2])
+                self.grasped = self.lift_done = False
+                self.t_grasp = None
+                self._enter(Phase.ARMED, t, "operator arm")
+            elif cmd.name == "disarm" and p == Phase.ARMED:
+                self._enter(Phase.DISARMED, t, "operator disarm")
+            elif cmd.name == "takeoff" and p == Phase.ARMED:
+                self._start_takeoff(t, est)
+            elif cmd.name == "grasp" and p == Phase.HOVER:
+                self._start_approach(t, est, obj, cmd.target)
+            elif cmd.name == "land" and p in FLYING_PHASES and p != Phase.LAND:
+                self._start_land(t, est, "operator land")
+            elif cmd.name == "abort" and p in FLYING_PHASES and p not in (Phase.ABORT, Phase.LAND):
+                self.abort(t, est, "operator abort")
+
+    def _start_takeoff(self, t: float, est: StateEstimate) -> None:
+        self.home = est.position.copy()
+        self.hold_position = np.array(
+            [est.position[0], est.position[1], self.cfg.ground_height_m + self.cfg.hover_height_m]
+        )
+        self.hold_yaw = float(est.euler[2])
+        self._settled_since = None
+        self._enter(Phase.TAKEOFF, t, "take off")
+
+    def _start_approach(
+        self,
+        t: float,
+        est: StateEstimate,
+        obj: ObjectEstimate,
+        target: tuple[float, float, float, float] | None,
+    ) -> bool:
+        if target is not None:
+            pos, yaw = np.array(target[:3], dtype=float), float(target[3])
+            self.targets.override = True
+        elif obj.valid:
+            pos, yaw = obj.position.copy(), obj.yaw
+            self.targets.override = False
+        else:
+            self._events.append("grasp refused: object not tracked")
+            return False
+        g = self.targets
+        g.object_position = pos
+        g.object_yaw = yaw
+        g.grasp_yaw = choose_grasp_yaw(yaw, float(est.euler[2]))
+        g.grasp_point = pos + np.asarray(self.cfg.grasp_offset_m)
+        if self._terminal_override is not None:
+            g.terminal = self._terminal_override.copy()
+        else:
+            g.terminal = pos + np.asarray(self.cfg.terminal_offset_m)
+        self._confirm_since = self._close_since = None
+        self._enter(Phase.APPROACH, t, "policy active: approach")
+        return True
+
+    def set_terminal(self, terminal: np.ndarray) -> None:
+        """Override the terminal point (world, m), e.g. from a HIL scenario."""
+        self._terminal_override = np.asarray(terminal, dtype=float).copy()
+        self.targets.terminal = self._terminal_override.copy()
+
+    def step(
+        self,
+        t: float,
+        est: StateEstimate,
+        obj: ObjectEstimate,
+        gripper_width: float,
+        arm_ok: bool = True,
+    ) -> MissionOutput:
+        """Advance the state machine at time ``t`` and return the desired pose."""
+        self._events = []
+        self._arm_ok = arm_ok
+        if self.auto:
+            self._autopilot(t, est, obj, arm_ok)
+        self._apply_commands(t, est, obj)
+        self._transitions(t, est, obj, gripper_width)
+        return self._output(t, est)
+
+    def _autopilot(self, t: float, est: StateEstimate, obj: ObjectEstimate, arm_ok: bool) -> None:
+        p = self.phase
+        if p == Phase.IDLE and arm_ok and not self._pending:
+            self.command(OperatorCommand("arm"), arm_ok)
+        elif p == Phase.ARMED and t - self.t_phase >= 0.5:
+            self.command(OperatorCommand("takeoff"))
+        elif p == Phase.HOVER and self._settled(t, est):
+            self.command(OperatorCommand("grasp"))
+
+    def _settled(self, t: float, est: StateEstimate) -> bool:
+        err = float(np.linalg.norm(est.position - self.hold_position))
+        speed = float(np.linalg.norm(est.velocity))
+        inside = (
+            err < self.cfg.activation_max_pos_err_m and speed < self.cfg.activation_max_speed_mps
+        )
+        if not inside:
+            self._settled_since = None
+            return False
+        if self._settled_since is None:
+            self._settled_since = t
+        return t - self._settled_since >= self.cfg.hover_settle_s
+
+    def activation_ok(self, t: float, est: StateEstimate) -> bool:
+        """True while the drone is in the stable-hover envelope the pilot may start from."""
+        return self._settled(t, est)
+
+    def _transitions(
+        self, t: float, est: StateEstimate, obj: ObjectEstimate, gripper_width: float
+    ) -> None:
+        p, cfg, g = self.phase, self.cfg, self.targets
+        if p == Phase.TAKEOFF:
+            if abs(est.position[2] - self.hold_position[2]) < 0.1:
+                self._enter(Phase.HOVER, t, "reached hover height")
+        elif p in (Phase.APPROACH, Phase.GRASP):
+            assert g.grasp_point is not None
+            if obj.valid and not g.override:
+                g.object_position = obj.position.copy()
+                g.grasp_point = obj.position + np.asarray(cfg.grasp_offset_m)
+                if math.degrees(obj.tilt) > cfg.object_tilt_abort_deg and not self.grasped:
+                    self.abort(t, est, "object knocked over")
+                    return
+            if t - self.t_phase > cfg.approach_timeout_s and p == Phase.APPROACH:
+                self.abort(t, est, "approach timeout")
+                return
+            dist = float(np.linalg.norm(est.position - g.grasp_point))
+            yaw_err = abs(wrap_angle(float(est.euler[2]) - g.grasp_yaw))
+            if (
+                p == Phase.APPROACH
+                and dist < cfg.d_dist_m
+                and yaw_err < math.radians(cfg.d_yaw_deg)
+            ):
+                self._enter(Phase.GRASP, t, f"approach done ({dist:.3f} m)")
+            if self._grasp_detected(t, est, obj, gripper_width):
+                self.grasped = True
+                self.t_grasp = t
+                self._enter(Phase.LIFT, t, "grasp detected")
+            elif self.phase == Phase.GRASP and t - self.t_phase > cfg.approach_timeout_s:
+                self.abort(t, est, "grasp timeout")
+        elif p == Phase.LIFT:
+            assert g.terminal is not None
+            dist = float(np.linalg.norm(est.position - g.terminal))
+            yaw_err = abs(wrap_angle(float(est.euler[2]) - math.radians(cfg.terminal_yaw_deg)))
+            obj_ok = (not obj.valid) or float(
+                np.linalg.norm(obj.position - est.position)
+            ) < cfg.d_obj_m
+            if dist < cfg.d_dist_m and yaw_err < math.radians(cfg.d_yaw_deg) and obj_ok:
+                self.lift_done = True
+                self.hold_position = g.terminal.copy()
+                self.hold_yaw = math.radians(cfg.terminal_yaw_deg)
+                self._enter(Phase.TERMINAL, t, "at terminal point")
+            elif t - self.t_phase > cfg.lift_timeout_s:
+                self.abort(t, est, "lift timeout")
+        elif p == Phase.TERMINAL:
+            if t - self.t_phase >= cfg.terminal_hold_s:
+                self._start_land(t, est, "terminal hold done")
+        elif p == Phase.ABORT:
+            if t - self.t_phase >= 2.0:
+                self._start_land(t, est, "abort: hover done")
+        elif p == Phase.LAND:
+            ground = cfg.ground_height_m + cfg.land_touchdown_height_m
+            if est.position[2] <= ground and abs(est.velocity[2]) < 0.2:
+                self._enter(Phase.DISARMED, t, "touchdown")
+
+    def _grasp_detected(
+        self, t: float, est: StateEstimate, obj: ObjectEstimate, gripper_width: float
+    ) -> bool:
+        cfg = self.cfg
+        closed = gripper_width <= cfg.grasp_closed_width
+        assert self.targets.grasp_point is not None
+        if cfg.grasp_detection == "tracked" and obj.valid:
+            r = quat_to_rotmat(est.quaternion)
+            rel = r.T @ (obj.position - est.position)  # object in body frame
+            expected = -np.asarray(cfg.grasp_offset_m)
+            near = float(np.linalg.norm(rel - expected)) < cfg.grasp_max_offset_m
+            if near and closed:
+                if self._confirm_since is None:
+                    self._confirm_since = t
+                return t - self._confirm_since >= cfg.grasp_confirm_s
+            self._confirm_since = None
+            return False
+        # timed fallback: object not tracked
+        at_point = float(np.linalg.norm(est.position - self.targets.grasp_point)) < cfg.d_dist_m * 2
+        if at_point and closed:
+            if self._close_since is None:
+                self._close_since = t
+            return t - self._close_since >= cfg.timed_grasp_s
+        self._close_since = None
+        return False
+
+    def _output(self, t: float, est: StateEstimate) -> MissionOutput:
+        p, cfg, g = self.phase, self.cfg, self.targets
+        zero = np.zeros(3)
+        armed = p in FLYING_PHASES or p == Phase.ARMED
+        gripper = -1.0 if self.grasped and not self.lift_done else 1.0
+        if p == Phase.TERMINAL and t - self.t_phase > 0.5 * cfg.terminal_hold_s:
+            gripper = 1.0  # release the object at the terminal point
+        elif p == Phase.TERMINAL:
+            gripper = -1.0
+        if p == Phase.TAKEOFF:
+            # climb along a ramp so the fallback does not jump to full thrust
+            climb = cfg.takeoff_speed_mps * (t - self.t_phase)
+            z = min(self.home[2] + climb, self.hold_position[2])
+            pos = np.array([self.hold_position[0], self.hold_position[1], z])
+            vel = np.array([0.0, 0.0, cfg.takeoff_speed_mps if z < self.hold_position[2] else 0.0])
+            out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
+        elif p in (Phase.HOVER, Phase.TERMINAL, Phase.ABORT):
+            out = MissionOutput(
+                p, self.hold_position.copy(), self.hold_yaw, zero, False, armed, gripper
+            )
+        elif p == Phase.LAND:
+            ground = cfg.ground_height_m - 0.2  # aim below ground so the descent finishes
+            z = max(self._land_from[2] - cfg.land_speed_mps * (t - self.t_phase), ground)
+            pos = np.array([self._land_from[0], self._land_from[1], z])
+            vel = np.array([0.0, 0.0, -cfg.land_speed_mps])
+            out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
+        elif p in PILOT_PHASES:
+            assert g.grasp_point is not None and g.terminal is not None
+            if p == Phase.LIFT:
+                pos, yaw = g.terminal.copy(), math.radians(cfg.terminal_yaw_deg)
+            else:
+                pos, yaw = g.grasp_point.copy(), g.grasp_yaw
+            out = MissionOutput(p, pos, yaw, zero, True, armed, gripper)
+        else:  # IDLE, ARMED, DISARMED
+            out = MissionOutput(
+                p, est.position.copy(), float(est.euler[2]), zero, False, armed, 1.0
+            )
+        out.object_position = g.object_position
+        out.object_yaw = g.object_yaw
+        out.terminal = g.terminal
+        out.events = self._events
+        return out

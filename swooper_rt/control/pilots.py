@@ -1,0 +1,170 @@
+"""Pilots: what flies APPROACH..LIFT. The learned policy, or the classical grasp controller.
+
+Both emit the same thing, a raw normalised action ``[thrust, rate_x, rate_y,
+rate_z, gripper]`` that the core clips, checks and decodes with the policy
+file's action scaling.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from swooper_rt.config import FallbackConfig
+from swooper_rt.control.contract import ActionScaling, encode_action
+from swooper_rt.control.fallback import FallbackController, Setpoint
+from swooper_rt.control.mission import MissionOutput, Phase
+from swooper_rt.control.policy import Policy
+from swooper_rt.samples import ObjectEstimate, StateEstimate
+
+
+@dataclass(frozen=True, slots=True)
+class PilotInput:
+    t: float
+    est: StateEstimate
+    obj: ObjectEstimate
+    mission: MissionOutput
+    observation: np.ndarray
+    prev_action: np.ndarray
+
+
+class Pilot(Protocol):
+    name: str
+
+    def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
+        """Called when the pilot takes over (bumpless hand-over)."""
+        ...
+
+    def act(self, inp: PilotInput) -> np.ndarray:
+        """Raw (unclipped) normalised action."""
+        ...
+
+
+class PolicyPilot:
+    """The learned MLP: action = network(observation)."""
+
+    name = "policy"
+
+    def __init__(self, policy: Policy) -> None:
+        self.policy = policy
+
+    def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
+        return None
+
+    def act(self, inp: PilotInput) -> np.ndarray:
+        return self.policy(inp.observation)
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """Minimum-jerk progress, its first and second derivatives for s in [0, 1]."""
+    s = min(max(s, 0.0), 1.0)
+    p = 10 * s**3 - 15 * s**4 + 6 * s**5
+    dp = 30 * s**2 - 60 * s**3 + 30 * s**4
+    ddp = 60 * s - 180 * s**2 + 120 * s**3
+    return p, dp, ddp
+
+
+class ClassicalPilot:
+    """Trajectory-based grasp controller (the baseline the paper argues against).
+
+    From the hand-over point it flies to a pre-grasp point ``lead_m`` behind the
+    grasp point (along the approach direction), then swoops through the grasp
+    point at ``speed_mps`` on a straight line, closing the gripper
+    ``close_lead_s`` before the predicted arrival, and after the grasp carries
+    the object to the terminal point on a minimum-jerk trajectory. The
+    fallback controller's cascaded loops track the trajectory with feed-forward.
+    """
+
+    name = "classical"
+
+    def __init__(
+        self,
+        fallback_cfg: FallbackConfig,
+        scaling: ActionScaling,
+        speed_mps: float = 1.2,
+        lead_m: float = 0.5,
+        close_lead_s: float = 0.12,
+        pregrasp_speed_mps: float = 1.0,
+        carry_speed_mps: float = 1.0,
+    ) -> None:
+        self.ctrl = FallbackController(fallback_cfg)
+        self.scaling = scaling
+        self.speed = speed_mps
+        self.lead = lead_m
+        self.close_lead = close_lead_s
+        self.pre_speed = pregrasp_speed_mps
+        self.carry_speed = carry_speed_mps
+        self._plan: dict | None = None
+        self._lift_plan: dict | None = None
+
+    def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
+        self.ctrl.reset(last_thrust, est)
+        self._plan = None
+        self._lift_plan = None
+
+    def _make_plan(self, t: float, est: StateEstimate, grasp: np.ndarray) -> dict:
+        start = est.position.copy()
+        horiz = grasp[:2] - start[:2]
+        n = float(np.hypot(*horiz))
+        direction = np.array([*(horiz / n), 0.0]) if n > 1e-3 else np.array([1.0, 0.0, 0.0])
+        pre = grasp - self.lead * direction
+        pre[2] = grasp[2]
+        d_pre = float(np.linalg.norm(pre - start))
+        t_pre = max(1.0, 1.875 * d_pre / self.pre_speed)  # min-jerk peak speed = 1.875 d/T
+        # accelerate from rest at the pre-grasp point to swoop speed over the lead distance
+        t_acc = 2.0 * self.lead / self.speed
+        return {
+            "t0": t, "start": start, "pre": pre, "grasp": grasp, "dir": direction,
+            "t_pre": t_pre, "t_acc": t_acc,
+        }  # fmt: skip
+
+    def _approach_setpoint(self, t: float, plan: dict, yaw: float) -> tuple[Setpoint, float]:
+        tau = t - plan["t0"]
+        if tau < plan["t_pre"]:
+            s, ds, dds = min_jerk(tau / plan["t_pre"])
+            seg = plan["pre"] - plan["start"]
+            sp = Setpoint(
+                plan["start"] + s * seg,
+                yaw,
+                seg * ds / plan["t_pre"],
+                seg * dds / plan["t_pre"] ** 2,
+            )
+            return sp, 1.0
+        tau2 = tau - plan["t_pre"]
+        acc = self.speed / plan["t_acc"]
+        if tau2 < plan["t_acc"]:
+            dist, vel, a = 0.5 * acc * tau2**2, acc * tau2, acc
+        else:
+            dist = self.lead + self.speed * (tau2 - plan["t_acc"])
+            vel, a = self.speed, 0.0
+        pos = plan["pre"] + dist * plan["dir"]
+        t_arrive = plan["t_acc"] - tau2 if tau2 < plan["t_acc"] else (self.lead - dist) / self.speed
+        gripper = -1.0 if t_arrive <= self.close_lead else 1.0
+        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), gripper
+
+    def act(self, inp: PilotInput) -> np.ndarray:
+        m, est, t = inp.mission, inp.est, inp.t
+        if m.phase in (Phase.APPROACH, Phase.GRASP):
+            if self._plan is None:
+                self._plan = self._make_plan(t, est, m.position.copy())
+            sp, gripper = self._approach_setpoint(t, self._plan, m.yaw)
+        else:  # LIFT: carry to the terminal point, holding the object
+            if self._lift_plan is None:
+                self._lift_plan = {"t0": t, "start": est.position.copy(), "v0": est.velocity.copy()}
+            lp = self._lift_plan
+            seg = m.position - lp["start"]
+            dur = max(1.0, 1.875 * float(np.linalg.norm(seg)) / self.carry_speed)
+            s, ds, dds = min_jerk((t - lp["t0"]) / dur)
+            decay = math.exp(-(t - lp["t0"]) / 0.3)
+            sp = Setpoint(
+                lp["start"] + s * seg,
+                m.yaw,
+                seg * ds / dur + lp["v0"] * decay,
+                seg * dds / dur**2,
+            )
+            gripper = -1.0
+        cmd = self.ctrl.compute(est, sp, t, gripper)
+        return encode_action(cmd, self.scaling)

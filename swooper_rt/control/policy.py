@@ -1,0 +1,336 @@
+"""The policy file and its NumPy MLP (17 -> 64 -> 64 -> 5, tanh, linear output).
+
+A policy file is one ``.npz`` (no pickles) holding the layer weights
+``w0, b0, w1, b1, ..., wN, bN`` (``w_i`` shaped ``(out, in)`` as in torch /
+SB3), optionally ``obs_mean`` and ``obs_var`` (SB3 VecNormalize), and a
+``manifest`` entry: a JSON string with
+
+- ``format`` = ``"swooper-policy"``, ``format_version`` (:data:`FORMAT_VERSION`),
+- ``obs_layout`` / ``action_layout`` (must equal the runtime's contract),
+- ``action_scaling`` (:class:`~swooper_rt.control.contract.ActionScaling`),
+- ``control_rate_hz``, ``activation`` (``"tanh"``), ``hidden`` sizes,
+- ``obs_normalization`` (``enabled``, ``clip``, ``epsilon``),
+- ``provenance`` (tool, commit, seed, steps, wall_time_s, created, ...),
+- ``weights_sha256`` (:func:`weights_digest`),
+- ``self_test``: ``inputs`` (observations), ``outputs`` (raw network outputs
+  before clipping) and ``atol``.
+
+:func:`load_policy` refuses, with a :class:`PolicyError` naming the file and
+the reason, any file with wrong shapes, non-finite weights, an unknown format
+version, a layout other than the runtime's, a hash mismatch or a failing
+self-test. A policy that does not load cannot arm.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import zipfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swooper_rt.control.contract import ACT_DIM, ACTION_LAYOUT, OBS_DIM, OBS_LAYOUT, ActionScaling
+
+FORMAT = "swooper-policy"
+FORMAT_VERSION = 1
+BUNDLED_NAME = "swooper-v1.npz"
+
+
+class PolicyError(ValueError):
+    """A policy file that must not fly; the message names the file and why."""
+
+    def __init__(self, path: str | Path, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{Path(path).name}: {message}")
+
+
+def weights_digest(arrays: Mapping[str, np.ndarray]) -> str:
+    """sha256 over every numeric array of the file, in name order (name, dtype, shape, bytes)."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name], dtype="<f8")
+        h.update(name.encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+@dataclass
+class MlpPolicy:
+    """Deterministic MLP forward pass, allocation-free after construction.
+
+    ``weights[i]`` is ``(out, in)``; hidden layers use tanh, the output is
+    linear. With ``obs_mean``/``obs_var`` the observation is normalised as SB3's
+    VecNormalize does: ``clip((obs - mean) / sqrt(var + eps), -clip, clip)``.
+    """
+
+    weights: list[np.ndarray]
+    biases: list[np.ndarray]
+    obs_mean: np.ndarray | None = None
+    obs_var: np.ndarray | None = None
+    obs_clip: float = 10.0
+    obs_epsilon: float = 1e-8
+    _wt: list[np.ndarray] = field(init=False, repr=False)
+    _bufs: list[np.ndarray] = field(init=False, repr=False)
+    _inv_std: np.ndarray | None = field(init=False, repr=False)
+    _xbuf: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._wt = [np.ascontiguousarray(w.T, dtype=np.float64) for w in self.weights]
+        self.biases = [np.asarray(b, dtype=np.float64) for b in self.biases]
+        self._bufs = [np.empty(w.shape[0]) for w in self.weights]
+        self._xbuf = np.empty(self.weights[0].shape[1])
+        if self.obs_mean is not None and self.obs_var is not None:
+            self._inv_std = 1.0 / np.sqrt(np.asarray(self.obs_var, dtype=float) + self.obs_epsilon)
+        else:
+            self._inv_std = None
+
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        """Raw network output (before clipping) for one observation; a fresh array."""
+        x = self._xbuf
+        if self._inv_std is not None:
+            np.subtract(obs, self.obs_mean, out=x)
+            np.multiply(x, self._inv_std, out=x)
+            np.clip(x, -self.obs_clip, self.obs_clip, out=x)
+        else:
+            x[:] = obs
+        last = len(self._wt) - 1
+        for i, (wt, b, buf) in enumerate(zip(self._wt, self.biases, self._bufs, strict=True)):
+            np.dot(x, wt, out=buf)
+            buf += b
+            if i < last:
+                np.tanh(buf, out=buf)
+            x = buf
+        return x.copy()
+
+    def forward_batch(self, obs: np.ndarray) -> np.ndarray:
+        """Raw outputs for a batch ``(n, obs_dim)`` (training, evaluation, self-test)."""
+        x = np.asarray(obs, dtype=np.float64)
+        if self._inv_std is not None:
+            x = np.clip((x - self.obs_mean) * self._inv_std, -self.obs_clip, self.obs_clip)
+        last = len(self._wt) - 1
+        for i, (wt, b) in enumerate(zip(self._wt, self.biases, strict=True)):
+            x = x @ wt + b
+            if i < last:
+                x = np.tanh(x)
+        return x
+
+
+@dataclass
+class Policy:
+    """A loaded, verified policy: the network, its action scaling and manifest."""
+
+    mlp: MlpPolicy
+    scaling: ActionScaling
+    manifest: dict[str, Any]
+    path: str
+    sha256: str
+
+    @property
+    def control_rate_hz(self) -> float:
+        return float(self.manifest["control_rate_hz"])
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.mlp.forward(obs)
+
+
+def bundled_policy_path() -> Path:
+    return Path(str(resources.files("swooper_rt") / "policies" / BUNDLED_NAME))
+
+
+def _require(cond: bool, path: str | Path, message: str) -> None:
+    if not cond:
+        raise PolicyError(path, message)
+
+
+def load_policy(path: str | Path) -> Policy:
+    """Load a policy file and verify it completely (see module docstring)."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            arrays = {k: np.array(npz[k]) for k in npz.files}
+    except FileNotFoundError:
+        raise PolicyError(path, "file not found") from None
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise PolicyError(path, f"not a readable .npz policy file ({exc})") from None
+    _require("manifest" in arrays, path, "no manifest in the file")
+    try:
+        manifest = json.loads(str(arrays.pop("manifest")))
+    except (json.JSONDecodeError, TypeError) as exc:
+        raise PolicyError(path, f"manifest is not valid JSON ({exc})") from None
+    _require(isinstance(manifest, dict), path, "manifest must be a JSON object")
+    _require(manifest.get("format") == FORMAT, path, f"format must be {FORMAT!r}")
+    _require(
+        manifest.get("format_version") == FORMAT_VERSION,
+        path,
+        f"unknown format_version {manifest.get('format_version')!r}"
+        f" (runtime reads {FORMAT_VERSION})",
+    )
+    _require(
+        tuple(manifest.get("obs_layout", ())) == OBS_LAYOUT,
+        path,
+        "obs_layout differs from the runtime's observation contract",
+    )
+    _require(
+        tuple(manifest.get("action_layout", ())) == ACTION_LAYOUT,
+        path,
+        "action_layout differs from the runtime's action contract",
+    )
+    _require(manifest.get("activation") == "tanh", path, "activation must be 'tanh'")
+    for key in ("control_rate_hz", "provenance", "weights_sha256", "self_test", "action_scaling"):
+        _require(key in manifest, path, f"manifest lacks {key!r}")
+    rate = manifest["control_rate_hz"]
+    _require(
+        isinstance(rate, int | float) and math.isfinite(rate) and rate > 0,
+        path,
+        "control_rate_hz must be a positive number",
+    )
+    try:
+        scaling = ActionScaling.from_dict(manifest["action_scaling"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyError(path, f"action_scaling invalid ({exc})") from None
+
+    n_layers = sum(1 for k in arrays if k.startswith("w"))
+    _require(n_layers >= 1, path, "no weight arrays w0..wN")
+    weights, biases = [], []
+    fan_in = OBS_DIM
+    for i in range(n_layers):
+        w, b = arrays.get(f"w{i}"), arrays.get(f"b{i}")
+        _require(w is not None and b is not None, path, f"missing w{i} or b{i}")
+        assert w is not None and b is not None
+        _require(w.ndim == 2 and w.shape[1] == fan_in, path, f"w{i} has shape {w.shape}")
+        _require(
+            b.shape == (w.shape[0],), path, f"b{i} has shape {b.shape}, expected ({w.shape[0]},)"
+        )
+        _require(
+            bool(np.all(np.isfinite(w)) and np.all(np.isfinite(b))), path, f"w{i}/b{i} non-finite"
+        )
+        weights.append(w.astype(np.float64))
+        biases.append(b.astype(np.float64))
+        fan_in = w.shape[0]
+    _require(fan_in == ACT_DIM, path, f"output size {fan_in}, expected {ACT_DIM}")
+    hidden = manifest.get("hidden")
+    _require(
+        hidden == [w.shape[0] for w in weights[:-1]],
+        path,
+        f"manifest hidden {hidden} does not match the weights",
+    )
+
+    norm = manifest.get("obs_normalization") or {"enabled": False}
+    mean = var = None
+    if norm.get("enabled"):
+        mean, var = arrays.get("obs_mean"), arrays.get("obs_var")
+        _require(mean is not None and var is not None, path, "normalisation enabled but no arrays")
+        assert mean is not None and var is not None
+        _require(mean.shape == (OBS_DIM,) and var.shape == (OBS_DIM,), path, "obs_mean/var shape")
+        _require(bool(np.all(np.isfinite(mean)) and np.all(var >= 0)), path, "obs_mean/var invalid")
+
+    digest = weights_digest(arrays)
+    _require(
+        manifest["weights_sha256"] == digest,
+        path,
+        "weights_sha256 mismatch (file altered or corrupt)",
+    )
+    mlp = MlpPolicy(
+        weights,
+        biases,
+        mean,
+        var,
+        float(norm.get("clip", 10.0)),
+        float(norm.get("epsilon", 1e-8)),
+    )
+    _self_test(mlp, manifest["self_test"], path)
+    return Policy(mlp, scaling, manifest, str(path), digest)
+
+
+def _self_test(mlp: MlpPolicy, st: Any, path: str | Path) -> None:
+    try:
+        inputs = np.asarray(st["inputs"], dtype=float)
+        outputs = np.asarray(st["outputs"], dtype=float)
+        atol = float(st.get("atol", 1e-6))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PolicyError(path, f"self_test malformed ({exc})") from None
+    _require(
+        inputs.ndim == 2 and inputs.shape[1] == OBS_DIM and len(inputs) >= 1,
+        path,
+        "self_test inputs must be a non-empty list of 17-value observations",
+    )
+    _require(outputs.shape == (len(inputs), ACT_DIM), path, "self_test outputs shape")
+    for obs, expected in zip(inputs, outputs, strict=True):
+        got = mlp.forward(obs)
+        _require(
+            bool(np.all(np.abs(got - expected) <= atol)),
+            path,
+            f"self-test failed: max error {float(np.max(np.abs(got - expected))):.3g} > {atol}",
+        )
+
+
+def self_test_inputs(n: int = 8, seed: int = 0) -> np.ndarray:
+    """Deterministic self-test observations spanning the contract's typical ranges."""
+    rng = np.random.default_rng(seed)
+    scale = np.array([1, 1, 0.5, 0.5, 0.5, 1.5, 2, 2, 1, 3, 3, 2, 1, 1, 1, 1, 1], dtype=float)
+    obs = rng.standard_normal((n, OBS_DIM)) * scale
+    obs[0] = 0.0
+    return obs
+
+
+def save_policy(
+    path: str | Path,
+    weights: Sequence[np.ndarray],
+    biases: Sequence[np.ndarray],
+    scaling: ActionScaling,
+    provenance: Mapping[str, Any],
+    control_rate_hz: float = 30.0,
+    obs_mean: np.ndarray | None = None,
+    obs_var: np.ndarray | None = None,
+    obs_clip: float = 10.0,
+    obs_epsilon: float = 1e-8,
+    n_self_test: int = 8,
+) -> Path:
+    """Write a policy file with manifest, digest and self-test vectors; returns the path."""
+    arrays: dict[str, np.ndarray] = {}
+    for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
+        arrays[f"w{i}"] = np.asarray(w, dtype=np.float64)
+        arrays[f"b{i}"] = np.asarray(b, dtype=np.float64)
+    normalised = obs_mean is not None and obs_var is not None
+    if normalised:
+        arrays["obs_mean"] = np.asarray(obs_mean, dtype=np.float64)
+        arrays["obs_var"] = np.asarray(obs_var, dtype=np.float64)
+    mlp = MlpPolicy(
+        [arrays[f"w{i}"] for i in range(len(weights))],
+        [arrays[f"b{i}"] for i in range(len(biases))],
+        arrays.get("obs_mean"),
+        arrays.get("obs_var"),
+        obs_clip,
+        obs_epsilon,
+    )
+    inputs = self_test_inputs(n_self_test)
+    manifest = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "obs_layout": list(OBS_LAYOUT),
+        "action_layout": list(ACTION_LAYOUT),
+        "action_scaling": scaling.to_dict(),
+        "control_rate_hz": float(control_rate_hz),
+        "activation": "tanh",
+        "hidden": [int(np.shape(w)[0]) for w in weights[:-1]],
+        "obs_normalization": {"enabled": normalised, "clip": obs_clip, "epsilon": obs_epsilon},
+        "provenance": dict(provenance),
+        "weights_sha256": weights_digest(arrays),
+        "self_test": {
+            "inputs": inputs.tolist(),
+            "outputs": mlp.forward_batch(inputs).tolist(),
+            "atol": 1e-9,
+        },
+    }
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as fh:
+        np.savez(fh, manifest=np.array(json.dumps(manifest)), **arrays)
+    return path
