@@ -90,3 +90,54 @@ def tilt_angle(q: np.ndarray) -> float:
     _, x, y, _ = (float(c) for c in q)
     cos_tilt = 1 - 2 * (x * x + y * y)
     return math.acos(max(-1.0, min(1.0, cos_tilt)))
+
+
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
+    """Conjugate (inverse for a unit quaternion) of a (w, x, y, z) quaternion."""
+    return np.array([q[0], -q[1], -q[2], -q[3]], dtype=float)
+
+
+def quat_from_rotvec(rv: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of a rotation vector (axis * angle, rad)."""
+    x, y, z = (float(c) for c in rv)
+    angle = math.sqrt(x * x + y * y + z * z)
+    half = 0.5 * angle
+    # sin(a/2)/a, with its series near zero to keep full precision for tiny rotations
+    s = math.sin(half) / angle if angle > 1e-6 else 0.5 - angle * angle / 48.0
+    return np.array([math.cos(half), x * s, y * s, z * s])
+
+
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis * angle, rad, angle in [0, pi]) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q)
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    vn = math.sqrt(x * x + y * y + z * z)
+    angle = 2.0 * math.atan2(vn, w)
+    s = angle / vn if vn > 1e-9 else 2.0 / max(w, 1e-12)
+    return np.array([x * s, y * s, z * s])
+
+
+def quat_integrate_body_rates(q: np.ndarray, omega_body: np.ndarray, dt: float) -> np.ndarray:
+    """Attitude after rotating for ``dt`` s at constant body rates ``omega_body`` (rad/s, FLU).
+
+    ``q`` is body -> world, so the increment multiplies on the right.
+    """
+    dq = quat_from_rotvec(np.asarray(omega_body, dtype=float) * dt)
+    return quat_multiply(q, dq)
+
+
+def body_rates_from_quats(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarray:
+    """Constant body rates (rad/s, FLU) that turn attitude ``q0`` into ``q1`` in ``dt`` s.
+
+    Takes the shorter of the two rotations (``q`` and ``-q`` are the same attitude).
+    """
+    if dt <= 0.0:
+        raise ValueError(f"dt must be positive, got {dt}")
+    return quat_to_rotvec(quat_multiply(quat_conjugate(q0), q1)) / dt
+
+
+def yaw_of_quat(q: np.ndarray) -> float:
+    """ZYX yaw (rad, in [-pi, pi]) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(c) for c in q)
+    return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

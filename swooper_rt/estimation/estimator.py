@@ -1,0 +1,298 @@
+"""Fusion of mocap poses and flight-controller gyro into the drone's state (pure, no I/O).
+
+Mocap gives world position and attitude (quaternion body -> world) of the drone
+and the object; a Kalman filter (:mod:`.kalman`) turns drone positions into
+position and velocity; the gyro gives body rates. Every input passes the gates
+of :mod:`.gates` first and every rejection is counted by reason. Time is always
+an argument: ``t`` of a sample is the runtime clock at which it was valid,
+``t_source`` the mocap system's own timestamp.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from swooper_rt.config import EstimationConfig
+from swooper_rt.estimation import gates
+from swooper_rt.estimation.kalman import ConstantVelocityKF
+from swooper_rt.estimation.rotations import (
+    body_rates_from_quats,
+    quat_integrate_body_rates,
+    quat_to_euler_zyx,
+    tilt_angle,
+    yaw_of_quat,
+)
+from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
+
+IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+OBJECT_POSE_REASONS = gates.POSE_REASONS[:6]
+"""The object is only checked for form, finiteness, quaternion and order: it may be moved."""
+
+
+def stats_keys() -> list[str]:
+    """Every counter key :attr:`Estimator.stats` reports (all start at zero)."""
+    keys = ["drone.accepted", "drone.reinit", "drone.reinit_after_gap"]
+    keys += [f"drone.rejected.{r}" for r in gates.POSE_REASONS]
+    keys += ["object.accepted", "object.reinit"]
+    keys += [f"object.rejected.{r}" for r in OBJECT_POSE_REASONS]
+    keys += ["imu.accepted"]
+    keys += [f"imu.rejected.{r}" for r in gates.IMU_REASONS]
+    keys += ["unknown_body"]
+    return keys
+
+
+class Estimator:
+    """Drone state and object pose from gated mocap and IMU samples.
+
+    Feed samples with :meth:`add_mocap` / :meth:`add_imu` (in timestamp order
+    ideally; out-of-order ones are rejected and counted), then read
+    :meth:`estimate` and :meth:`object_estimate` at the control time. Reads
+    never change the filter.
+    """
+
+    def __init__(self, cfg: EstimationConfig, drone_body: str, object_body: str):
+        self.cfg = cfg
+        self.drone_body = drone_body
+        self.object_body = object_body
+        self.kf = ConstantVelocityKF(
+            cfg.accel_noise_mps2, cfg.position_noise_m, cfg.initial_velocity_std_mps
+        )
+        self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
+        self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
+        self._drone_run = gates.ConsistencyTracker(
+            cfg.reinit_after_rejections,
+            cfg.max_position_jump_m,
+            cfg.max_speed_mps,
+            cfg.position_noise_m,
+        )
+        self._object_run = gates.ConsistencyTracker(
+            cfg.reinit_after_rejections, math.inf, math.inf, cfg.position_noise_m
+        )
+        # drone mocap: last accepted pose
+        self._m_t = -math.inf
+        self._m_ts: float | None = None
+        self._m_pos = [0.0, 0.0, 0.0]
+        self._m_q = list(IDENTITY_QUAT)
+        self._m_q_prev: list[float] | None = None
+        self._m_dts = 0.0
+        # object mocap: last accepted pose
+        self._o_t = -math.inf
+        self._o_ts: float | None = None
+        self._o_pos = [0.0, 0.0, 0.0]
+        self._o_q = list(IDENTITY_QUAT)
+        # IMU: last accepted sample
+        self._i_t = -math.inf
+        self._gyro = [0.0, 0.0, 0.0]
+        self._accel = [0.0, 0.0, 0.0]
+
+    # ------------------------------------------------------------------ inputs
+
+    def add_mocap(self, sample: PoseSample) -> bool:
+        """Gate one pose and route it by body name; True when accepted."""
+        if sample.body == self.drone_body:
+            return self._add_drone(sample)
+        if sample.body == self.object_body:
+            return self._add_object(sample)
+        self._counts["unknown_body"] += 1
+        return False
+
+    def add_imu(self, sample: ImuSample) -> bool:
+        """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
+        cfg = self.cfg
+        gyro = gates.as_floats(sample.gyro, 3)
+        accel = gates.as_floats(sample.accel, 3)
+        t = _as_float(sample.t)
+        reason: str | None
+        if gyro is None or accel is None or t is None:
+            reason = gates.MALFORMED
+        elif not (gates.all_finite(gyro) and gates.all_finite(accel) and math.isfinite(t)):
+            reason = gates.NON_FINITE
+        elif t < self._i_t:
+            reason = gates.OUT_OF_ORDER
+        else:
+            reason = gates.range_gate(gyro, cfg.max_gyro_radps, gates.GYRO_RANGE) or (
+                gates.range_gate(accel, cfg.max_accel_mps2, gates.ACCEL_RANGE)
+            )
+        if reason is not None:
+            self._counts["imu.rejected." + reason] += 1
+            return False
+        self._i_t = t
+        self._gyro = gyro  # type: ignore[assignment]
+        self._accel = accel  # type: ignore[assignment]
+        self._counts["imu.accepted"] += 1
+        return True
+
+    def _static_pose_gate(
+        self, sample: PoseSample
+    ) -> tuple[str | None, list[float], list[float], float, float]:
+        """Form, finiteness and quaternion checks shared by both bodies."""
+        pos = gates.as_floats(sample.position, 3)
+        quat = gates.as_floats(sample.quaternion, 4)
+        t = _as_float(sample.t)
+        ts = _as_float(sample.t_source)
+        if pos is None or quat is None or t is None or ts is None:
+            return gates.MALFORMED, [], [], 0.0, 0.0
+        if not (
+            gates.all_finite(pos)
+            and gates.all_finite(quat)
+            and math.isfinite(t)
+            and math.isfinite(ts)
+        ):
+            return gates.NON_FINITE, pos, quat, t, ts
+        reason = gates.quaternion_gate(quat, self.cfg.quaternion_norm_tolerance)
+        return reason, pos, quat, t, ts
+
+    def _add_drone(self, sample: PoseSample) -> bool:
+        cfg = self.cfg
+        counts = self._counts
+        reason, pos, quat, t, ts = self._static_pose_gate(sample)
+        if reason is not None:
+            counts["drone.rejected." + reason] += 1
+            return False
+        after_gap = not self.kf.initialised or (t - self._m_t) > cfg.mocap_timeout_s
+        reason = gates.order_gate(ts, self._m_ts)
+        if reason is None and not after_gap:
+            if gates.distance(pos, self.kf.predicted_position(t)) > cfg.max_position_jump_m:
+                reason = gates.POSITION_JUMP
+            else:
+                speed = gates.implied_speed(
+                    gates.distance(pos, self._m_pos),
+                    ts - self._m_ts,
+                    cfg.position_noise_m,  # type: ignore[operator]
+                )
+                if speed > cfg.max_speed_mps:
+                    reason = gates.SPEED
+        if reason is not None:
+            if not self._drone_run.observe(pos, ts):
+                counts["drone.rejected." + reason] += 1
+                return False
+            counts["drone.reinit"] += 1
+            after_gap = True
+        elif after_gap and self.kf.initialised:
+            counts["drone.reinit_after_gap"] += 1
+        q = gates.canonical_quaternion(quat)
+        if after_gap:
+            self.kf.reset(t, pos)
+            self._rate.clear()
+            self._m_q_prev = None
+        else:
+            self.kf.step(t, pos)
+            self._m_q_prev = self._m_q
+            self._m_dts = ts - self._m_ts  # type: ignore[operator]
+        self._drone_run.clear()
+        self._rate.push(t, ts)
+        self._m_t, self._m_ts, self._m_pos, self._m_q = t, ts, pos, q
+        counts["drone.accepted"] += 1
+        return True
+
+    def _add_object(self, sample: PoseSample) -> bool:
+        counts = self._counts
+        reason, pos, quat, t, ts = self._static_pose_gate(sample)
+        if reason is None:
+            reason = gates.order_gate(ts, self._o_ts)
+            if reason is not None and self._object_run.observe(pos, ts):
+                counts["object.reinit"] += 1
+                reason = None
+        if reason is not None:
+            counts["object.rejected." + reason] += 1
+            return False
+        self._object_run.clear()
+        self._o_t, self._o_ts, self._o_pos = t, ts, pos
+        self._o_q = gates.canonical_quaternion(quat)
+        counts["object.accepted"] += 1
+        return True
+
+    # ------------------------------------------------------------------ outputs
+
+    @property
+    def stats(self) -> dict[str, int]:
+        """Counters (a copy): accepted and rejected-by-reason per source, re-initialisations."""
+        return dict(self._counts)
+
+    def mocap_age(self, t: float) -> float:
+        """Seconds since the last accepted drone pose (inf before the first)."""
+        return t - self._m_t
+
+    def imu_age(self, t: float) -> float:
+        """Seconds since the last accepted IMU sample (inf before the first)."""
+        return t - self._i_t
+
+    def mocap_rate(self, t: float) -> float:
+        """Accepted drone-pose rate (Hz) over the configured sliding window."""
+        return self._rate.rate(t)
+
+    def rate_ok(self, t: float) -> bool:
+        """True when the drone mocap rate lies within the configured bounds."""
+        return self.cfg.mocap_rate_min_hz <= self._rate.rate(t) <= self.cfg.mocap_rate_max_hz
+
+    def estimate(self, t: float) -> StateEstimate:
+        """Fused drone state at runtime time ``t`` (s); does not change the filter.
+
+        Position/velocity: the Kalman filter predicted to ``t`` (extrapolation
+        capped at ``mocap_timeout_s`` past the last pose). Attitude: the last
+        mocap quaternion, rotated forward with the gyro when enabled and the
+        IMU is fresh. Omega: the latest gyro while fresh, otherwise the rate
+        between the last two mocap attitudes. ``valid``: a pose was accepted
+        and is no older than ``mocap_timeout_s``.
+        """
+        cfg = self.cfg
+        mocap_age = t - self._m_t
+        imu_age = t - self._i_t
+        imu_fresh = imu_age <= cfg.imu_timeout_s
+        horizon = max(-cfg.mocap_timeout_s, min(cfg.mocap_timeout_s, t - self.kf.t))
+        kf = self.kf
+        p, v = kf.p, kf.v
+        position = np.array([p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon])
+        velocity = np.array(v)
+        q = np.array(self._m_q)
+        if imu_fresh:
+            omega = np.array(self._gyro)
+            dt_att = min(mocap_age, cfg.mocap_timeout_s)
+            if cfg.propagate_attitude_with_gyro and self.kf.initialised and dt_att > 0.0:
+                q = quat_integrate_body_rates(q, omega, dt_att)
+                if q[0] < 0.0:
+                    q = -q
+        elif self._m_q_prev is not None and self._m_dts > 0.0:
+            omega = body_rates_from_quats(np.array(self._m_q_prev), q, self._m_dts)
+        else:
+            omega = np.zeros(3)
+        return StateEstimate(
+            t=t,
+            position=position,
+            velocity=velocity,
+            quaternion=q,
+            euler=np.array(quat_to_euler_zyx(q)),
+            omega=omega,
+            accel=np.array(self._accel),
+            mocap_age=mocap_age,
+            imu_age=imu_age,
+            mocap_rate_hz=self._rate.rate(t),
+            valid=self.kf.initialised and mocap_age <= cfg.mocap_timeout_s,
+        )
+
+    def object_estimate(self, t: float) -> ObjectEstimate:
+        """The object's last accepted pose, held, at runtime time ``t`` (s).
+
+        ``valid`` when a pose was accepted no more than ``object_timeout_s`` ago.
+        """
+        age = t - self._o_t
+        q = np.array(self._o_q)
+        return ObjectEstimate(
+            t=t,
+            position=np.array(self._o_pos),
+            quaternion=q,
+            yaw=yaw_of_quat(q),
+            tilt=tilt_angle(q),
+            age=age,
+            valid=age <= self.cfg.object_timeout_s,
+        )
+
+
+def _as_float(x: object) -> float | None:
+    """``x`` as a float, or None when it is not a real number."""
+    try:
+        return float(x)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
