@@ -211,11 +211,26 @@ class MspParser:
         self.stats["garbage_bytes"] += len(self._buf)
         self._buf = b""
 
+    def resync(self) -> list[MspFrame]:
+        """Give up on the held partial frame: skip its ``$`` and rescan the bytes after it.
+
+        A truncated frame that announced a long payload holds back every frame
+        behind it until that many bytes arrived; a link calls this when a reply
+        is overdue, so the frames behind the truncated one are not delayed.
+        """
+        if not self._buf:
+            return []
+        self.stats["garbage_bytes"] += 1
+        rest, self._buf = self._buf[1:], b""
+        return self._parse(rest)
+
     def feed(self, data: bytes) -> list[MspFrame]:
         """Parse ``data`` (appended to any held partial frame); return the complete valid frames."""
+        self.stats["bytes"] += len(data)
+        return self._parse(self._buf + bytes(data) if self._buf else bytes(data))
+
+    def _parse(self, buf: bytes) -> list[MspFrame]:
         stats = self.stats
-        stats["bytes"] += len(data)
-        buf = self._buf + bytes(data) if self._buf else bytes(data)
         n = len(buf)
         pos = 0
         out: list[MspFrame] = []
