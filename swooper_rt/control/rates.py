@@ -1,0 +1,276 @@
+"""Betaflight rate curves (``src/main/fc/rc.c``), forward and inverse, and stick scaling.
+
+Betaflight turns a stick deflection ``x`` in [-1, 1] into a rate setpoint in
+deg/s with one of five curves (ACTUAL, BETAFLIGHT, QUICK, KISS, RACEFLIGHT),
+then clamps it to ``+-rate_limit``. Every curve is odd and strictly increasing
+in ``x`` (for a non-zero rate), so the inverse is unique: closed form when the
+expo is 0, bisection otherwise. The inverse clamps commands beyond the curve's
+maximum and says so.
+
+Stick scaling (``updateRcCommands`` / ``processRcCommand``)::
+
+    rc = clamp(us - 1500, -500, 500);  rc = deadband(rc, db);  x = rc / (500 - db)
+
+Units: microseconds on the channel, deg/s for setpoints. Which Betaflight axis
+and sign a body rate maps to is not decided here but in :mod:`swooper_rt.control.rc`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from swooper_rt.config import RateProfileConfig
+
+RatesType = Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"]
+
+RC_MID_US = 1500
+RC_HALF_RANGE_US = 500
+SETPOINT_RATE_LIMIT_DPS = 1998.0
+"""Hard setpoint limit inside the KISS and QUICK curves (``SETPOINT_RATE_LIMIT_MAX``)."""
+RC_RATE_INCREMENTAL = 14.54
+SUPER_FACTOR_MIN = 0.01
+"""Lower clamp of the ``1 - a*S`` denominator in the BETAFLIGHT, KISS and QUICK curves."""
+_BISECTION_STEPS = 60
+
+
+def _clamp(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v
+
+
+# --------------------------------------------------------------------------- curves
+
+
+def actual_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float) -> float:
+    """ACTUAL rates: centre sensitivity ``10*rc_rate`` deg/s, maximum ``10*super_rate`` deg/s."""
+    a = abs(x)
+    e = expo / 100.0
+    centre = 10.0 * rc_rate
+    stick_movement = max(0.0, 10.0 * super_rate - centre)
+    return x * centre + stick_movement * a * (x**5 * e + x * (1.0 - e))
+
+
+def betaflight_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float) -> float:
+    """BETAFLIGHT rates: RC rate (with the incremental boost above 2.0), expo, super rate."""
+    a = abs(x)
+    if expo:
+        e = expo / 100.0
+        x = x * a**3 * e + x * (1.0 - e)
+    r = rc_rate / 100.0
+    if r > 2.0:
+        r += RC_RATE_INCREMENTAL * (r - 2.0)
+    w = 200.0 * r * x
+    if super_rate:
+        w /= _clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
+    return w
+
+
+def raceflight_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float) -> float:
+    """RACEFLIGHT rates: ``10*rc_rate`` deg/s at full stick before the acro+ factor."""
+    a = abs(x)
+    x = (1.0 + 0.01 * expo * (x * x - 1.0)) * x
+    return 10.0 * rc_rate * x * (1.0 + a * super_rate * 0.01)
+
+
+def kiss_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float) -> float:
+    """KISS rates: RC rate, RC curve (expo) and rate, clamped to +-1998 deg/s."""
+    a = abs(x)
+    curve = expo / 100.0
+    use_rates = 1.0 / _clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
+    command = (x**3 * curve + x * (1.0 - curve)) * (rc_rate / 1000.0)
+    w = 2000.0 * use_rates * command
+    return _clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
+
+
+def quick_rate_dps(
+    x: float, rc_rate: float, expo: float, super_rate: float, rc_expo: bool = False
+) -> float:
+    """QUICK rates: centre ``2*rc_rate`` deg/s, maximum ``10*super_rate`` deg/s.
+
+    ``rc_expo`` is Betaflight's ``quickrates_rc_expo`` (expo applied to the
+    stick instead of the super factor). A zero ``rc_rate`` gives a zero curve
+    (the firmware divides by zero there).
+    """
+    centre = 2.0 * rc_rate
+    if centre <= 0.0:
+        return 0.0
+    a = abs(x)
+    max_dps = max(super_rate * 10.0, centre)
+    e = expo / 100.0
+    k = (max_dps / centre - 1.0) / (max_dps / centre)
+    if rc_expo:
+        curve = x**3 * e + x * (1.0 - e)
+        w = curve * centre / _clamp(1.0 - a * k, SUPER_FACTOR_MIN, 1.0)
+    else:
+        curve = a**3 * e + a * (1.0 - e)
+        w = x * centre / _clamp(1.0 - curve * k, SUPER_FACTOR_MIN, 1.0)
+    return _clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
+
+
+# --------------------------------------------------------------------------- closed-form inverses
+
+
+def _invert_super(w: float, k_lin: float, s: float) -> float:
+    """Stick ``a >= 0`` with ``k_lin*a / clamp(1 - a*s, 0.01, 1) = w`` (w >= 0, k_lin > 0)."""
+    if s <= 0.0:
+        return w / k_lin
+    a = w / (k_lin + w * s)
+    if 1.0 - a * s >= SUPER_FACTOR_MIN:
+        return a
+    return w * SUPER_FACTOR_MIN / k_lin
+
+
+def _invert_quadratic(w: float, c: float, m: float) -> float:
+    """Root ``a >= 0`` of ``c*a + m*a^2 = w`` (w >= 0, c >= 0, m >= 0, c + m > 0)."""
+    if m <= 0.0:
+        return w / c
+    return 2.0 * w / (c + math.sqrt(c * c + 4.0 * m * w))
+
+
+# --------------------------------------------------------------------------- one axis
+
+
+@dataclass(frozen=True)
+class AxisRates:
+    """One axis of a Betaflight rate profile (RC_TUNING bytes), forward and inverse.
+
+    ``rc_rate``, ``expo`` and ``super_rate`` are the raw profile values
+    (``rcRates``, ``rcExpo``, ``rates``); ``rate_limit`` is in deg/s.
+    """
+
+    rates_type: RatesType = "ACTUAL"
+    rc_rate: int = 7
+    expo: int = 0
+    super_rate: int = 67
+    rate_limit: float = SETPOINT_RATE_LIMIT_DPS
+    quick_rc_expo: bool = False
+
+    def __post_init__(self) -> None:
+        if self.rates_type not in _CURVES:
+            raise ValueError(f"unknown rates_type {self.rates_type!r}")
+        values = (self.rc_rate, self.expo, self.super_rate, self.rate_limit)
+        if not all(math.isfinite(v) and v >= 0 for v in values):
+            raise ValueError(f"rate profile values must be finite and >= 0, got {values}")
+        if self.expo > 100:
+            raise ValueError(f"expo must be in [0, 100], got {self.expo}")
+
+    def curve_dps(self, x: float) -> float:
+        """The curve alone (no rate limit) at stick ``x`` in [-1, 1] (deg/s)."""
+        if self.rates_type == "QUICK":
+            return quick_rate_dps(
+                x, self.rc_rate, self.expo, self.super_rate, rc_expo=self.quick_rc_expo
+            )
+        return _CURVES[self.rates_type](x, self.rc_rate, self.expo, self.super_rate)
+
+    def rate_dps(self, x: float) -> float:
+        """Betaflight's rate setpoint (deg/s) for stick ``x`` (clamped to [-1, 1])."""
+        w = self.curve_dps(_clamp(x, -1.0, 1.0))
+        return _clamp(w, -self.rate_limit, self.rate_limit)
+
+    @property
+    def max_rate_dps(self) -> float:
+        """The largest setpoint magnitude this axis can command (deg/s)."""
+        return min(abs(self.curve_dps(1.0)), self.rate_limit)
+
+    def stick(self, rate_dps: float) -> tuple[float, bool]:
+        """Stick ``x`` in [-1, 1] whose setpoint is ``rate_dps``, and whether it was clamped.
+
+        A command beyond :attr:`max_rate_dps` gets the smallest stick that
+        reaches the maximum, and the flag ``True``. Non-finite input raises.
+        """
+        if not math.isfinite(rate_dps):
+            raise ValueError(f"rate command must be finite, got {rate_dps}")
+        w_max = self.max_rate_dps
+        w = abs(rate_dps)
+        clamped = w > w_max * (1.0 + 1e-12)
+        if w_max <= 0.0:
+            return 0.0, w > 0.0
+        w = min(w, w_max)
+        a = _clamp(self._stick_abs(w), 0.0, 1.0)
+        return math.copysign(a, rate_dps) if a else 0.0, clamped
+
+    def _stick_abs(self, w: float) -> float:
+        closed = self._closed_form_abs(w)
+        if closed is not None:
+            return closed
+        lo, hi = 0.0, 1.0
+        for _ in range(_BISECTION_STEPS):
+            mid = 0.5 * (lo + hi)
+            if self.rate_dps(mid) < w:
+                lo = mid
+            else:
+                hi = mid
+        return hi
+
+    def _closed_form_abs(self, w: float) -> float | None:
+        """Exact inverse for ``expo == 0`` (``w`` within the curve's range), else None."""
+        if self.expo != 0:
+            return None
+        r, s = float(self.rc_rate), float(self.super_rate)
+        if self.rates_type == "ACTUAL":
+            c = 10.0 * r
+            return _invert_quadratic(w, c, max(0.0, 10.0 * s - c))
+        if self.rates_type == "RACEFLIGHT":
+            return _invert_quadratic(w, 10.0 * r, 0.1 * r * s)
+        if self.rates_type == "BETAFLIGHT":
+            rr = r / 100.0
+            if rr > 2.0:
+                rr += RC_RATE_INCREMENTAL * (rr - 2.0)
+            return _invert_super(w, 200.0 * rr, s / 100.0)
+        if self.rates_type == "KISS":
+            return _invert_super(w, 2.0 * r, s / 100.0)
+        centre = 2.0 * r
+        max_dps = max(10.0 * s, centre)
+        return _invert_super(w, centre, 1.0 - centre / max_dps)
+
+
+_CURVES: dict[str, Callable[[float, float, float, float], float]] = {
+    "ACTUAL": actual_rate_dps,
+    "BETAFLIGHT": betaflight_rate_dps,
+    "QUICK": quick_rate_dps,
+    "KISS": kiss_rate_dps,
+    "RACEFLIGHT": raceflight_rate_dps,
+}
+
+
+def axis_rates_from_profile(
+    profile: RateProfileConfig,
+) -> tuple[AxisRates, AxisRates, AxisRates]:
+    """The roll, pitch and yaw curves of a rate profile (Betaflight axis order)."""
+    return tuple(  # type: ignore[return-value]
+        AxisRates(
+            rates_type=profile.rates_type,
+            rc_rate=profile.rc_rate[i],
+            expo=profile.expo[i],
+            super_rate=profile.super_rate[i],
+            rate_limit=float(profile.rate_limit[i]),
+            quick_rc_expo=profile.quick_rates_rc_expo,
+        )
+        for i in range(3)
+    )
+
+
+# --------------------------------------------------------------------------- stick scaling
+
+
+def stick_from_us(us: float, deadband_us: float = 0.0) -> float:
+    """Normalised stick in [-1, 1] Betaflight computes from a channel value (µs)."""
+    rc = _clamp(us - RC_MID_US, -RC_HALF_RANGE_US, RC_HALF_RANGE_US)
+    if abs(rc) < deadband_us:
+        return 0.0
+    rc = rc - deadband_us if rc >= 0 else rc + deadband_us
+    return rc / (RC_HALF_RANGE_US - deadband_us)
+
+
+def us_from_stick(x: float, deadband_us: float = 0.0) -> int:
+    """Channel value (whole µs, 1000..2000) whose stick is nearest ``x`` (clamped to [-1, 1])."""
+    if not math.isfinite(x):
+        raise ValueError(f"stick must be finite, got {x}")
+    offset = _clamp(x, -1.0, 1.0) * (RC_HALF_RANGE_US - deadband_us)
+    if offset > 0.0:
+        offset += deadband_us
+    elif offset < 0.0:
+        offset -= deadband_us
+    return math.floor(RC_MID_US + offset + 0.5)
