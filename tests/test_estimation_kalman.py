@@ -174,4 +174,4 @@ def test_prediction_does_not_mutate_and_backwards_time_is_a_zero_step() -> None:
     assert (kf.t, list(kf.p), list(kf.v), kf.P00, kf.P01, kf.P11) == before
     p00 = kf.P00
     kf.predict(kf.t + 0.1)
-    assert kf.P00 > p00 and kf.t == before[0] + 0.1
+    assert p00 < kf.P00 and kf.t == before[0] + 0.1

@@ -44,7 +44,9 @@ def near_gimbal_lock_euler(n: int, seed: int = 2) -> np.ndarray:
     g = np.random.default_rng(seed)
     eps = 10.0 ** g.uniform(-7, -3, n)
     pitch = np.where(g.random(n) < 0.5, 1.0, -1.0) * (math.pi / 2 - eps)
-    return np.column_stack([g.uniform(-math.pi, math.pi, n), pitch, g.uniform(-math.pi, math.pi, n)])
+    return np.column_stack(
+        [g.uniform(-math.pi, math.pi, n), pitch, g.uniform(-math.pi, math.pi, n)]
+    )
 
 
 def test_quat_to_euler_matches_scipy_on_random_rotations(random_rotations: Rotation) -> None:
@@ -109,7 +111,9 @@ def test_rotvec_conversions_match_scipy_from_tiny_to_pi() -> None:
     g = np.random.default_rng(4)
     axes = g.normal(size=(N, 3))
     axes /= np.linalg.norm(axes, axis=1, keepdims=True)
-    angles = np.concatenate([10.0 ** g.uniform(-12, -4, N // 2), g.uniform(0, math.pi - 1e-6, N // 2)])
+    angles = np.concatenate(
+        [10.0 ** g.uniform(-12, -4, N // 2), g.uniform(0, math.pi - 1e-6, N // 2)]
+    )
     for axis, angle in zip(axes, angles, strict=True):
         rv = axis * angle
         q = rot.quat_from_rotvec(rv)

@@ -151,7 +151,10 @@ class Estimator:
         if reason is not None:
             counts["drone.rejected." + reason] += 1
             return False
-        after_gap = not self.kf.initialised or (t - self._m_t) > cfg.mocap_timeout_s
+        # silence (not a run of rejections) longer than the timeout voids the prediction
+        after_gap = not self.kf.initialised or (
+            self._drone_run.count == 0 and (t - self._m_t) > cfg.mocap_timeout_s
+        )
         reason = gates.order_gate(ts, self._m_ts)
         if reason is None and not after_gap:
             if gates.distance(pos, self.kf.predicted_position(t)) > cfg.max_position_jump_m:
