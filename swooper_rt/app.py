@@ -1,0 +1,195 @@
+"""Composition root: builds drivers from config, runs the tasks, shuts down cleanly.
+
+Nothing else in the package chooses an implementation: ``drivers.*.kind``
+selects hardware (``msp``, ``zmq``, ``gpiozero``), the HIL twin (``twin``, built
+by :mod:`swooper_rt.hil.runner`) or the fakes (``fake``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from swooper_rt.clock import Clock, WallClock
+from swooper_rt.config import Config
+from swooper_rt.control.contract import ActionScaling
+from swooper_rt.control.core import FlightCore, TickResult
+from swooper_rt.control.mission import OperatorCommand
+from swooper_rt.control.pilots import ClassicalPilot, Pilot, PolicyPilot
+from swooper_rt.control.policy import Policy, PolicyError, bundled_policy_path, load_policy
+from swooper_rt.drivers.base import DriverError, FlightController, Gripper, MocapSource
+from swooper_rt.loop import ControlLoop, Sink
+from swooper_rt.samples import Inbox
+
+log = logging.getLogger("swooper_rt.app")
+
+
+@dataclass
+class PilotChoice:
+    pilot: Pilot | None
+    scaling: ActionScaling
+    policy: Policy | None
+    policy_ok: bool
+    error: str = ""
+
+
+def policy_path(cfg: Config, override: str | None = None) -> str:
+    name = override or cfg.control.policy_file
+    if name == "bundled":
+        return str(bundled_policy_path())
+    return str(cfg.resolve(name))
+
+
+def choose_pilot(cfg: Config, controller: str | None = None, policy_file: str | None = None) -> PilotChoice:
+    """The pilot for APPROACH..LIFT. A policy that fails to load or self-test refuses to arm."""
+    controller = controller or cfg.control.controller
+    policy: Policy | None = None
+    error = ""
+    if controller == "policy" or policy_file:
+        try:
+            policy = load_policy(policy_path(cfg, policy_file))
+        except PolicyError as exc:
+            error = str(exc)
+    scaling = policy.scaling if policy is not None else ActionScaling()
+    if controller == "policy":
+        pilot: Pilot | None = PolicyPilot(policy) if policy is not None else None
+        return PilotChoice(pilot, scaling, policy, policy is not None, error)
+    return PilotChoice(ClassicalPilot(cfg.fallback, scaling), scaling, policy, True, error)
+
+
+def build_hardware_drivers(cfg: Config) -> tuple[MocapSource, FlightController, Gripper]:
+    """Drivers for the drone (``kind`` msp / zmq / gpiozero)."""
+    d = cfg.drivers
+    if d.mocap.kind != "zmq" or d.fc.kind != "msp" or d.gripper.kind != "gpiozero":
+        raise DriverError(
+            "hardware run needs drivers.mocap.kind=zmq, drivers.fc.kind=msp, "
+            "drivers.gripper.kind=gpiozero (use --hil for the twin)"
+        )
+    from swooper_rt.drivers.betaflight import BetaflightLink
+    from swooper_rt.drivers.gripper import ServoGripper
+    from swooper_rt.drivers.mocap import ZmqMocap
+
+    return ZmqMocap(d.mocap), BetaflightLink(d.fc), ServoGripper(d.gripper)
+
+
+@dataclass
+class Runtime:
+    """One assembled daemon: clock, drivers, core and loop."""
+
+    cfg: Config
+    clock: Clock
+    mocap: MocapSource
+    fc: FlightController
+    gripper: Gripper
+    core: FlightCore
+    loop: ControlLoop
+    inbox: Inbox
+    extra_tasks: list[Callable[[], Any]] = field(default_factory=list)
+    fc_info: dict = field(default_factory=dict)
+
+    def command(self, name: str, target: tuple[float, float, float, float] | None = None):
+        return self.core.command(OperatorCommand(name, target), self.clock.now())
+
+    async def start(self) -> None:
+        await self.mocap.start()
+        self.fc_info = dict(await self.fc.start() or {})
+
+    async def run(self, stop_when: Callable[[TickResult], bool] | None = None) -> None:
+        """Run driver tasks and the control loop until the loop stops; then shut down."""
+        tasks = [
+            asyncio.create_task(self.mocap.run(self.inbox, self.clock), name="mocap"),
+            asyncio.create_task(self.fc.run(self.inbox, self.clock), name="fc"),
+        ]
+        tasks += [asyncio.create_task(f(), name="extra") for f in self.extra_tasks]
+        loop_task = asyncio.create_task(self.loop.run(stop_when), name="control")
+        try:
+            done, _ = await asyncio.wait([loop_task, *tasks], return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if t is not loop_task and t.exception() is not None:
+                    log.error("driver task %s died: %r", t.get_name(), t.exception())
+                    raise DriverError(f"driver task {t.get_name()} died: {t.exception()!r}")
+        finally:
+            await self.shutdown(tasks + [loop_task])
+
+    async def shutdown(self, tasks: Sequence[asyncio.Task] = ()) -> None:
+        """Disarm, gripper failsafe, stop tasks, close drivers. Safe to call twice."""
+        with contextlib.suppress(Exception):
+            self.fc.set_rc(self.core.encoder.encode(0.0, [0.0, 0.0, 0.0], False))
+        with contextlib.suppress(Exception):
+            self.gripper.failsafe()
+        self.loop.stop()
+        for t in tasks:
+            t.cancel()
+        for t in tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await t
+        for close in (self.mocap.close, self.fc.close):
+            with contextlib.suppress(Exception):
+                await close()
+        with contextlib.suppress(Exception):
+            self.gripper.close()
+
+
+def assemble(
+    cfg: Config,
+    mocap: MocapSource,
+    fc: FlightController,
+    gripper: Gripper,
+    clock: Clock,
+    choice: PilotChoice,
+    auto: bool = False,
+    sinks: Sequence[Sink] = (),
+    measure_overruns: bool = True,
+    kick: Callable[[], None] | None = None,
+) -> Runtime:
+    inbox = Inbox()
+    core = FlightCore(cfg, choice.pilot, choice.scaling, choice.policy_ok, auto=auto)
+    loop = ControlLoop(
+        clock,
+        core,
+        inbox,
+        fc,
+        gripper,
+        sinks,
+        cfg.control.rate_hz,
+        cfg.control.overrun_fraction,
+        measure_overruns=measure_overruns,
+        kick=kick,
+    )
+    return Runtime(cfg, clock, mocap, fc, gripper, core, loop, inbox)
+
+
+async def run_daemon(cfg: Config) -> int:
+    """The drone daemon: hardware drivers, wall clock, ground link, until SIGTERM/SIGINT."""
+    from swooper_rt.watchdog import Watchdog
+
+    choice = choose_pilot(cfg)
+    if choice.error:
+        log.error("policy refused, the drone will not arm: %s", choice.error)
+    mocap, fc, gripper = build_hardware_drivers(cfg)
+    wd = Watchdog()
+    rt = assemble(cfg, mocap, fc, gripper, WallClock(), choice, kick=wd.kick)
+    await rt.start()
+    if cfg.ground.enabled:
+        from swooper_rt.ground.wiring import attach_ground_link
+
+        await attach_ground_link(rt)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+
+    async def wait_stop() -> None:
+        await stop.wait()
+        rt.loop.stop()
+
+    rt.extra_tasks.append(wait_stop)
+    wd.ready("swooper-rt running")
+    await rt.run()
+    wd.stopping()
+    return 0

@@ -1,0 +1,157 @@
+"""``swooper-rt``: the daemon, its checks and tools.
+
+    swooper-rt [--config FILE]            run the drone daemon (hardware drivers)
+    swooper-rt --hil [options]            fly one lockstep HIL mission on the embedded twin
+    swooper-rt check [--config FILE]      validate config and policy, touch no hardware
+    swooper-rt fc info --port URL         ask a Betaflight FC what swooper-rt needs to know
+
+Exit codes: 0 ok / mission success, 1 mission failed, 2 bad config, bad policy
+or unreachable hardware (nothing moved).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import sys
+from pathlib import Path
+
+from swooper_rt import __version__
+from swooper_rt.config import ConfigError, Config, default_config_path, find_config, load_config
+
+log = logging.getLogger("swooper_rt")
+
+_SYSLOG = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+
+
+class _JournalFormatter(logging.Formatter):
+    """``<priority>logger: message`` so journald files each line at its level."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        prio = _SYSLOG.get(record.levelno, 6)
+        return f"<{prio}>{record.name}: {super().format(record)}"
+
+
+def setup_logging(verbose: int = 0) -> None:
+    handler = logging.StreamHandler(sys.stderr)
+    if os.environ.get("JOURNAL_STREAM") or os.environ.get("INVOCATION_ID"):
+        handler.setFormatter(_JournalFormatter("%(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    level = logging.DEBUG if verbose > 1 else logging.INFO if verbose == 1 else logging.WARNING
+    root.setLevel(level)
+
+
+def _load(path: str | None, hil: bool = False) -> Config:
+    return load_config(find_config(path) if path else default_config_path(hil))
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Validate the config (and its policy) without touching hardware."""
+    from swooper_rt.app import choose_pilot, policy_path
+
+    cfg = _load(args.config)
+    print(f"config ok: {cfg.source}")
+    if cfg.control.controller == "policy":
+        choice = choose_pilot(cfg)
+        if choice.error:
+            print(f"policy refused: {choice.error}", file=sys.stderr)
+            return 2
+        assert choice.policy is not None
+        print(f"policy ok: {policy_path(cfg)} (sha256 {choice.policy.sha256[:12]}, self-test passed)")
+    else:
+        print(f"controller: {cfg.control.controller} (no policy needed)")
+    if cfg.drivers.fc.kind == "twin" or args.config and "hil" in Path(args.config).name:
+        from swooper_rt.hil.airframe import load_airframe
+
+        af = load_airframe(cfg.resolve(cfg.hil.airframe))
+        print(f"airframe ok: {cfg.hil.airframe} ({af.mass_kg:.3f} kg)")
+    return 0
+
+
+def cmd_fc(args: argparse.Namespace) -> int:
+    from swooper_rt import fcinfo
+
+    return fcinfo.run(args.port, args.json, args.timeout, args.baudrate)
+
+
+def cmd_daemon(args: argparse.Namespace) -> int:
+    from swooper_rt.app import run_daemon
+    from swooper_rt.drivers.base import DriverError
+
+    cfg = _load(args.config)
+    try:
+        return asyncio.run(run_daemon(cfg))
+    except DriverError as exc:
+        log.error("%s", exc)
+        print(f"swooper-rt: {exc}", file=sys.stderr)
+        return 2
+
+
+def cmd_hil(args: argparse.Namespace) -> int:
+    from swooper_rt.hil.runner import hil_main
+
+    return hil_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="swooper-rt",
+        description="Swooper onboard runtime: the drone daemon, HIL missions and tools.",
+    )
+    p.add_argument("--version", action="version", version=f"swooper-rt {__version__}")
+    p.add_argument("--config", help="config file (default: config/drone.yaml, or hil.yaml with --hil)")
+    p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
+    hil = p.add_argument_group("HIL (with --hil)")
+    hil.add_argument("--hil", action="store_true", help="fly one mission on the embedded twin")
+    hil.add_argument("--scenario", default="default", help="scenario file or name (config/scenarios)")
+    hil.add_argument("--seed", type=int, default=0, help="random seed of the twin (default 0)")
+    hil.add_argument("--controller", choices=("policy", "classical"), help="pilot for the grasp")
+    hil.add_argument("--policy", help="policy file (.npz) for --controller policy")
+    hil.add_argument("--realtime", action="store_true", help="run at wall-clock speed")
+    hil.add_argument("--gui", action="store_true", help="pybullet GUI")
+    hil.add_argument("--json", action="store_true", help="print one JSON object with the result")
+    hil.add_argument("--wire", action="store_true", help="wire-level HIL: twin in its own process")
+    hil.add_argument("--fc", choices=("twin", "sitl"), default="twin", help="simulated FC or SITL")
+    hil.add_argument("--log", help="flight-recorder directory")
+    hil.add_argument("--rerun", action="store_true", help="spawn a rerun viewer")
+    hil.add_argument("--rerun-connect", metavar="URL", help="stream to a rerun viewer")
+    hil.add_argument("--rerun-save", metavar="FILE", help="save a rerun recording (.rrd)")
+    sub = p.add_subparsers(dest="command", metavar="{check,fc}")
+    c = sub.add_parser("check", help="validate config and policy without touching hardware")
+    c.add_argument("--config", dest="config", default=argparse.SUPPRESS)
+    c.set_defaults(func=cmd_check)
+    fc = sub.add_parser("fc", help="flight-controller tools")
+    fcsub = fc.add_subparsers(dest="fc_command", required=True)
+    info = fcsub.add_parser("info", help="print what the FC reports and whether it is configured")
+    info.add_argument("--port", required=True, help="serial device or socket://host:port")
+    info.add_argument("--baudrate", type=int, default=115200)
+    info.add_argument("--timeout", type=float, default=3.0)
+    info.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    info.set_defaults(func=cmd_fc)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    setup_logging(args.verbose)
+    try:
+        if getattr(args, "func", None) is not None:
+            return int(args.func(args))
+        if args.hil:
+            return cmd_hil(args)
+        return cmd_daemon(args)
+    except ConfigError as exc:
+        print(f"swooper-rt: config error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

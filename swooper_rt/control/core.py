@@ -1,0 +1,305 @@
+"""One control tick, pure: inputs in, RC channels and gripper width out.
+
+``FlightCore.step`` runs, in this order (the house's one-way data flow):
+
+1. estimation: the tick's mocap and IMU samples, in timestamp order;
+2. safety: faults of this tick -> ladder level;
+3. mission: phase and desired pose (commands applied);
+4. pilot (policy / classical) in APPROACH..LIFT, otherwise the fallback
+   controller; a non-finite pilot action is replaced by the fallback and
+   reported to safety (latched);
+5. actuation: OTE thrust -> throttle, body rates -> RC channels (the one
+   module that speaks Betaflight, :mod:`swooper_rt.control.rc`), arm switch.
+
+No I/O, no clock: ``t`` is an argument. The loop (``loop.py``) hands the
+result to the drivers and the telemetry.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swooper_rt.config import Config
+from swooper_rt.control.contract import (
+    ACT_DIM,
+    GRAVITY,
+    ActionScaling,
+    build_observation,
+    clip_action,
+    decode_action,
+    encode_action,
+)
+from swooper_rt.control.fallback import FallbackController, Setpoint
+from swooper_rt.control.mission import (
+    FLYING_PHASES,
+    CommandReply,
+    Mission,
+    MissionOutput,
+    OperatorCommand,
+    Phase,
+)
+from swooper_rt.control.ote import ThrottleEstimator
+from swooper_rt.control.pilots import Pilot, PilotInput
+from swooper_rt.control.rc import RcEncoder
+from swooper_rt.control.safety import Level, SafetyState, Supervisor, arming_check
+from swooper_rt.estimation.estimator import Estimator
+from swooper_rt.samples import CtbrCommand, FcStatus, ImuSample, PoseSample, StateEstimate
+
+
+@dataclass(slots=True)
+class TickResult:
+    """Everything one tick decided, for the drivers, telemetry and the flight recorder."""
+
+    t: float
+    channels: list[int]
+    gripper: float
+    phase: Phase
+    level: Level
+    pilot: str  # "policy", "classical", "fallback", "blind", "off"
+    estimate: StateEstimate
+    observation: np.ndarray
+    raw_action: np.ndarray
+    action: np.ndarray  # clipped action actually applied (normalised)
+    command: CtbrCommand
+    throttle: float
+    ote_gain: float
+    desired_position: np.ndarray
+    desired_yaw: float
+    reasons: list[str] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    armed: bool = False
+
+
+class FlightCore:
+    """The whole onboard decision chain for one tick (see module docstring)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        pilot: Pilot | None,
+        scaling: ActionScaling,
+        policy_ok: bool,
+        auto: bool = False,
+    ) -> None:
+        self.cfg = cfg
+        self.pilot = pilot
+        self.scaling = scaling
+        self.policy_ok = policy_ok
+        period = 1.0 / cfg.control.rate_hz
+        self.estimator = Estimator(
+            cfg.estimation, cfg.drivers.mocap.drone_body, cfg.drivers.mocap.object_body
+        )
+        self.mission = Mission(cfg.mission, auto=auto)
+        self.supervisor = Supervisor(cfg.safety, cfg.estimation, period)
+        self.fallback = FallbackController(cfg.fallback)
+        self.ote = ThrottleEstimator(cfg.ote)
+        self.encoder = RcEncoder(cfg.rates, cfg.drivers.fc)
+        self.prev_action = encode_action(CtbrCommand(0.0, np.zeros(3), 1.0), scaling)
+        self.last_command = CtbrCommand(0.0, np.zeros(3), 1.0)
+        self.fc_status: FcStatus | None = None
+        self._pilot_active = False
+        self._last_pilot_phase: Phase | None = None
+        self._blind_vz = 0.0
+        self._blind_t: float | None = None
+        self._blind_start = 0.0
+        self._last_accel_z = GRAVITY
+        self._events: list[str] = []
+        self.nonfinite_actions = 0
+        self.step_errors = 0
+        self._last_armed = False
+        self._last_channels = self.encoder.encode(0.0, np.zeros(3), False)
+
+    # ------------------------------------------------------------------ commands
+
+    def arm_check(self, t: float) -> tuple[bool, list[str]]:
+        est = self.estimator.estimate(t)
+        return arming_check(
+            est,
+            self.cfg.safety,
+            self.cfg.estimation,
+            self.policy_ok or self.pilot is None or self.pilot.name != "policy",
+            self.estimator.rate_ok(t),
+            self.fc_status,
+        )
+
+    def command(self, cmd: OperatorCommand, t: float) -> CommandReply:
+        """An operator command (ground link); answered now, applied on the next tick."""
+        ok, why = self.arm_check(t) if cmd.name == "arm" else (True, [])
+        if cmd.name == "kill":
+            self.supervisor.kill(t, "operator kill")
+        return self.mission.command(cmd, ok, "; ".join(why))
+
+    # ------------------------------------------------------------------ tick
+
+    def step(
+        self,
+        t: float,
+        mocap: list[PoseSample],
+        imu: list[ImuSample],
+        fc_status: FcStatus | None,
+        gripper_width: float,
+        overrun: bool = False,
+    ) -> TickResult:
+        self._events = []
+        if fc_status is not None:
+            self.fc_status = fc_status
+        self._ingest(mocap, imu)
+        est = self.estimator.estimate(t)
+        obj = self.estimator.object_estimate(t)
+        if imu:
+            self._last_accel_z = float(imu[-1].accel[2])
+
+        flying = self.mission.phase in FLYING_PHASES
+        arm_ok, arm_why = arming_check(
+            est,
+            self.cfg.safety,
+            self.cfg.estimation,
+            self.policy_ok or self.pilot is None or self.pilot.name != "policy",
+            self.estimator.rate_ok(t),
+            self.fc_status,
+        )
+        safety = self.supervisor.assess(t, est, flying, overrun=overrun, fc=self.fc_status)
+        self._apply_safety(t, est, safety)
+        out = self.mission.step(t, est, obj, gripper_width, arm_ok=arm_ok)
+        self._events.extend(out.events)
+        if out.phase == Phase.DISARMED and self.supervisor.level != Level.NOMINAL:
+            if self.supervisor.level < Level.DISARM or not flying:
+                self.supervisor.reset(t)
+
+        obs = build_observation(est, out.position, out.yaw, self.prev_action)
+        raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
+        if self.supervisor.level >= Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
+            cmd, action, pilot_name = self._blind_descent(t, est, out)
+        armed = out.armed and self.supervisor.level < Level.DISARM
+        if not armed:
+            cmd = CtbrCommand(0.0, np.zeros(3), cmd.gripper)
+            action = encode_action(cmd, self.scaling)
+            pilot_name = "off"
+
+        in_flight = armed and out.phase in FLYING_PHASES and est.position[2] > 0.15
+        self.ote.update(t, self._last_accel_z, in_flight)
+        throttle = self.ote.throttle_for(cmd.thrust) if armed else 0.0
+        self.ote.record_command(t, throttle)
+        channels = self.encoder.encode(throttle, cmd.rates, armed)
+        self.prev_action = action
+        self.last_command = cmd
+        self._last_armed = armed
+        self._last_channels = channels
+        if out.phase not in FLYING_PHASES:
+            self._blind_t = None
+        return TickResult(
+            t=t,
+            channels=channels,
+            gripper=cmd.gripper,
+            phase=out.phase,
+            level=self.supervisor.level,
+            pilot=pilot_name,
+            estimate=est,
+            observation=obs,
+            raw_action=raw,
+            action=action,
+            command=cmd,
+            throttle=throttle,
+            ote_gain=float(self.ote.gain),
+            desired_position=out.position,
+            desired_yaw=out.yaw,
+            reasons=safety.reasons,
+            events=self._events + safety.transitions,
+            armed=armed,
+        )
+
+    def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> None:
+        for s in sorted(mocap, key=lambda s: s.t) if len(mocap) > 1 else mocap:
+            self.estimator.add_mocap(s)
+        for s in imu:
+            self.estimator.add_imu(s)
+
+    def _apply_safety(self, t: float, est: StateEstimate, safety: SafetyState) -> None:
+        self._events.extend(safety.transitions)
+        level = self.supervisor.level
+        if level == Level.DISARM:
+            self.mission.kill(t, "safety: disarm")
+        elif level == Level.LAND:
+            self.mission.land_now(t, est, "safety: land")
+        elif level == Level.HOLD:
+            self.mission.abort(t, est, "safety: hold")
+
+    def _decide(
+        self,
+        t: float,
+        est: StateEstimate,
+        obj,
+        out: MissionOutput,
+        obs: np.ndarray,
+        safety: SafetyState,
+    ) -> tuple[np.ndarray, np.ndarray, CtbrCommand, str]:
+        use_pilot = (
+            out.use_pilot and self.pilot is not None and self.supervisor.level == Level.NOMINAL
+        )
+        if use_pilot and self.pilot is not None:
+            if not self._pilot_active:
+                self.pilot.reset(t, est, self.last_command.thrust)
+                self._pilot_active = True
+                self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
+            raw = np.asarray(self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action)))
+            if raw.shape == (ACT_DIM,) and bool(np.all(np.isfinite(raw))):
+                action = clip_action(raw)
+                return raw, action, decode_action(action, self.scaling), self.pilot.name
+            self.nonfinite_actions += 1
+            self.supervisor.assess(t, est, True, action_finite=False)
+            self.mission.abort(t, est, "non-finite pilot action")
+            self._events.append("pilot action non-finite: fallback latched")
+            out = self.mission._output(t, est)
+        if self._pilot_active:
+            self._pilot_active = False
+            self.fallback.reset(self.last_command.thrust, est)
+            self._events.append("fallback takes over")
+        cmd = self.fallback.compute(
+            est,
+            Setpoint(out.position, out.yaw, out.velocity),
+            t,
+            out.gripper,
+        )
+        action = encode_action(cmd, self.scaling)
+        return np.full(ACT_DIM, np.nan), action, decode_action(action, self.scaling), "fallback"
+
+    def _blind_descent(
+        self, t: float, est: StateEstimate, out: MissionOutput
+    ) -> tuple[CtbrCommand, np.ndarray, str]:
+        """Level descent without mocap: rates toward level from the last attitude, vertical
+        speed dead-reckoned from the IMU's specific force, thrust from the OTE hover estimate."""
+        scfg = self.cfg.safety
+        if self._blind_t is None:
+            self._blind_t = t
+            self._blind_vz = float(est.velocity[2]) if np.isfinite(est.velocity[2]) else 0.0
+            self._blind_start = t
+        dt = max(0.0, min(t - self._blind_t, 0.1))
+        self._blind_t = t
+        self._blind_vz += (self._last_accel_z - GRAVITY) * dt
+        thrust = GRAVITY + 1.5 * (-scfg.blind_descent_mps - self._blind_vz)
+        thrust = float(np.clip(thrust, 0.6 * GRAVITY, 1.2 * GRAVITY))
+        att = self.fc_status.attitude if self.fc_status and self.fc_status.attitude is not None else None
+        roll, pitch = (float(att[0]), float(att[1])) if att is not None else (0.0, 0.0)
+        rates = np.array([-4.0 * roll, -4.0 * pitch, 0.0])
+        rates = np.where(np.isfinite(rates), rates, 0.0)
+        if t - self._blind_start > scfg.blind_descent_max_s:
+            self.mission.kill(t, "blind descent over")
+            self.supervisor.kill(t, "blind descent over")
+        cmd = CtbrCommand(thrust, rates, self.last_command.gripper)
+        return cmd, encode_action(cmd, self.scaling), "blind"
+
+
+
+    def safe_channels(self, t: float) -> list[int]:
+        """Channels for a tick whose step raised: if armed, a slow open-loop descent on the
+        estimated hover throttle with zero rates; otherwise disarmed. Never raises."""
+        self.step_errors += 1
+        try:
+            if not self._last_armed:
+                return self.encoder.encode(0.0, np.zeros(3), False)
+            throttle = self.ote.throttle_for(0.95 * GRAVITY)
+            return self.encoder.encode(throttle, np.zeros(3), True)
+        except Exception:
+            return list(self._last_channels)

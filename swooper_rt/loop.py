@@ -1,0 +1,177 @@
+"""The 30 Hz control tick, scheduled on absolute deadlines.
+
+Deadline k is ``t0 + k * period``: a late tick never shifts the later ones
+(no drift); deadlines already missed are skipped and counted. Each tick drains
+the inbox, runs :meth:`FlightCore.step`, hands channels and gripper width to
+the drivers and the result to the sinks (telemetry, recorder), and feeds the
+systemd watchdog. No exception escapes the tick: a failing step is counted,
+logged, escalated through the safety supervisor, and the FC gets the core's
+safe channels.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from swooper_rt.clock import Clock, SimClock
+from swooper_rt.control.core import FlightCore, TickResult
+from swooper_rt.drivers.base import FlightController, Gripper
+from swooper_rt.samples import Inbox
+
+log = logging.getLogger("swooper_rt.loop")
+
+Sink = Callable[[TickResult], None]
+
+
+@dataclass
+class TimingStats:
+    """Tick timing: periods between tick starts and compute time per tick (seconds)."""
+
+    window: int = 4096
+    periods: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    compute: deque[float] = field(default_factory=lambda: deque(maxlen=4096))
+    ticks: int = 0
+    overruns: int = 0
+    missed_deadlines: int = 0
+    step_errors: int = 0
+    sink_errors: int = 0
+    driver_errors: int = 0
+
+    def summary(self) -> dict[str, float]:
+        def pct(d: deque[float], q: float) -> float:
+            return float(np.percentile(np.asarray(d), q)) if d else float("nan")
+
+        return {
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "missed_deadlines": self.missed_deadlines,
+            "step_errors": self.step_errors,
+            "period_ms_p50": pct(self.periods, 50) * 1e3,
+            "period_ms_p99": pct(self.periods, 99) * 1e3,
+            "compute_us_p50": pct(self.compute, 50) * 1e6,
+            "compute_us_p99": pct(self.compute, 99) * 1e6,
+            "compute_us_max": (max(self.compute) * 1e6) if self.compute else float("nan"),
+        }
+
+
+class ControlLoop:
+    """Runs the tick at ``rate_hz`` on ``clock`` until stopped."""
+
+    def __init__(
+        self,
+        clock: Clock,
+        core: FlightCore,
+        inbox: Inbox,
+        fc: FlightController,
+        gripper: Gripper,
+        sinks: Sequence[Sink] = (),
+        rate_hz: float = 30.0,
+        overrun_fraction: float = 0.5,
+        measure_overruns: bool = True,
+        kick: Callable[[], None] | None = None,
+    ) -> None:
+        self.clock = clock
+        self.core = core
+        self.inbox = inbox
+        self.fc = fc
+        self.gripper = gripper
+        self.sinks = list(sinks)
+        self.period = 1.0 / rate_hz
+        self.overrun_limit = overrun_fraction * self.period
+        self.measure_overruns = measure_overruns
+        self.kick = kick
+        self.stats = TimingStats()
+        self.last: TickResult | None = None
+        self._stop = False
+        self._last_start: float | None = None
+        self._overrun_pending = False
+        self.inject_overrun = False
+        """Fault injection: report the next ticks as overruns (lockstep tests)."""
+
+    def stop(self) -> None:
+        self._stop = True
+
+    async def run(self, stop_when: Callable[[TickResult], bool] | None = None) -> None:
+        if isinstance(self.clock, SimClock):
+            with self.clock.participant():
+                await self._run(stop_when)
+        else:
+            await self._run(stop_when)
+
+    async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:
+        t0 = self.clock.now()
+        k = 0
+        while not self._stop:
+            deadline = t0 + k * self.period
+            await self.clock.sleep_until(deadline)
+            now = self.clock.now()
+            behind = int((now - deadline) / self.period)
+            if behind > 0:
+                self.stats.missed_deadlines += behind
+                k += behind
+            result = self.tick(now)
+            k += 1
+            if result is not None and stop_when is not None and stop_when(result):
+                break
+
+    def tick(self, t: float) -> TickResult | None:
+        """One tick at clock time ``t``. Never raises."""
+        wall0 = time.perf_counter()
+        if self._last_start is not None:
+            self.stats.periods.append(t - self._last_start)
+        self._last_start = t
+        result: TickResult | None = None
+        try:
+            mocap, imu, status = self.inbox.drain()
+            overrun = self._overrun_pending or self.inject_overrun
+            result = self.core.step(t, mocap, imu, status, self.gripper.width, overrun=overrun)
+            channels, width = result.channels, result.gripper
+        except Exception:
+            self.stats.step_errors += 1
+            log.exception("control step failed at t=%.3f; safe channels sent", t)
+            channels = self.core.safe_channels(t)
+            width = None
+            try:
+                self.core.supervisor._add(
+                    self.core.supervisor.assess(t, self.core.estimator.estimate(t), True),
+                    t,
+                    1.0,
+                    "control step error",
+                )
+            except Exception:
+                log.exception("supervisor update after step error failed")
+        try:
+            self.fc.set_rc(channels)
+            if width is not None:
+                self.gripper.command(width, t)
+        except Exception:
+            self.stats.driver_errors += 1
+            log.exception("driver output failed at t=%.3f", t)
+        compute = time.perf_counter() - wall0
+        self.stats.compute.append(compute)
+        self.stats.ticks += 1
+        self._overrun_pending = self.measure_overruns and compute > self.overrun_limit
+        if self._overrun_pending:
+            self.stats.overruns += 1
+        if result is not None:
+            self.last = result
+            for ev in result.events:
+                log.info("t=%.3f %s", t, ev)
+            for sink in self.sinks:
+                try:
+                    sink(result)
+                except Exception:
+                    self.stats.sink_errors += 1
+                    log.exception("telemetry sink failed")
+        if self.kick is not None:
+            try:
+                self.kick()
+            except Exception:
+                log.exception("watchdog kick failed")
+        return result

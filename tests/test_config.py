@@ -1,0 +1,125 @@
+"""Config loading: shipped files load; every error names file, key path and expectation."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from swooper_rt.config import Config, ConfigError, load_config
+
+
+def write(tmp_path: Path, name: str, text: str) -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize("name", ["drone.yaml", "hil.yaml"])
+def test_shipped_configs_load(config_dir: Path, name: str) -> None:
+    cfg = load_config(config_dir / name)
+    assert isinstance(cfg, Config)
+    assert cfg.control.rate_hz == 30.0
+    assert cfg.source.endswith(name)
+
+
+def test_hil_overrides_base(config_dir: Path) -> None:
+    drone = load_config(config_dir / "drone.yaml")
+    hil = load_config(config_dir / "hil.yaml")
+    assert drone.drivers.fc.kind == "msp" and hil.drivers.fc.kind == "twin"
+    # inherited untouched from the base
+    assert hil.mission.d_dist_m == drone.mission.d_dist_m
+    assert hil.safety.geofence.max == drone.safety.geofence.max
+
+
+def test_wrong_type_names_file_and_key(tmp_path: Path) -> None:
+    p = write(tmp_path, "hil.yaml", "safety:\n  geofence:\n    max: [1, 2, high]\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    assert str(exc.value) == "hil.yaml: safety.geofence.max[2]: expected a number, got 'high'"
+
+
+def test_unknown_key_is_an_error(tmp_path: Path) -> None:
+    p = write(tmp_path, "x.yaml", "mission:\n  hover_hieght_m: 1.0\n")
+    with pytest.raises(ConfigError, match=r"x.yaml: mission.hover_hieght_m: unknown key"):
+        load_config(p)
+
+
+def test_invalid_yaml(tmp_path: Path) -> None:
+    p = write(tmp_path, "x.yaml", "control: [1, 2\n")
+    with pytest.raises(ConfigError, match=r"x.yaml: invalid YAML at line"):
+        load_config(p)
+
+
+def test_range_and_enum(tmp_path: Path) -> None:
+    p = write(tmp_path, "x.yaml", "control:\n  rate_hz: 0\n")
+    with pytest.raises(ConfigError, match=r"control.rate_hz: expected a value in \[1.0, 500.0\]"):
+        load_config(p)
+    p = write(tmp_path, "y.yaml", "drivers:\n  fc:\n    kind: usb\n")
+    with pytest.raises(ConfigError, match=r"drivers.fc.kind: expected one of 'msp', 'twin'"):
+        load_config(p)
+
+
+def test_bool_is_not_a_number(tmp_path: Path) -> None:
+    p = write(tmp_path, "x.yaml", "mission:\n  d_dist_m: true\n")
+    with pytest.raises(ConfigError, match="expected a number, got true"):
+        load_config(p)
+
+
+def test_error_in_base_names_the_base(tmp_path: Path) -> None:
+    write(tmp_path, "base.yaml", "ote:\n  hover_throttle: lots\n")
+    p = write(tmp_path, "top.yaml", "base: base.yaml\ncontrol:\n  rate_hz: 30\n")
+    with pytest.raises(ConfigError, match=r"^base.yaml: ote.hover_throttle"):
+        load_config(p)
+
+
+def test_cross_checks(tmp_path: Path) -> None:
+    p = write(tmp_path, "x.yaml", "safety:\n  geofence:\n    min: [0, 0, 0]\n    max: [1, 1, 0]\n")
+    with pytest.raises(ConfigError, match=r"safety.geofence.min\[2\]: must be below"):
+        load_config(p)
+    p = write(tmp_path, "y.yaml", "drivers:\n  fc:\n    channel_map: AETX\n")
+    with pytest.raises(ConfigError, match="permutation"):
+        load_config(p)
+
+
+def test_missing_file_and_circular_base(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="nope.yaml: file not found"):
+        load_config(tmp_path / "nope.yaml")
+    write(tmp_path, "a.yaml", "base: b.yaml\n")
+    write(tmp_path, "b.yaml", "base: a.yaml\n")
+    with pytest.raises(ConfigError, match="circular"):
+        load_config(tmp_path / "a.yaml")
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "swooper_rt.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+
+
+def test_check_passes_on_shipped_hil_config(config_dir: Path) -> None:
+    r = run_cli("check", "--config", str(config_dir / "hil.yaml"))
+    assert r.returncode == 0, r.stderr
+    assert "config ok" in r.stdout
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("safety:\n  max_tilt_deg: steep\n", "bad.yaml: safety.max_tilt_deg: expected a number"),
+        ("safty:\n  max_tilt_deg: 30\n", "bad.yaml: safty: unknown key"),
+        ("safety: [\n", "bad.yaml: invalid YAML"),
+    ],
+)
+def test_check_fails_with_exit_2(tmp_path: Path, text: str, expected: str) -> None:
+    p = write(tmp_path, "bad.yaml", text)
+    r = run_cli("check", "--config", str(p))
+    assert r.returncode == 2
+    assert expected in r.stderr
+    assert "Traceback" not in r.stderr

@@ -1,0 +1,80 @@
+"""Fallback controller: hover thrust, sign of corrections, tilt and rate limits."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swooper_rt.config import FallbackConfig
+from swooper_rt.control.contract import GRAVITY
+from swooper_rt.control.fallback import (
+    FallbackController,
+    Setpoint,
+    attitude_error,
+    desired_rotation,
+    limit_tilt,
+)
+from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_rotmat
+from swooper_rt.samples import StateEstimate
+
+
+def est(pos=(0, 0, 1), vel=(0, 0, 0), euler=(0, 0, 0)) -> StateEstimate:
+    return StateEstimate(
+        0, np.array(pos, float), np.array(vel, float), euler_zyx_to_quat(*euler),
+        np.array(euler, float), np.zeros(3), np.zeros(3), 0, 0, 150, True,
+    )  # fmt: skip
+
+
+def test_hover_at_setpoint_gives_g_and_zero_rates() -> None:
+    c = FallbackController(FallbackConfig())
+    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    assert cmd.thrust == pytest.approx(GRAVITY)
+    np.testing.assert_allclose(cmd.rates, 0.0, atol=1e-12)
+
+
+def test_below_setpoint_more_thrust_and_forward_error_pitches_nose_down() -> None:
+    c = FallbackController(FallbackConfig())
+    cmd = c.compute(est(pos=(0, 0, 0.8)), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    assert cmd.thrust > GRAVITY
+    cmd = c.compute(est(), Setpoint(np.array([1.0, 0, 1.0]), 0.0), 0.1, 1.0)
+    # to accelerate +x (forward) in FLU the body pitches nose down: positive rate about +y
+    assert cmd.rates[1] > 0
+    cmd = c.compute(est(), Setpoint(np.array([0, 1.0, 1.0]), 0.0), 0.2, 1.0)
+    # to accelerate +y (left), roll left: negative rate about +x
+    assert cmd.rates[0] < 0
+
+
+def test_yaw_error_turns_the_short_way() -> None:
+    c = FallbackController(FallbackConfig())
+    cmd = c.compute(est(euler=(0, 0, 3.0)), Setpoint(np.array([0, 0, 1.0]), -3.0), 0.0, 1.0)
+    assert cmd.rates[2] > 0  # from 3.0 to -3.0 rad: +0.28 rad through pi
+
+
+def test_limits() -> None:
+    acc = limit_tilt(np.array([100.0, 0.0, GRAVITY]), math.radians(30))
+    assert math.degrees(math.atan2(acc[0], acc[2])) == pytest.approx(30.0)
+    cfg = FallbackConfig()
+    c = FallbackController(cfg)
+    cmd = c.compute(est(euler=(1.0, 0, 0)), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    assert np.all(np.abs(cmd.rates) <= np.asarray(cfg.max_rate) + 1e-12)
+
+
+def test_attitude_error_zero_at_target_and_desired_rotation_is_orthonormal() -> None:
+    z = np.array([0.3, -0.2, 0.93])
+    z /= np.linalg.norm(z)
+    r = desired_rotation(z, 0.7)
+    np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(r[:, 2], z, atol=1e-12)
+    np.testing.assert_allclose(attitude_error(r, r), 0.0, atol=1e-12)
+    q = euler_zyx_to_quat(0.1, 0, 0)
+    e = attitude_error(quat_to_rotmat(q), np.eye(3))
+    assert e[0] == pytest.approx(math.sin(0.1), rel=1e-6)
+
+
+def test_bumpless_reset_matches_last_thrust() -> None:
+    c = FallbackController(FallbackConfig())
+    c.reset(last_thrust=GRAVITY + 2.0, est=est())
+    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    assert cmd.thrust == pytest.approx(GRAVITY + 2.0)
