@@ -311,3 +311,33 @@ def test_gate_thresholds_come_from_config() -> None:
     cfg = dataclasses.replace(EstimationConfig(), max_position_jump_m=1.0, max_speed_mps=200.0)
     est = hovering(50, cfg)
     assert est.add_mocap(pose(50 * DT, [0.5, 0, 1]))
+
+
+def test_plain_sequences_are_accepted_like_arrays() -> None:
+    est = hovering(10)
+    sample = PoseSample("drone", 10 * DT, 10 * DT + 1000, [0.0, 0.0, 1.0], (1.0, 0.0, 0.0, 0.0))  # type: ignore[arg-type]
+    assert est.add_mocap(sample)
+    assert est.add_imu(ImuSample(10 * DT, [0.0, 0.0, 0.2], [0.0, 0.0, 9.8]))  # type: ignore[arg-type]
+    assert est.estimate(10 * DT).omega[2] == pytest.approx(0.2)
+
+
+def test_object_time_base_restart_recovers() -> None:
+    cfg = EstimationConfig()
+    est = Estimator(cfg, "drone", "box")
+    for k in range(10):
+        assert est.add_mocap(pose(k * DT, [0.3, 0, 0], body="box", ts=500 + k * DT))
+    n = cfg.reinit_after_rejections
+    results = [
+        est.add_mocap(pose((10 + i) * DT, [0.3, 0, 0], body="box", ts=i * DT)) for i in range(n)
+    ]
+    assert results == [False] * (n - 1) + [True]
+    assert est.stats["object.reinit"] == 1
+    assert rejected(est, "object") == {"out_of_order": n - 1}
+
+
+def test_bench_runs_and_accepts_its_clean_track() -> None:
+    from swooper_rt.estimation.bench import bench
+
+    out = bench(n=200)
+    assert out["accepted_fraction"] == 1.0
+    assert all(v > 0 for k, v in out.items() if k.endswith(("_median", "_p99")))

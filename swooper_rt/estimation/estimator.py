@@ -19,7 +19,6 @@ from swooper_rt.estimation import gates
 from swooper_rt.estimation.kalman import ConstantVelocityKF
 from swooper_rt.estimation.rotations import (
     body_rates_from_quats,
-    quat_integrate_body_rates,
     quat_to_euler_zyx,
     tilt_angle,
     yaw_of_quat,
@@ -72,14 +71,14 @@ class Estimator:
         )
         # drone mocap: last accepted pose
         self._m_t = -math.inf
-        self._m_ts: float | None = None
+        self._m_ts = -math.inf
         self._m_pos = [0.0, 0.0, 0.0]
         self._m_q = list(IDENTITY_QUAT)
         self._m_q_prev: list[float] | None = None
         self._m_dts = 0.0
         # object mocap: last accepted pose
         self._o_t = -math.inf
-        self._o_ts: float | None = None
+        self._o_ts = -math.inf
         self._o_pos = [0.0, 0.0, 0.0]
         self._o_q = list(IDENTITY_QUAT)
         # IMU: last accepted sample
@@ -163,7 +162,7 @@ class Estimator:
                 speed = gates.implied_speed(
                     gates.distance(pos, self._m_pos),
                     ts - self._m_ts,
-                    cfg.position_noise_m,  # type: ignore[operator]
+                    cfg.position_noise_m,
                 )
                 if speed > cfg.max_speed_mps:
                     reason = gates.SPEED
@@ -183,7 +182,7 @@ class Estimator:
         else:
             self.kf.step(t, pos)
             self._m_q_prev = self._m_q
-            self._m_dts = ts - self._m_ts  # type: ignore[operator]
+            self._m_dts = ts - self._m_ts
         self._drone_run.clear()
         self._rate.push(t, ts)
         self._m_t, self._m_ts, self._m_pos, self._m_q = t, ts, pos, q
@@ -244,29 +243,27 @@ class Estimator:
         mocap_age = t - self._m_t
         imu_age = t - self._i_t
         imu_fresh = imu_age <= cfg.imu_timeout_s
-        horizon = max(-cfg.mocap_timeout_s, min(cfg.mocap_timeout_s, t - self.kf.t))
         kf = self.kf
+        horizon = max(-cfg.mocap_timeout_s, min(cfg.mocap_timeout_s, t - kf.t))
         p, v = kf.p, kf.v
-        position = np.array([p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon])
-        velocity = np.array(v)
-        q = np.array(self._m_q)
+        q: list[float] | tuple[float, ...] = self._m_q
         if imu_fresh:
-            omega = np.array(self._gyro)
             dt_att = min(mocap_age, cfg.mocap_timeout_s)
-            if cfg.propagate_attitude_with_gyro and self.kf.initialised and dt_att > 0.0:
-                q = quat_integrate_body_rates(q, omega, dt_att)
-                if q[0] < 0.0:
-                    q = -q
+            if cfg.propagate_attitude_with_gyro and kf.initialised and dt_att > 0.0:
+                q = rotate_by_body_rates(q, self._gyro, dt_att)
+            omega = np.array(self._gyro)
         elif self._m_q_prev is not None and self._m_dts > 0.0:
-            omega = body_rates_from_quats(np.array(self._m_q_prev), q, self._m_dts)
+            omega = body_rates_from_quats(np.array(self._m_q_prev), np.array(q), self._m_dts)
         else:
             omega = np.zeros(3)
         return StateEstimate(
             t=t,
-            position=position,
-            velocity=velocity,
-            quaternion=q,
-            euler=np.array(quat_to_euler_zyx(q)),
+            position=np.array(
+                [p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon]
+            ),
+            velocity=np.array(v),
+            quaternion=np.array(q),
+            euler=np.array(quat_to_euler_zyx(q)),  # type: ignore[arg-type]
             omega=omega,
             accel=np.array(self._accel),
             mocap_age=mocap_age,
@@ -299,3 +296,21 @@ def _as_float(x: object) -> float | None:
         return float(x)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return None
+
+
+def rotate_by_body_rates(
+    q: list[float] | tuple[float, ...], omega: list[float], dt: float
+) -> tuple[float, float, float, float]:
+    """Unit quaternion (w >= 0) after turning ``q`` (body -> world) at body rates ``omega``
+    (rad/s, FLU) for ``dt`` s; plain-float form of ``rotations.quat_integrate_body_rates``.
+    """
+    x, y, z = omega[0] * dt, omega[1] * dt, omega[2] * dt
+    angle = math.sqrt(x * x + y * y + z * z)
+    s = math.sin(0.5 * angle) / angle if angle > 1e-6 else 0.5 - angle * angle / 48.0
+    bw, bx, by, bz = math.cos(0.5 * angle), x * s, y * s, z * s
+    aw, ax, ay, az = q
+    w = aw * bw - ax * bx - ay * by - az * bz
+    xo = aw * bx + ax * bw + ay * bz - az * by
+    yo = aw * by - ax * bz + ay * bw + az * bx
+    zo = aw * bz + ax * by - ay * bx + az * bw
+    return (w, xo, yo, zo) if w >= 0.0 else (-w, -xo, -yo, -zo)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 MALFORMED = "malformed"
 NON_FINITE = "non_finite"
 ZERO_QUATERNION = "zero_quaternion"
@@ -38,6 +40,8 @@ NOISE_ALLOWANCE_SIGMAS = 3.0 * math.sqrt(2.0)
 
 def as_floats(values: object, n: int) -> list[float] | None:
     """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
+    if type(values) is np.ndarray and values.dtype.kind == "f" and values.shape == (n,):
+        return values.tolist()
     try:
         out = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[attr-defined]
     except TypeError:
@@ -51,9 +55,8 @@ def as_floats(values: object, n: int) -> list[float] | None:
 
 
 def all_finite(values: list[float]) -> bool:
-    """True when no value is NaN or infinite."""
-    isfinite = math.isfinite
-    return all(isfinite(x) for x in values)
+    """True when no value is NaN or infinite (or so huge that their sum overflows)."""
+    return math.isfinite(sum(values))
 
 
 def quaternion_gate(q: list[float], tolerance: float) -> str | None:
@@ -74,9 +77,12 @@ def canonical_quaternion(q: list[float]) -> list[float]:
     return [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv]
 
 
-def order_gate(t_source: float, last_t_source: float | None) -> str | None:
-    """Reject a source timestamp (s) equal to (duplicate) or older than the last accepted one."""
-    if last_t_source is None or t_source > last_t_source:
+def order_gate(t_source: float, last_t_source: float) -> str | None:
+    """Reject a source timestamp (s) equal to (duplicate) or older than the last accepted one.
+
+    ``last_t_source`` is ``-inf`` before the first accepted sample.
+    """
+    if t_source > last_t_source:
         return None
     return DUPLICATE if t_source == last_t_source else OUT_OF_ORDER
 
