@@ -1,0 +1,178 @@
+"""Mission phases, commands and the grasp logic on synthetic estimates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swooper_rt.config import MissionConfig
+from swooper_rt.control.contract import GRAVITY
+from swooper_rt.control.mission import Mission, OperatorCommand, Phase
+from swooper_rt.estimation.rotations import euler_zyx_to_quat
+from swooper_rt.samples import ObjectEstimate, StateEstimate
+
+
+def est(pos, vel=(0, 0, 0), yaw=0.0) -> StateEstimate:
+    return StateEstimate(
+        0, np.array(pos, float), np.array(vel, float), euler_zyx_to_quat(0, 0, yaw),
+        np.array([0, 0, yaw]), np.zeros(3), np.array([0, 0, GRAVITY]), 0, 0, 150, True,
+    )  # fmt: skip
+
+
+def obj(pos, yaw=0.0, tilt=0.0, valid=True) -> ObjectEstimate:
+    return ObjectEstimate(0, np.array(pos, float), euler_zyx_to_quat(0, 0, yaw), yaw, tilt, 0, valid)
+
+
+CFG = MissionConfig()
+OBJ = obj([1.0, 0.0, 0.7], yaw=math.radians(100))
+
+
+def test_command_rejections_name_the_phase() -> None:
+    m = Mission(CFG)
+    r = m.command(OperatorCommand("takeoff"))
+    assert not r.accepted and "IDLE" in r.reason
+    r = m.command(OperatorCommand("arm"), arm_ok=False, arm_reason="mocap not fresh")
+    assert not r.accepted and "mocap not fresh" in r.reason
+    assert not m.command(OperatorCommand("fly")).accepted
+    assert m.command(OperatorCommand("kill")).accepted
+
+
+def test_full_sequence_with_commands() -> None:
+    m = Mission(CFG)
+    ground = est([0, 0, 0])
+    assert m.command(OperatorCommand("arm")).accepted
+    m.step(0.0, ground, OBJ, 1.0)
+    assert m.phase == Phase.ARMED
+    # idempotent
+    assert m.command(OperatorCommand("arm")).reason == "already armed"
+    m.command(OperatorCommand("takeoff"))
+    out = m.step(0.1, ground, OBJ, 1.0)
+    assert m.phase == Phase.TAKEOFF and out.armed and not out.use_pilot
+    assert out.position[2] < CFG.hover_height_m  # ramped climb
+    out = m.step(3.0, est([0, 0, 1.0]), OBJ, 1.0)
+    assert m.phase == Phase.HOVER
+    assert not m.command(OperatorCommand("takeoff")).accepted is False  # "already HOVER"
+    m.command(OperatorCommand("grasp"))
+    out = m.step(3.1, est([0, 0, 1.0]), OBJ, 1.0)
+    assert m.phase == Phase.APPROACH and out.use_pilot
+    # grasp yaw: object at 100 deg, heading 0 -> -80 deg is nearer
+    assert out.yaw == pytest.approx(math.radians(-80))
+    grasp_point = np.array([1.0, 0, 0.7]) + np.array(CFG.grasp_offset_m)
+    np.testing.assert_allclose(out.position, grasp_point)
+    at_grasp = est(grasp_point, yaw=math.radians(-80))
+    m.step(4.0, at_grasp, OBJ, 1.0)
+    assert m.phase == Phase.GRASP
+    # gripper closed around the object for grasp_confirm_s -> LIFT, desired = terminal
+    m.step(4.1, at_grasp, OBJ, -1.0)
+    out = m.step(4.1 + 1.5 * CFG.grasp_confirm_s, at_grasp, OBJ, -1.0)
+    assert m.phase == Phase.LIFT and m.grasped
+    terminal = np.array([1.0, 0, 0.7]) + np.array(CFG.terminal_offset_m)
+    np.testing.assert_allclose(out.position, terminal)
+    carried = obj(terminal - np.array(CFG.grasp_offset_m))
+    m.step(6.0, est(terminal), carried, -1.0)
+    assert m.phase == Phase.TERMINAL and m.lift_done
+    m.step(6.0 + CFG.terminal_hold_s, est(terminal), carried, -1.0)
+    assert m.phase == Phase.LAND
+    out = m.step(7.0, est(terminal), carried, 1.0)
+    assert out.velocity[2] < 0 and out.position[2] < terminal[2]
+    m.step(12.0, est([terminal[0], terminal[1], 0.02]), carried, 1.0)
+    assert m.phase == Phase.DISARMED
+
+
+def test_gripper_open_but_near_is_not_a_grasp() -> None:
+    m = Mission(CFG, auto=False)
+    m.command(OperatorCommand("arm"))
+    m.step(0, est([0, 0, 0]), OBJ, 1)
+    m.command(OperatorCommand("takeoff"))
+    m.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.command(OperatorCommand("grasp"))
+    m.step(3.1, est([0, 0, 1]), OBJ, 1)
+    gp = np.array([1.0, 0, 0.7]) + np.array(CFG.grasp_offset_m)
+    for k in range(10):
+        m.step(4 + 0.1 * k, est(gp, yaw=math.radians(-80)), OBJ, 1.0)
+    assert m.phase == Phase.GRASP and not m.grasped
+
+
+def test_timed_grasp_when_object_not_tracked() -> None:
+    cfg = MissionConfig(grasp_detection="timed", timed_grasp_s=0.3)
+    m = Mission(cfg)
+    m.command(OperatorCommand("arm"))
+    m.step(0, est([0, 0, 0]), OBJ, 1)
+    m.command(OperatorCommand("takeoff"))
+    m.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.command(OperatorCommand("grasp"))
+    m.step(3.1, est([0, 0, 1]), OBJ, 1)
+    gp = np.array([1.0, 0, 0.7]) + np.array(cfg.grasp_offset_m)
+    lost = obj([0, 0, 0], valid=False)
+    m.step(4.0, est(gp, yaw=math.radians(-80)), lost, -1.0)
+    m.step(4.2, est(gp, yaw=math.radians(-80)), lost, -1.0)
+    assert m.phase == Phase.GRASP
+    m.step(4.31, est(gp, yaw=math.radians(-80)), lost, -1.0)
+    assert m.phase == Phase.LIFT
+
+
+def _to_approach(m: Mission) -> None:
+    m.command(OperatorCommand("arm"))
+    m.step(0, est([0, 0, 0]), OBJ, 1)
+    m.command(OperatorCommand("takeoff"))
+    m.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.command(OperatorCommand("grasp"))
+    m.step(3.1, est([0, 0, 1]), OBJ, 1)
+    assert m.phase == Phase.APPROACH
+
+
+def test_aborts() -> None:
+    m = Mission(CFG)
+    _to_approach(m)
+    m.step(3.2, est([0.2, 0, 1]), obj([1, 0, 0.7], tilt=math.radians(80)), 1)
+    assert m.phase == Phase.ABORT and "knocked over" in m.reason
+    out = m.step(3.3, est([0.25, 0, 1]), OBJ, 1)
+    assert not out.use_pilot
+    np.testing.assert_allclose(out.position, [0.2, 0, 1])
+    m.step(5.5, est([0.2, 0, 1]), OBJ, 1)
+    assert m.phase == Phase.LAND
+    m2 = Mission(CFG)
+    _to_approach(m2)
+    m2.step(3.1 + CFG.approach_timeout_s + 0.1, est([0.3, 0, 1]), OBJ, 1)
+    assert m2.phase == Phase.ABORT and "timeout" in m2.reason
+    m3 = Mission(CFG)
+    _to_approach(m3)
+    assert m3.command(OperatorCommand("abort")).accepted
+    m3.step(3.5, est([0.3, 0, 1]), OBJ, 1)
+    assert m3.phase == Phase.ABORT
+
+
+def test_target_override_and_refusal_without_object() -> None:
+    m = Mission(CFG)
+    m.command(OperatorCommand("arm"))
+    m.step(0, est([0, 0, 0]), OBJ, 1)
+    m.command(OperatorCommand("takeoff"))
+    m.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.command(OperatorCommand("grasp"))
+    m.step(3.1, est([0, 0, 1]), obj([0, 0, 0], valid=False), 1)
+    assert m.phase == Phase.HOVER
+    assert not m.command(OperatorCommand("grasp", (math.nan, 0, 0, 0))).accepted
+    m.command(OperatorCommand("grasp", (2.0, 1.0, 0.5, 0.0)))
+    out = m.step(3.2, est([0, 0, 1]), obj([0, 0, 0], valid=False), 1)
+    assert m.phase == Phase.APPROACH
+    np.testing.assert_allclose(out.position, np.array([2.0, 1.0, 0.5]) + CFG.grasp_offset_m)
+
+
+def test_autopilot_runs_the_sequence() -> None:
+    m = Mission(CFG, auto=True)
+    m.step(0.0, est([0, 0, 0]), OBJ, 1)
+    assert m.phase == Phase.ARMED
+    m.step(0.6, est([0, 0, 0]), OBJ, 1)
+    assert m.phase == Phase.TAKEOFF
+    m.step(3.0, est([0, 0, 1]), OBJ, 1)
+    assert m.phase == Phase.HOVER
+    m.step(3.1, est([0, 0, 1]), OBJ, 1)
+    m.step(3.1 + CFG.hover_settle_s, est([0, 0, 1]), OBJ, 1)
+    m.step(3.2 + CFG.hover_settle_s, est([0, 0, 1]), OBJ, 1)
+    assert m.phase == Phase.APPROACH
