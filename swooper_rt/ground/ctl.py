@@ -251,7 +251,10 @@ def _run_keys(args: argparse.Namespace, out: TextIO) -> int:
         info = {"public_key": key, "public_file": str(public), "secret_file": str(secret)}
         print(json.dumps(info), file=out)
     else:
-        print(f"public key  {key}\npublic file {public}\nsecret file {secret} (keep private)")
+        print(
+            f"public key  {key}\npublic file {public}\nsecret file {secret} (keep private)",
+            file=out,
+        )
     return EXIT_ACCEPTED
 
 
@@ -275,8 +278,9 @@ def _run_watch(args: argparse.Namespace, client: GroundClient, out: TextIO) -> i
     return EXIT_ACCEPTED
 
 
-def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """Execute parsed ``swooper-ctl`` arguments; the exit status."""
+    out = sys.stdout if out is None else out
     if args.command == "keys":
         return _run_keys(args, out)
     with _client(args) as client:
