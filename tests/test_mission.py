@@ -75,7 +75,7 @@ def test_full_sequence_with_commands() -> None:
     assert m.phase == Phase.TERMINAL and m.lift_done
     m.step(6.0 + CFG.terminal_hold_s, est(terminal), carried, -1.0)
     assert m.phase == Phase.LAND
-    out = m.step(7.0, est(terminal), carried, 1.0)
+    out = m.step(7.5, est(terminal), carried, 1.0)
     assert out.velocity[2] < 0 and out.position[2] < terminal[2]
     m.step(12.0, est([terminal[0], terminal[1], 0.02]), carried, 1.0)
     assert m.phase == Phase.DISARMED
