@@ -37,7 +37,7 @@ def parse_unit(text: str) -> dict[str, dict[str, list[str]]]:
     return out
 
 
-def testable_copy(tmp_path: Path) -> Path:
+def unit_copy_with_existing_binary(tmp_path: Path) -> Path:
     """The unit with its ExecStart binary replaced by one that exists on this machine."""
     true = shutil.which("true")
     assert true is not None
@@ -60,7 +60,7 @@ def unit() -> dict[str, dict[str, list[str]]]:
 
 @needs_analyze
 def test_systemd_analyze_verify_is_clean(tmp_path):
-    copy = testable_copy(tmp_path)
+    copy = unit_copy_with_existing_binary(tmp_path)
     result = subprocess.run(
         [ANALYZE, "verify", str(copy)], capture_output=True, text=True, timeout=60
     )
@@ -70,7 +70,7 @@ def test_systemd_analyze_verify_is_clean(tmp_path):
 
 @needs_analyze
 def test_security_exposure_is_in_the_ok_band(tmp_path):
-    copy = testable_copy(tmp_path)
+    copy = unit_copy_with_existing_binary(tmp_path)
     result = subprocess.run(
         [ANALYZE, "security", "--offline=true", "--no-pager", str(copy)],
         capture_output=True,
