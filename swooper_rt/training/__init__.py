@@ -1,0 +1,1 @@
+"""Training tools (extra ``train``): PPO with Stable-Baselines3 and export to policy files."""
