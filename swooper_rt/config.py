@@ -68,6 +68,8 @@ class MocapDriverConfig:
     latency_s: float = rng(0.005, 0.0, 0.5)
     """Transport latency subtracted from the receive time to date a pose."""
     rcvhwm: int = rng(100, 1, 100000)
+    rate_window_s: float = rng(1.0, 0.05, 60.0)
+    """Sliding window of the per-body receive-rate statistics."""
 
 
 @dataclass(frozen=True)
@@ -243,6 +245,22 @@ class OteConfig:
     """Bounds of the estimated gain as fractions of the initial gain."""
     outlier_mps2: float = rng(4.0, 0.1, 100.0)
     min_throttle_update: float = rng(0.1, 0.0, 1.0)
+    forgetting_time_s: float = rng(1.0, 0.0, 60.0)
+    """Forgetting as a time constant: rho = exp(-dt / T) per update; 0 uses ``forgetting``."""
+    thrust_curve_quadratic: float = rng(0.0, 0.0, 1.0)
+    """Model a = k * ((1-q) m + q m^2), m = idle + (1-idle) u; q = 0 affine, q = 1 thrust ~ m^2."""
+    motor_idle: float = rng(0.055, 0.0, 0.5)
+    """Betaflight ``motor_idle`` as a fraction (motor output at zero mixer throttle)."""
+    accel_noise_mps2: float = rng(1.0, 0.01, 50.0)
+    """Standard deviation of the body-z specific force measurement (vibration included)."""
+    initial_gain_std_frac: float = rng(0.1, 0.001, 10.0)
+    """Prior standard deviation of the gain as a fraction of the initial gain."""
+    recovery_s: float = rng(0.5, 0.0, 10.0)
+    """Outliers of one sign for this long mean the model changed: reopen the estimate (0: never)."""
+    min_valid_updates: int = rng(30, 1, 100000)
+    """Accepted updates needed before the estimate is reported valid."""
+    max_command_age_s: float = rng(0.25, 0.01, 5.0)
+    """A measurement whose paired command is older than this is not used."""
 
 
 @dataclass(frozen=True)
@@ -294,6 +312,16 @@ class HilConfig:
     battery_sag_per_min: float = rng(0.02, 0.0, 0.5)
     """Fractional thrust-gain loss per minute of flight."""
     max_mission_s: float = rng(60.0, 1.0, 3600.0)
+    imu_gyro_bias: float = rng(0.005, 0.0, 1.0)
+    """Standard deviation of the per-run constant gyro bias (rad/s)."""
+    imu_accel_bias: float = rng(0.05, 0.0, 10.0)
+    """Standard deviation of the per-run constant accelerometer bias (m/s^2)."""
+    mocap_rot_noise_rad: float = rng(0.002, 0.0, 0.5)
+    """Mocap orientation noise, standard deviation per axis (rad)."""
+    crash_speed_mps: float = rng(1.0, 0.1, 20.0)
+    """Ground contact or geofence exit above this speed is a crash event."""
+    knocked_over_deg: float = rng(45.0, 1.0, 90.0)
+    """An unheld object tilted beyond this counts as knocked over."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,230 @@
+"""A simulated Betaflight flight controller (pure NumPy, no pybullet).
+
+RC channels (µs, FC channel order) -> the runtime's own :class:`RcDecoder`
+(same rate curves and throttle curve the command side inverts) -> rate PID on
+the gyro (P, I, D on measurement, Betaflight-like gains in SI) -> QUADX mixer
+with motor idle and airmode -> first-order motor lag -> per-motor thrust (N)
+and total rotor drag torque about body z (N m).
+
+Arming follows Betaflight: the arm switch arms only while the throttle is
+below min_check and the frame is level within 25 deg; an arm switch raised
+while blocked latches ``ARM_SWITCH`` until it is lowered. Disarmed = motors
+off. RC frames take effect ``latency_s`` after they were pushed. Battery sag
+is a thrust gain falling by ``battery_sag_per_min`` per armed minute.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
+from swooper_rt.control.rc import RcDecoder, frame_valid
+from swooper_rt.hil.airframe import MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, Airframe
+
+SMALL_ANGLE_RAD = math.radians(25.0)
+MIN_BATTERY_GAIN = 0.5
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedRc:
+    """What the FC makes of one RC frame (SI, body FLU)."""
+
+    throttle: float
+    """Mixer throttle in [0, 1] (0 at or below min_check)."""
+    rates: np.ndarray
+    """Rate setpoint (3,) rad/s, body FLU."""
+    arm_switch: bool
+
+
+class RcDecoding(Protocol):
+    """Turns RC channels (µs, FC channel order) into a :class:`DecodedRc`."""
+
+    def __call__(self, channels_us: Sequence[int]) -> DecodedRc: ...
+
+
+def betaflight_rc_decoding(profile: RateProfileConfig, fc: FcDriverConfig) -> RcDecoding:
+    """The runtime's :class:`RcDecoder` as the FC's receiver; frames with a channel outside
+    885..2115 µs are rejected like Betaflight marks them bad."""
+    decoder = RcDecoder(profile, fc)
+
+    def decode(channels_us: Sequence[int]) -> DecodedRc:
+        if not frame_valid(channels_us):
+            raise ValueError("channel outside 885..2115 us")
+        throttle, rates, armed = decoder.decode(channels_us)
+        return DecodedRc(throttle, rates, armed)
+
+    return decode
+
+
+def mixer_matrix() -> np.ndarray:
+    """(4, 3) QUADX mix: motor i's share of roll, pitch and yaw output (body FLU)."""
+    return np.array(
+        [[sy, -sx, spin] for (sx, sy), spin in zip(MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, strict=True)]
+    )
+
+
+def mix_motors(
+    throttle: float, pid: np.ndarray, mix: np.ndarray, airmode_active: bool
+) -> np.ndarray:
+    """Motor demands in [0, 1] before idle mapping (Betaflight-style mixer).
+
+    The axis mix is scaled down when its spread exceeds the motor range; with
+    airmode active (or throttle above 0.5) throttle is shifted so no motor
+    clips, otherwise motors simply clip at 0 and 1.
+    """
+    m = mix @ pid
+    lo, hi = float(m.min()), float(m.max())
+    spread = hi - lo
+    if spread > 1.0:
+        m = m / spread
+        lo, hi = lo / spread, hi / spread
+    if airmode_active or throttle > 0.5:
+        throttle = min(max(throttle, -lo), 1.0 - hi)
+    return np.clip(m + throttle, 0.0, 1.0)
+
+
+class SimFc:
+    """The simulated FC. Call :meth:`push_rc` with frames, :meth:`step` every physics step."""
+
+    def __init__(
+        self,
+        airframe: Airframe,
+        decode: RcDecoding,
+        *,
+        latency_s: float = 0.0,
+        battery_sag_per_min: float = 0.0,
+        thrust_gain: float = 1.0,
+    ) -> None:
+        self.airframe = airframe
+        self._decode = decode
+        self.latency_s = latency_s
+        self.battery_sag_per_min = battery_sag_per_min
+        self.thrust_gain = thrust_gain
+        pid = airframe.pid
+        self._kp = np.array(pid.kp)
+        self._ki = np.array(pid.ki)
+        self._kd = np.array(pid.kd)
+        self._sum_limit = np.array(pid.pid_sum_limit)
+        self._mix = mixer_matrix()
+        self._idle = airframe.motor_idle
+        self._tmax = airframe.max_thrust_per_motor_n
+        self._q = airframe.thrust_curve_quadratic
+        self._yaw_k = airframe.torque_per_thrust_m * np.array(MOTOR_SPIN_YAW)
+        self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
+        self.rc: DecodedRc = DecodedRc(0.0, np.zeros(3), False)
+        self.rc_frames = 0
+        self.rc_rejected = 0
+        self.armed = False
+        self.airmode_active = False
+        self.arm_switch_latched = False
+        self.armed_time_s = 0.0
+        self.iterm = np.zeros(3)
+        self.motor = np.zeros(4)
+        """Motor outputs in [0, 1] after the lag."""
+        self.motor_cmd = np.zeros(4)
+        self.pid_out = np.zeros(3)
+        self._prev_gyro: np.ndarray | None = None
+        self.tilt = 0.0
+
+    # ------------------------------------------------------------------ inputs
+
+    def push_rc(self, t: float, channels_us: Sequence[int]) -> None:
+        """Queue an RC frame received at time ``t`` (s); it acts at ``t + latency_s``."""
+        self._pending.append((t + self.latency_s, tuple(int(c) for c in channels_us)))
+
+    def _apply_due_rc(self, t: float) -> None:
+        while self._pending and self._pending[0][0] <= t + 1e-12:
+            _, ch = self._pending.popleft()
+            try:
+                self.rc = self._decode(ch)
+            except (ValueError, IndexError, TypeError):
+                self.rc_rejected += 1
+                continue
+            self.rc_frames += 1
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def battery_gain(self) -> float:
+        """Thrust gain of the battery (1 fresh, falling while armed)."""
+        return max(MIN_BATTERY_GAIN, 1.0 - self.battery_sag_per_min * self.armed_time_s / 60.0)
+
+    @property
+    def arming_disable_flags(self) -> tuple[str, ...]:
+        """Betaflight arming-disable flag names that currently block arming."""
+        flags = []
+        if self.rc_frames == 0:
+            flags.append("RXLOSS")
+        if not self.armed and self.rc.throttle > 0.0:
+            flags.append("THROTTLE")
+        if not self.armed and self.tilt > SMALL_ANGLE_RAD:
+            flags.append("ANGLE")
+        if self.arm_switch_latched:
+            flags.append("ARM_SWITCH")
+        return tuple(flags)
+
+    def _update_arming(self) -> None:
+        if not self.rc.arm_switch:
+            self.armed = False
+            self.arm_switch_latched = False
+            self.airmode_active = False
+            return
+        if self.armed or self.arm_switch_latched:
+            return
+        blocked = [f for f in self.arming_disable_flags if f != "ARM_SWITCH"]
+        if blocked:
+            self.arm_switch_latched = True
+        else:
+            self.armed = True
+
+    # ------------------------------------------------------------------ the loop
+
+    def step(self, t: float, dt: float, gyro: np.ndarray, tilt: float) -> np.ndarray:
+        """Advance the FC by ``dt`` at time ``t`` with body rates ``gyro`` (rad/s, FLU)
+        and tilt (rad); returns the per-motor thrust (4,) in N (motors 1..4)."""
+        self.tilt = tilt
+        self._apply_due_rc(t)
+        self._update_arming()
+        prev = self._prev_gyro
+        self._prev_gyro = gyro
+        if not self.armed:
+            self.iterm[:] = 0.0
+            self.pid_out[:] = 0.0
+            self.motor_cmd[:] = 0.0
+        else:
+            self.armed_time_s += dt
+            throttle = self.rc.throttle
+            af = self.airframe.pid
+            if af.airmode and throttle >= af.airmode_latch_throttle:
+                self.airmode_active = True
+            err = self.rc.rates - gyro
+            if self.airmode_active or throttle > 0.0:
+                self.iterm = np.clip(
+                    self.iterm + self._ki * err * dt, -af.iterm_limit, af.iterm_limit
+                )
+            else:
+                self.iterm[:] = 0.0
+            dgyro = (gyro - prev) / dt if prev is not None else 0.0
+            pid = np.clip(
+                self._kp * err + self.iterm - self._kd * dgyro, -self._sum_limit, self._sum_limit
+            )
+            if not self.airmode_active:
+                pid = pid * min(1.0, throttle / 0.5)
+            self.pid_out = pid
+            demand = mix_motors(throttle, pid, self._mix, self.airmode_active)
+            self.motor_cmd = self._idle + (1.0 - self._idle) * demand
+        alpha = 1.0 - math.exp(-dt / self.airframe.motor_time_constant_s)
+        self.motor = self.motor + alpha * (self.motor_cmd - self.motor)
+        u = self.motor
+        frac = (1.0 - self._q) * u + self._q * u * u
+        return (self._tmax * self.thrust_gain * self.battery_gain) * frac
+
+    def yaw_torque(self, thrusts: np.ndarray) -> float:
+        """Rotor drag torque about body z (N m) for per-motor thrusts (N)."""
+        return float(self._yaw_k @ thrusts)
