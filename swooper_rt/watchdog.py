@@ -19,6 +19,7 @@ import os
 import socket
 import time
 from collections.abc import Callable, Mapping
+from typing import Literal
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +152,7 @@ def watchdog_timeout_s(
 class Watchdog:
     """The service watchdog, fed from the control loop.
 
+    Without arguments it reads ``$NOTIFY_SOCKET`` and ``$WATCHDOG_USEC``.
     ``interval_s`` is how often the caller must call :meth:`kick` at least
     (half the systemd timeout); :meth:`kick` itself may be called every tick
     and sends at most once per ``interval_s / 2``. Disabled (kicks are free
@@ -159,12 +161,14 @@ class Watchdog:
 
     def __init__(
         self,
-        notifier: Notifier,
-        timeout_s: float | None,
+        notifier: Notifier | None = None,
+        timeout_s: float | Literal["env"] | None = "env",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        self.notifier = notifier
-        self.timeout_s = timeout_s if notifier.enabled else None
+        self.notifier = Notifier.from_env() if notifier is None else notifier
+        if timeout_s == "env":
+            timeout_s = watchdog_timeout_s()
+        self.timeout_s = timeout_s if self.notifier.enabled else None
         self.clock = clock
         self.kicks_sent = 0
         self._last: float | None = None
@@ -183,6 +187,18 @@ class Watchdog:
     def interval_s(self) -> float | None:
         """Longest allowed time between calls to :meth:`kick` (s), or None if disabled."""
         return None if self.timeout_s is None else self.timeout_s / 2.0
+
+    def ready(self, status: str = "") -> bool:
+        """``READY=1`` (and a status line) to systemd."""
+        return self.notifier.ready(status)
+
+    def status(self, text: str) -> bool:
+        """``STATUS=text`` to systemd."""
+        return self.notifier.status(text)
+
+    def stopping(self, status: str = "") -> bool:
+        """``STOPPING=1`` to systemd."""
+        return self.notifier.stopping(status)
 
     def kick(self) -> bool:
         """Keep the watchdog alive; True if a ``WATCHDOG=1`` was sent now."""

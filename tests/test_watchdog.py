@@ -137,6 +137,17 @@ def test_watchdog_kicks_rate_limited_by_timeout(fake_systemd):
     assert all(g / 30 <= dog.interval_s for g in gaps)
 
 
+def test_default_watchdog_reads_the_process_environment(fake_systemd, monkeypatch):
+    sock, path = fake_systemd
+    monkeypatch.setenv("NOTIFY_SOCKET", path)
+    monkeypatch.setenv("WATCHDOG_USEC", "2000000")
+    monkeypatch.setenv("WATCHDOG_PID", str(os.getpid()))
+    dog = wd.Watchdog()
+    assert dog.enabled and dog.interval_s == 1.0
+    assert dog.ready("up") and dog.kick() and dog.status("HOVER") and dog.stopping()
+    assert received(sock) == ["READY=1\nSTATUS=up", "WATCHDOG=1", "STATUS=HOVER", "STOPPING=1"]
+
+
 def test_stalled_loop_stops_the_kicks(fake_systemd):
     sock, path = fake_systemd
     clock = FakeClock()
