@@ -22,7 +22,9 @@ def est(pos, vel=(0, 0, 0), yaw=0.0) -> StateEstimate:
 
 
 def obj(pos, yaw=0.0, tilt=0.0, valid=True) -> ObjectEstimate:
-    return ObjectEstimate(0, np.array(pos, float), euler_zyx_to_quat(0, 0, yaw), yaw, tilt, 0, valid)
+    return ObjectEstimate(
+        0, np.array(pos, float), euler_zyx_to_quat(0, 0, yaw), yaw, tilt, 0, valid
+    )
 
 
 CFG = MissionConfig()

@@ -1,0 +1,139 @@
+"""The whole loop in lockstep against fake drivers: timing, phase sequence, failsafe ladder."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+
+import numpy as np
+import pytest
+
+from swooper_rt.app import assemble, choose_pilot
+from swooper_rt.clock import SimClock
+from swooper_rt.config import Config, load_config
+from swooper_rt.control.mission import Phase
+from swooper_rt.control.safety import Level
+from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+
+
+def fake_config(config_dir) -> Config:
+    cfg = load_config(config_dir / "hil.yaml")
+    return dataclasses.replace(
+        cfg,
+        ote=dataclasses.replace(cfg.ote, hover_throttle=0.3),
+    )
+
+
+def run_mission(cfg: Config, dropouts=(), until: float = 25.0, hover_throttle: float = 0.3):
+    plant = PointMassPlant(hover_throttle=hover_throttle)
+    plant.object_position = np.array([0.9, 0.05, 0.65])
+    clock = SimClock()
+    clock.add_advance_hook(lambda a, b: plant.step_to(b))
+    mocap = FakeMocap(plant, cfg, dropouts=dropouts)
+    fc = FakeFlightController(plant, cfg)
+    gripper = FakeGripper(plant)
+    rt = assemble(
+        cfg, mocap, fc, gripper, clock, choose_pilot(cfg, "classical"), auto=True,
+        measure_overruns=False,
+    )  # fmt: skip
+    results = []
+    rt.loop.sinks.append(results.append)
+
+    def done(r) -> bool:
+        return r.t >= until or (r.phase == Phase.DISARMED and r.t > 1.0)
+
+    async def main() -> None:
+        await rt.start()
+        runner = asyncio.create_task(clock.run())
+        await rt.run(stop_when=done)
+        clock.stop()
+        await runner
+
+    asyncio.run(main())
+    return rt, results, plant
+
+
+def phases(results) -> list[Phase]:
+    seq: list[Phase] = []
+    for r in results:
+        if not seq or seq[-1] != r.phase:
+            seq.append(r.phase)
+    return seq
+
+
+@pytest.fixture(scope="module")
+def nominal(request):
+    from tests.conftest import CONFIG_DIR
+
+    return run_mission(fake_config(CONFIG_DIR))
+
+
+def test_tick_timing_is_exact_in_lockstep(nominal) -> None:
+    rt, results, _ = nominal
+    ts = np.array([r.t for r in results])
+    periods = np.diff(ts)
+    np.testing.assert_allclose(periods, 1 / 30, atol=1e-9)
+    assert rt.loop.stats.missed_deadlines == 0
+    assert rt.loop.stats.step_errors == 0
+    # absolute deadlines: tick k at exactly k / 30 s
+    np.testing.assert_allclose(ts, ts[0] + np.arange(len(ts)) / 30, atol=1e-9)
+
+
+def test_phase_sequence_and_grasp(nominal) -> None:
+    rt, results, plant = nominal
+    seq = phases(results)
+    assert seq == [
+        Phase.IDLE, Phase.ARMED, Phase.TAKEOFF, Phase.HOVER, Phase.APPROACH, Phase.GRASP,
+        Phase.LIFT,
+        Phase.TERMINAL, Phase.LAND, Phase.DISARMED,
+    ], seq  # fmt: skip
+    assert rt.core.mission.grasped and rt.core.mission.lift_done
+    pilots = {r.pilot for r in results if r.phase in (Phase.APPROACH, Phase.LIFT)}
+    assert pilots == {"classical"}
+    assert {r.pilot for r in results if r.phase == Phase.HOVER} == {"fallback"}
+    assert all(r.level == Level.NOMINAL for r in results)
+    # the RC channels were decoded by the fake FC: disarmed at the end
+    assert results[-1].armed is False and plant.armed is False
+
+
+def test_mocap_dropout_climbs_the_ladder(config_dir) -> None:
+    cfg = fake_config(config_dir)
+    # permanent dropout starting during the hover
+    rt, results, plant = run_mission(cfg, dropouts=[(4.0, 1e9)], until=20.0)
+    levels = [r.level for r in results]
+    assert Level.BLIND_DESCENT in levels
+    first_blind = next(r for r in results if r.level == Level.BLIND_DESCENT)
+    assert (
+        4.0 + cfg.safety.mocap_lost_s - 0.05 <= first_blind.t <= 4.0 + cfg.safety.mocap_lost_s + 0.1
+    )
+    assert {r.pilot for r in results if r.level == Level.BLIND_DESCENT} <= {"blind", "off"}
+    # it descends and ends disarmed on the ground, without hitting hard
+    assert results[-1].armed is False
+    assert plant.p[2] < 0.05
+
+
+def test_short_dropout_recovers(config_dir) -> None:
+    cfg = fake_config(config_dir)
+    rt, results, _ = run_mission(cfg, dropouts=[(3.5, 3.62)])
+    assert max(r.level for r in results) <= Level.NOMINAL + 0
+    assert rt.core.mission.lift_done
+
+
+def test_step_exception_is_contained(config_dir) -> None:
+    cfg = fake_config(config_dir)
+    plant = PointMassPlant()
+    clock = SimClock()
+    rt = assemble(
+        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
+        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
+    )  # fmt: skip
+
+    def boom(*a, **k):
+        raise RuntimeError("injected")
+
+    rt.core.estimator.estimate = boom  # type: ignore[method-assign]
+    out = rt.loop.tick(0.0)
+    assert out is None and rt.loop.stats.step_errors == 1
+    # the FC still got a complete, disarmed channel set
+    assert len(rt.fc.channels) == cfg.drivers.fc.n_channels
+    assert rt.fc.channels[cfg.drivers.fc.arm_channel] == cfg.drivers.fc.disarm_us
