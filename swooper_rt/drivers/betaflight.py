@@ -1,0 +1,531 @@
+"""The Betaflight flight-controller link over MSP (serial device or ``socket://host:port``).
+
+:class:`BetaflightLink` implements :class:`~swooper_rt.drivers.base.FlightController`.
+Transport: pyserial-asyncio-fast (``create_serial_connection``), so the serial
+device (or the SITL's TCP socket) is watched by the event loop itself; no
+reader thread, no executor hop per frame, and a pty works as well as a UART.
+
+The FC handles one MSP command per serial-task run, so the link never has more
+than one request in flight (:meth:`BetaflightLink.request` holds a lock until
+the reply, an error reply or the timeout). Its scheduler (:meth:`run`) sends
+MSP_SET_RAW_RC at ``rc_rate_hz`` with the latest channels given to
+:meth:`set_rc` (nothing before the first call: the driver never invents
+channels) and polls RAW_IMU at ``imu_rate_hz``; ATTITUDE, ANALOG and STATUS_EX
+ride along in the same transaction (MSP_MULTIPLE_MSP) when they are due.
+
+Units are converted here and nowhere else (signs measured on Betaflight 4.6
+SITL, docs/betaflight.md): RAW_IMU gyro LSB / ``gyro_lsb_per_dps`` -> rad/s and
+RAW_IMU acc LSB / ``acc_1g_lsb`` * g -> m/s^2, both already on body FLU axes;
+ATTITUDE roll right-down positive (= project roll), pitch nose-up positive
+(= -project pitch), yaw clockwise heading (= -project yaw).
+
+Receiver setups (``receiver``):
+
+- ``msp``: feature RX_MSP, MSP is the receiver. When SET_RAW_RC frames stop for
+  150 ms the FC enters its own failsafe (configure ``failsafe_procedure``).
+- ``msp_override``: a safety pilot's receiver is the real receiver and the MSP
+  OVERRIDE mode on one of its switches hands the masked channels to MSP. When
+  frames stop, Betaflight 4.5/4.6 holds the last MSP values, so the daemon is
+  not its own failsafe there: the pilot's override switch and arm switch are.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import serial
+import serial_asyncio_fast
+
+from swooper_rt.clock import Clock
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
+from swooper_rt.drivers import msp
+from swooper_rt.drivers.base import DriverError
+from swooper_rt.drivers.msp import BoxId, Cmd, MspFrame
+from swooper_rt.samples import FcStatus, ImuSample, Inbox
+
+GRAVITY = 9.80665
+MULTIPLE_MSP = 230
+RX_MSP_FEATURE_BIT = 14
+LINK_LOST_AFTER = 3
+"""Consecutive failed transactions (each after its retries) that mark the link lost."""
+
+
+class MspError(DriverError):
+    """The FC answered with an MSP error reply, or did not answer in time."""
+
+
+class MspTimeout(MspError):
+    """No reply within the timeout, after all retries."""
+
+
+def gyro_to_rad_s(raw: Sequence[int], lsb_per_dps: float) -> np.ndarray:
+    """RAW_IMU gyro (LSB, Betaflight axes = body FLU) -> rad/s body FLU."""
+    return np.radians(np.asarray(raw, dtype=float) / lsb_per_dps)
+
+
+def acc_to_m_s2(raw: Sequence[int], lsb_per_g: float) -> np.ndarray:
+    """RAW_IMU acc (LSB, body FLU axes) -> specific force m/s^2 body FLU (+g on z when level)."""
+    return np.asarray(raw, dtype=float) * (GRAVITY / lsb_per_g)
+
+
+def attitude_to_rad(a: msp.Attitude) -> np.ndarray:
+    """MSP_ATTITUDE -> project (roll, pitch, yaw) in rad, ZYX, yaw wrapped to [-pi, pi)."""
+    yaw = -math.radians(a.yaw_deg)
+    yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+    return np.array(
+        [math.radians(a.roll_decideg / 10.0), -math.radians(a.pitch_decideg / 10.0), yaw]
+    )
+
+
+def decode_multiple(payload: bytes, cmds: Sequence[int]) -> dict[int, bytes]:
+    """MSP_MULTIPLE_MSP reply -> payload per command (u8 length + data each, in request order)."""
+    out: dict[int, bytes] = {}
+    off = 0
+    for cmd in cmds:
+        if off >= len(payload):
+            break
+        n = payload[off]
+        if off + 1 + n > len(payload):
+            raise msp.MspDecodeError("MULTIPLE_MSP: truncated sub-reply")
+        out[cmd] = payload[off + 1 : off + 1 + n]
+        off += 1 + n
+    return out
+
+
+class _Protocol(asyncio.Protocol):
+    """Feeds received bytes to the parser and hands frames to the link."""
+
+    def __init__(self, link: BetaflightLink) -> None:
+        self.link = link
+        self.lost = asyncio.Event()
+
+    def data_received(self, data: bytes) -> None:
+        for frame in self.link._parser.feed(data):
+            self.link._on_frame(frame)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.lost.set()
+        self.link._on_connection_lost(exc)
+
+
+class BetaflightLink:
+    """MSP link to a Betaflight FC; see the module docstring for what it sends when.
+
+    ``expected_rates`` (the config's rate profile) makes :meth:`start` refuse
+    an FC whose RC_TUNING disagrees with it.
+    """
+
+    def __init__(
+        self, cfg: FcDriverConfig, expected_rates: RateProfileConfig | None = None
+    ) -> None:
+        self.cfg = cfg
+        self.expected_rates = expected_rates
+        self._parser = msp.MspParser()
+        self._transport: asyncio.Transport | None = None
+        self._protocol: _Protocol | None = None
+        self._lock = asyncio.Lock()
+        self._pending: tuple[int, asyncio.Future[MspFrame]] | None = None
+        self._channels: tuple[int, ...] | None = None
+        self._failures = 0
+        self._link_ok = True
+        self._multiple_ok = True
+        self._closed = False
+        self.info: dict[str, Any] = {}
+        self.arm_box_index: int | None = None
+        self.failsafe_box_index: int | None = None
+        self.override_box_index: int | None = None
+        self.last_status: msp.Status | None = None
+        self.last_attitude: np.ndarray | None = None
+        self.last_battery_v: float | None = None
+        self.last_imu: ImuSample | None = None
+        self._counts: dict[str, int] = {
+            "requests": 0,
+            "replies": 0,
+            "timeouts": 0,
+            "retries": 0,
+            "error_replies": 0,
+            "unexpected_frames": 0,
+            "decode_errors": 0,
+            "rc_sent": 0,
+            "rc_late": 0,
+            "imu_samples": 0,
+            "imu_late": 0,
+            "status_updates": 0,
+            "link_lost": 0,
+        }
+
+    # ------------------------------------------------------------------ transport
+
+    async def open(self) -> None:
+        """Open the serial device or socket (DriverError when it cannot be opened)."""
+        if self._transport is not None:
+            return
+        loop = asyncio.get_running_loop()
+        try:
+            self._transport, _ = await serial_asyncio_fast.create_serial_connection(
+                loop, lambda: _Protocol(self), self.cfg.port, baudrate=self.cfg.baudrate
+            )
+        except (OSError, serial.SerialException, ValueError) as e:
+            raise DriverError(f"fc: cannot open {self.cfg.port}: {e}") from e
+        self._protocol = self._transport.get_protocol()  # type: ignore[assignment]
+        self._closed = False
+
+    def _on_frame(self, frame: MspFrame) -> None:
+        pending = self._pending
+        if pending is not None and frame.cmd == pending[0] and frame.direction != "<":
+            fut = pending[1]
+            if not fut.done():
+                fut.set_result(frame)
+                return
+        self._counts["unexpected_frames"] += 1
+
+    def _on_connection_lost(self, exc: Exception | None) -> None:
+        self._transport = None
+        if self._pending is not None and not self._pending[1].done():
+            self._pending[1].set_exception(DriverError(f"fc: connection lost ({exc})"))
+
+    async def request(
+        self,
+        cmd: int,
+        payload: bytes = b"",
+        timeout_s: float | None = None,
+        retries: int | None = None,
+    ) -> MspFrame:
+        """Send one MSP v1 command and return its reply; one request in flight at a time.
+
+        Retries on timeout; raises :class:`MspTimeout` when every attempt timed
+        out, :class:`MspError` on an error reply, DriverError when not connected.
+        """
+        timeout_s = self.cfg.request_timeout_s if timeout_s is None else timeout_s
+        retries = self.cfg.retries if retries is None else retries
+        wire = msp.encode(cmd, payload)
+        async with self._lock:
+            loop = asyncio.get_running_loop()
+            for attempt in range(retries + 1):
+                if self._transport is None:
+                    raise DriverError(f"fc: not connected to {self.cfg.port}")
+                fut: asyncio.Future[MspFrame] = loop.create_future()
+                self._pending = (cmd, fut)
+                self._transport.write(wire)
+                self._counts["requests"] += 1
+                if attempt:
+                    self._counts["retries"] += 1
+                try:
+                    frame = await asyncio.wait_for(fut, timeout_s)
+                except TimeoutError:
+                    self._counts["timeouts"] += 1
+                    for late in self._parser.resync():
+                        self._on_frame(late)
+                    if fut.done() and not fut.cancelled() and fut.exception() is None:
+                        frame = fut.result()
+                    else:
+                        continue
+                finally:
+                    self._pending = None
+                self._counts["replies"] += 1
+                if frame.direction == "!":
+                    self._counts["error_replies"] += 1
+                    raise MspError(f"fc: MSP command {cmd} refused (error reply)")
+                return frame
+            raise MspTimeout(f"fc: no reply to MSP command {cmd} after {retries + 1} attempts")
+
+    async def close(self) -> None:
+        """Close the port (safe to call twice). Sends nothing: the FC's failsafe takes over."""
+        self._closed = True
+        transport, self._transport = self._transport, None
+        if transport is not None:
+            transport.close()
+            if self._protocol is not None:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._protocol.lost.wait(), 1.0)
+
+    # ------------------------------------------------------------------ handshake
+
+    async def start(self) -> Mapping[str, Any]:
+        """Connect and check the FC is a Betaflight set up for swooper-rt; returns what it learned.
+
+        Keys: api_version ("1.47"), variant, board, features, box_ids,
+        arm_box_index, override_box_index, mode_ranges, rc_tuning
+        (:class:`~swooper_rt.drivers.msp.RcTuning`), rate_profile
+        (``RateProfileConfig`` keyword arguments), arming_disable_flags,
+        receiver. Raises DriverError with the reason when it must not fly.
+        """
+        await self.open()
+        try:
+            info = await self._handshake()
+        except (msp.MspDecodeError, MspError) as e:
+            await self.close()
+            raise DriverError(f"fc: handshake failed: {e}") from e
+        except DriverError:
+            await self.close()
+            raise
+        self.info = info
+        return info
+
+    async def _handshake(self) -> dict[str, Any]:
+        api = msp.decode_api_version((await self.request(Cmd.API_VERSION)).payload)
+        variant = msp.decode_fc_variant((await self.request(Cmd.FC_VARIANT)).payload)
+        if variant != "BTFL":
+            raise DriverError(f"fc: flight controller firmware is {variant!r}, not Betaflight")
+        box_ids = msp.decode_box_ids((await self.request(Cmd.BOXIDS)).payload)
+        if BoxId.ARM not in box_ids:
+            raise DriverError("fc: the FC reports no ARM mode")
+        self.arm_box_index = box_ids.index(BoxId.ARM)
+        self.failsafe_box_index = (
+            box_ids.index(BoxId.FAILSAFE) if BoxId.FAILSAFE in box_ids else None
+        )
+        self.override_box_index = (
+            box_ids.index(BoxId.MSP_OVERRIDE) if BoxId.MSP_OVERRIDE in box_ids else None
+        )
+        tuning = msp.decode_rc_tuning((await self.request(Cmd.RC_TUNING)).payload)
+        status = msp.decode_status((await self.request(Cmd.STATUS_EX)).payload)
+        self.last_status = status
+        features = msp.decode_feature_config((await self.request(Cmd.FEATURE_CONFIG)).payload)
+        ranges = msp.decode_mode_ranges((await self.request(Cmd.MODE_RANGES)).payload)
+        info: dict[str, Any] = {
+            "api_version": api.text,
+            "variant": variant,
+            "features": msp.feature_names(features),
+            "box_ids": box_ids,
+            "arm_box_index": self.arm_box_index,
+            "override_box_index": self.override_box_index,
+            "mode_ranges": ranges,
+            "rc_tuning": tuning,
+            "rate_profile": tuning.rate_profile_fields(),
+            "arming_disable_flags": status.arming_disable_names,
+            "armed": status.box_active(self.arm_box_index),
+            "receiver": self.cfg.receiver,
+        }
+        self._check_receiver(features)
+        self._check_arm_range(ranges)
+        self._check_rates(tuning)
+        return info
+
+    def _check_receiver(self, features: int) -> None:
+        rx_msp = bool(features >> RX_MSP_FEATURE_BIT & 1)
+        if self.cfg.receiver == "msp" and not rx_msp:
+            raise DriverError("fc: receiver 'msp' needs feature RX_MSP (CLI: feature RX_MSP)")
+        if self.cfg.receiver == "msp_override":
+            if rx_msp:
+                raise DriverError(
+                    "fc: receiver 'msp_override' needs a real receiver, but feature RX_MSP is on"
+                )
+            if self.override_box_index is None:
+                raise DriverError("fc: receiver 'msp_override' needs the MSP OVERRIDE mode")
+
+    def _check_arm_range(self, ranges: Sequence[msp.ModeRange]) -> None:
+        aux = self.cfg.arm_channel - 4
+        arm = [
+            r
+            for r in ranges
+            if r.permanent_id == BoxId.ARM and r.aux_index == aux and r.start_step < r.end_step
+        ]
+        if not arm:
+            raise DriverError(
+                f"fc: no ARM mode range on AUX{aux + 1} (CLI: aux 0 0 {aux} 1700 2100 0 0)"
+            )
+        arms = any(r.start_us <= self.cfg.arm_us <= r.end_us for r in arm)
+        disarms = not any(r.start_us <= self.cfg.disarm_us <= r.end_us for r in arm)
+        if not (arms and disarms):
+            raise DriverError(
+                f"fc: ARM range on AUX{aux + 1} must contain arm_us {self.cfg.arm_us} "
+                f"and not disarm_us {self.cfg.disarm_us}"
+            )
+
+    def _check_rates(self, tuning: msp.RcTuning) -> None:
+        if self.expected_rates is None:
+            return
+        fields = tuning.rate_profile_fields()
+        diffs = [
+            f"{k}: FC {v} != config {getattr(self.expected_rates, k)}"
+            for k, v in fields.items()
+            if (tuple(v) if isinstance(v, tuple) else v) != getattr(self.expected_rates, k)
+        ]
+        if diffs:
+            raise DriverError("fc: rate profile differs from config: " + "; ".join(diffs))
+
+    # ------------------------------------------------------------------ commands
+
+    def set_rc(self, channels_us: Sequence[int]) -> None:
+        """Latest RC channels (µs, FC channel order); sent at the next RC slot, clamped."""
+        if not 1 <= len(channels_us) <= msp.MAX_RC_CHANNELS:
+            raise ValueError(f"fc: 1..{msp.MAX_RC_CHANNELS} channels, got {len(channels_us)}")
+        self._channels = tuple(min(msp.RC_MAX_US, max(msp.RC_MIN_US, int(c))) for c in channels_us)
+
+    async def send_rc(self) -> bool:
+        """Send the latest channels now (False when :meth:`set_rc` was never called)."""
+        if self._channels is None:
+            return False
+        await self.request(Cmd.SET_RAW_RC, msp.encode_set_raw_rc(self._channels))
+        self._counts["rc_sent"] += 1
+        return True
+
+    async def read_rc(self) -> tuple[int, ...]:
+        """The FC's current RC channels (MSP_RC, internal order R, P, Y, T, AUX1..)."""
+        return msp.decode_rc((await self.request(Cmd.RC)).payload)
+
+    async def read_imu(self, clock: Clock) -> ImuSample:
+        """One RAW_IMU poll as an :class:`ImuSample` (timestamp: midpoint of the transaction)."""
+        t0 = clock.now()
+        frame = await self.request(Cmd.RAW_IMU)
+        return self._imu_sample(frame.payload, (t0 + clock.now()) / 2)
+
+    def _imu_sample(self, payload: bytes, t: float) -> ImuSample:
+        raw = msp.decode_raw_imu(payload)
+        sample = ImuSample(
+            t=t,
+            gyro=gyro_to_rad_s(raw.gyro, self.cfg.gyro_lsb_per_dps),
+            accel=acc_to_m_s2(raw.acc, self.cfg.acc_1g_lsb),
+        )
+        self.last_imu = sample
+        self._counts["imu_samples"] += 1
+        return sample
+
+    async def poll(self, cmds: Sequence[int]) -> dict[int, bytes]:
+        """Payload per command of several reply-only commands, read in one transaction.
+
+        Uses MSP_MULTIPLE_MSP; falls back to one request per command (for good)
+        when the FC refuses it.
+        """
+        if len(cmds) > 1 and self._multiple_ok:
+            try:
+                frame = await self.request(MULTIPLE_MSP, bytes(cmds))
+            except MspError as e:
+                if isinstance(e, MspTimeout):
+                    raise
+                self._multiple_ok = False
+            else:
+                return decode_multiple(frame.payload, cmds)
+        return {c: (await self.request(c)).payload for c in cmds}
+
+    # ------------------------------------------------------------------ scheduler
+
+    def _status(self, t: float) -> FcStatus:
+        s = self.last_status
+        flags = s.arming_disable_names if s is not None else ()
+        armed = bool(
+            s is not None and self.arm_box_index is not None and s.box_active(self.arm_box_index)
+        )
+        failsafe = "FAILSAFE" in flags or bool(
+            s is not None
+            and self.failsafe_box_index is not None
+            and s.box_active(self.failsafe_box_index)
+        )
+        return FcStatus(
+            t=t,
+            armed=armed,
+            arming_disable_flags=flags,
+            battery_v=self.last_battery_v,
+            failsafe=failsafe,
+            link_ok=self._link_ok,
+            attitude=self.last_attitude,
+        )
+
+    def _apply(self, cmd: int, payload: bytes, t: float, inbox: Inbox) -> None:
+        if cmd == Cmd.RAW_IMU:
+            inbox.put_imu(self._imu_sample(payload, t))
+        elif cmd == Cmd.ATTITUDE:
+            self.last_attitude = attitude_to_rad(msp.decode_attitude(payload))
+        elif cmd == Cmd.ANALOG:
+            self.last_battery_v = msp.decode_analog(payload).battery_v
+        elif cmd == Cmd.STATUS_EX:
+            self.last_status = msp.decode_status(payload)
+            self._counts["status_updates"] += 1
+
+    def _transaction_ok(self, inbox: Inbox, t: float) -> None:
+        self._failures = 0
+        if not self._link_ok:
+            self._link_ok = True
+            inbox.put_fc_status(self._status(t))
+
+    def _transaction_failed(self, inbox: Inbox, t: float) -> None:
+        self._failures += 1
+        if self._link_ok and self._failures >= LINK_LOST_AFTER:
+            self._link_ok = False
+            self._counts["link_lost"] += 1
+            inbox.put_fc_status(self._status(t))
+
+    async def run(self, inbox: Inbox, clock: Clock) -> None:
+        """Scheduler task: RC at ``rc_rate_hz``, IMU at ``imu_rate_hz`` (+ the slower reads).
+
+        Deadlines are absolute; a slot missed by more than a period is skipped
+        and counted (``rc_late``, ``imu_late``). Errors of one transaction are
+        counted and the loop goes on; ``LINK_LOST_AFTER`` failures in a row
+        report ``FcStatus(link_ok=False)`` and a good transaction restores it.
+        Returns when the connection closes.
+        """
+        cfg = self.cfg
+        periods = {
+            "rc": 1.0 / cfg.rc_rate_hz,
+            Cmd.RAW_IMU: 1.0 / cfg.imu_rate_hz,
+            Cmd.ATTITUDE: 1.0 / cfg.attitude_rate_hz if cfg.attitude_rate_hz > 0 else 0.0,
+            Cmd.ANALOG: 1.0 / cfg.analog_rate_hz if cfg.analog_rate_hz > 0 else 0.0,
+            Cmd.STATUS_EX: 1.0 / cfg.status_rate_hz if cfg.status_rate_hz > 0 else 0.0,
+        }
+        now = clock.now()
+        due = {k: now for k, p in periods.items() if p > 0}
+        while not self._closed:
+            now = clock.now()
+            if self._transport is None:
+                if self._link_ok:
+                    self._link_ok = False
+                    self._counts["link_lost"] += 1
+                    inbox.put_fc_status(self._status(now))
+                return
+            try:
+                if now >= due["rc"]:
+                    due["rc"] = self._advance(due["rc"], periods["rc"], now, "rc_late")
+                    if await self.send_rc():
+                        self._transaction_ok(inbox, clock.now())
+                    continue
+                reads = [k for k, t_due in due.items() if k != "rc" and now >= t_due]
+                if reads:
+                    if Cmd.RAW_IMU in reads:
+                        reads.remove(Cmd.RAW_IMU)
+                        reads.insert(0, Cmd.RAW_IMU)
+                    for k in reads:
+                        late = "imu_late" if k == Cmd.RAW_IMU else ""
+                        due[k] = self._advance(due[k], periods[k], now, late)
+                    t0 = clock.now()
+                    payloads = await self.poll(reads)
+                    t = (t0 + clock.now()) / 2
+                    for k, payload in payloads.items():
+                        try:
+                            self._apply(k, payload, t, inbox)
+                        except msp.MspDecodeError:
+                            self._counts["decode_errors"] += 1
+                    if Cmd.STATUS_EX in payloads or Cmd.ANALOG in payloads:
+                        inbox.put_fc_status(self._status(t))
+                    self._transaction_ok(inbox, clock.now())
+                    continue
+            except msp.MspDecodeError:
+                self._counts["decode_errors"] += 1
+                continue
+            except MspTimeout:
+                self._transaction_failed(inbox, clock.now())
+                continue
+            except MspError:
+                continue
+            except DriverError:
+                continue
+            await clock.sleep_until(min(due.values()))
+
+    def _advance(self, t_due: float, period: float, now: float, late_counter: str) -> float:
+        nxt = t_due + period
+        if nxt <= now:
+            if late_counter:
+                self._counts[late_counter] += 1
+            nxt = now + period
+        return nxt
+
+    @property
+    def stats(self) -> Mapping[str, int]:
+        """Link counters plus the parser's (prefixed ``msp_``)."""
+        out = dict(self._counts)
+        out.update({f"msp_{k}": v for k, v in self._parser.stats.items()})
+        return out
