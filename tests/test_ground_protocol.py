@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
 import json
 import math
 
@@ -112,6 +114,19 @@ def test_to_jsonable_unpacks_numpy_and_nulls_non_finite():
     assert json.loads(dumps(value))["p"][1] is None
     with pytest.raises(TypeError):
         to_jsonable({"x": object()})
+
+
+def test_to_jsonable_handles_dataclasses_and_enums():
+    class Level(enum.Enum):
+        WARN = 1
+
+    @dataclasses.dataclass
+    class Estimate:
+        p: np.ndarray
+        level: Level
+
+    out = to_jsonable({"est": Estimate(np.zeros(3), Level.WARN)})
+    assert out == {"est": {"p": [0.0, 0.0, 0.0], "level": "WARN"}}
 
 
 def test_decode_reply_rejects_replies_without_core_keys():

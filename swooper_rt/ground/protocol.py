@@ -29,6 +29,7 @@ with a reason, never anything else.
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import json
 import math
@@ -151,7 +152,11 @@ def parse_json(raw: bytes) -> Any:
 
 
 def to_jsonable(value: Any) -> Any:
-    """``value`` as plain JSON types: NumPy arrays/scalars unpacked, non-finite floats -> None."""
+    """``value`` as plain JSON types.
+
+    NumPy arrays and scalars become lists and numbers, dataclasses mappings, enums
+    their names; non-finite floats become None.
+    """
     if isinstance(value, enum.Enum) and not isinstance(value, int | str):
         return value.name
     if isinstance(value, bool) or value is None or isinstance(value, str):
@@ -164,6 +169,8 @@ def to_jsonable(value: Any) -> Any:
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [to_jsonable(v) for v in value]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: to_jsonable(getattr(value, f.name)) for f in dataclasses.fields(value)}
     tolist = getattr(value, "tolist", None)
     if callable(tolist):
         return to_jsonable(tolist())
