@@ -12,6 +12,7 @@ import logging
 import math
 import os
 import stat
+import sys
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -572,3 +573,22 @@ def test_ctl_keys_creates_a_private_pair(tmp_path, capsys):
     assert ctl_main(["keys", str(tmp_path / "k"), "--name", "station"]) == 2
     assert ctl_main(["keys", str(tmp_path / "k"), "--name", "station", "--force"]) == 0
     assert load_secret_keypair(secret)[0] != pub
+
+
+async def test_ctl_as_a_separate_process(served, keydir):
+    server, handler = served
+    repo = Path(__file__).resolve().parent.parent
+    env = {**os.environ, "PYTHONPATH": str(repo)}
+    proc = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "swooper_rt.ground.ctl",
+        *ctl_args(server, keydir),
+        "--json",
+        "takeoff",
+        stdout=asyncio.subprocess.PIPE,
+        env=env,
+    )
+    out, _ = await asyncio.wait_for(proc.communicate(), 30)
+    assert proc.returncode == 0
+    assert json.loads(out)["accepted"] is True and handler.calls[0].name == "takeoff"
