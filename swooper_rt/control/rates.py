@@ -33,7 +33,7 @@ SETPOINT_RATE_LIMIT_DPS = 1998.0
 RC_RATE_INCREMENTAL = 14.54
 SUPER_FACTOR_MIN = 0.01
 """Lower clamp of the ``1 - a*S`` denominator in the BETAFLIGHT, KISS and QUICK curves."""
-_BISECTION_STEPS = 60
+_BISECTION_STEPS = 45
 
 
 def _clamp(v: float, lo: float, hi: float) -> float:
