@@ -11,7 +11,8 @@ Each event is ``(t, kind, details)`` (:class:`Event`, a NamedTuple). Kinds:
   touched the object (details: part, other, speed_mps = drone speed just before).
 - ``touchdown`` / ``landed``: ground contact at or below the crash speed; landed
   once the drone has rested there (speed < 0.05 m/s) for 0.5 s.
-- ``crash``: ground contact above the crash speed, or leaving the geofence
+- ``crash``: ground contact above the crash speed (reported once; later ground
+  contacts of a crashed drone are not events), or leaving the geofence
   above it (details: where, speed_mps). A slow geofence exit is ``geofence``.
 - ``object_knocked_over`` / ``object_fell``: the unheld object tilted beyond
   the limit, or its centre dropped below the table top.
@@ -26,7 +27,8 @@ from typing import Any, NamedTuple
 from swooper_rt.hil.world import BASE, FINGER_LEFT, FINGER_RIGHT
 
 PART_NAMES = {BASE: "body", FINGER_LEFT: "finger_left", FINGER_RIGHT: "finger_right"}
-AIRBORNE_CLEARANCE_M = 0.03
+AIRBORNE_CLEARANCE_M = 0.10
+"""Height above rest that counts as airborne (bounces below it are not take-offs)."""
 REST_SPEED_MPS = 0.05
 REST_TIME_S = 0.5
 SIDE_COS = 0.5
@@ -92,6 +94,7 @@ class EventMonitor:
         self._landed_reported = True
         self._rest_since: float | None = None
         self._outside = False
+        self._ground_crash = False
         self._knocked = False
         self._fell = False
 
@@ -118,9 +121,11 @@ class EventMonitor:
         part, name = PART_NAMES.get(link, f"link{link}"), self._names[other]
         speed = round(speed, 4)
         if other == self._ground:
-            if any(o == self._ground for _, o in self._active):
+            if any(o == self._ground for _, o in self._active) or self._ground_crash:
                 return
             if speed > self._crash:
+                self._ground_crash = True
+                self.airborne = False
                 self.add(t, "crash", where="ground", part=part, speed_mps=speed)
             elif self.airborne:
                 self.add(t, "touchdown", part=part, speed_mps=speed)

@@ -148,6 +148,11 @@ class SimFc:
                 continue
             self.rc_frames += 1
 
+    def settle_motors(self, throttle: float) -> None:
+        """Set the motor lag to its steady state for ``throttle`` with zero axis demand
+        (scripted tests that start in flight)."""
+        self.motor[:] = self._idle + (1.0 - self._idle) * min(max(throttle, 0.0), 1.0)
+
     # ------------------------------------------------------------------ state
 
     @property

@@ -152,6 +152,7 @@ class Twin:
         self.gripper_width = self.gripper_target
         w.reset_finger_opening(self.opening_m(self.gripper_width))
         self._attach_opening = 0.0
+        self.attach_count = 0
         self._finger_depth = gr.mount_offset_m + gr.finger_length_m
         o = scenario.obj
         self._obj_reach = 0.5 * math.sqrt(sum(s * s for s in o.size_m)) + NEAR_MARGIN_M
@@ -175,6 +176,14 @@ class Twin:
         """Servo target, normalised width (-1 closed, +1 open); the servo slews to it."""
         if math.isfinite(width):
             self.gripper_target = min(1.0, max(-1.0, float(width)))
+
+    def place_drone(self, position: Sequence[float], yaw: float = 0.0) -> None:
+        """Teleport the drone to ``position`` (m, world) and ``yaw`` (rad), level and at rest
+        (scripted tests, kinematic holds)."""
+        q = (0.0, 0.0, math.sin(yaw / 2.0), math.cos(yaw / 2.0))
+        self.world.set_drone_pose((float(position[0]), float(position[1]), float(position[2])), q)
+        self._read_state()
+        self._v_prev = self._vel
 
     def opening_m(self, width: float) -> float:
         """Finger opening (m) for a normalised width."""
@@ -269,6 +278,7 @@ class Twin:
             if left and right:
                 w.attach_object()
                 self._attach_opening = w.finger_opening()
+                self.attach_count += 1
                 m.add(
                     t,
                     "grasp",

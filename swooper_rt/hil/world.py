@@ -98,6 +98,7 @@ class World:
         ]
         self._constraint: int | None = None
         self._finger_target = -1.0
+        self._hold_opening = 0.0
 
     # ------------------------------------------------------------------ building
 
@@ -252,7 +253,8 @@ class World:
 
     def set_finger_opening(self, opening_m: float) -> None:
         """Drive both fingers to a total opening between their inner faces (m)."""
-        q = max(0.0, opening_m) / 2.0
+        floor = self._hold_opening if self._constraint is not None else 0.0
+        q = max(floor, opening_m) / 2.0
         if q == self._finger_target:
             return
         self._finger_target = q
@@ -289,7 +291,8 @@ class World:
         return self._constraint is not None
 
     def attach_object(self) -> None:
-        """Hold the object rigidly in its current pose relative to the drone base."""
+        """Hold the object rigidly in its current pose relative to the drone base; the
+        fingers stay at their current opening (they cannot close through it)."""
         if self._constraint is not None:
             return
         c = self.cid
@@ -302,6 +305,7 @@ class World:
             (0, 0, 0, 1), physicsClientId=c,
         )  # fmt: skip
         p.changeConstraint(self._constraint, maxForce=50.0, physicsClientId=c)
+        self._hold_opening = self.finger_opening()
         for link in (BASE, FINGER_LEFT, FINGER_RIGHT):
             p.setCollisionFilterPair(self.drone, self.obj, link, BASE, 0, physicsClientId=c)
 
