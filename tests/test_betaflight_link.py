@@ -43,6 +43,7 @@ class FakeFc:
     """
 
     variant: str = "BTFL"
+    board: str = "S7X2"
     features: int = 1 << 14
     box_ids: tuple[int, ...] = BOX_IDS
     mode_ranges: tuple[msp.ModeRange, ...] = (msp.ModeRange(0, 0, 32, 48),)
@@ -119,6 +120,7 @@ class FakeFc:
         table = {
             Cmd.API_VERSION: lambda: b"\x00\x01\x2f",
             Cmd.FC_VARIANT: lambda: self.variant.encode(),
+            Cmd.BOARD_INFO: lambda: self.board.encode() + bytes(8),
             Cmd.BOXIDS: lambda: msp.encode_box_ids(self.box_ids),
             Cmd.RC_TUNING: lambda: msp.encode_rc_tuning(TUNING),
             Cmd.STATUS_EX: lambda: msp.encode_status(self.status()),
@@ -206,6 +208,22 @@ async def test_msp_override_needs_the_override_box(fake: FakeFc) -> None:
     info = await link.start()
     assert info["override_box_index"] == len(BOX_IDS)
     await link.close()
+
+
+async def test_sitl_board_needs_the_sitl_accelerometer_scale(fake: FakeFc) -> None:
+    fake.board = "SITL"
+    with pytest.raises(DriverError, match="acc_1g_lsb: 256"):
+        await BetaflightLink(_cfg(fake.path)).start()
+    link = BetaflightLink(_cfg(fake.path, acc_1g_lsb=256.0))
+    assert (await link.start())["board"] == "SITL"
+    await link.close()
+
+
+async def test_every_problem_is_named(fake: FakeFc) -> None:
+    fake.features = 0
+    fake.mode_ranges = ()
+    with pytest.raises(DriverError, match=r"RX_MSP.*; no ARM mode range"):
+        await BetaflightLink(_cfg(fake.path)).start()
 
 
 async def test_rate_profile_mismatch_is_refused(fake: FakeFc) -> None:

@@ -49,6 +49,7 @@ from swooper_rt.drivers.msp import BoxId, Cmd, MspFrame
 from swooper_rt.samples import FcStatus, ImuSample, Inbox
 
 GRAVITY = 9.80665
+SITL_ACC_1G_LSB = 256.0
 MULTIPLE_MSP = 230
 RX_MSP_FEATURE_BIT = 14
 LINK_LOST_AFTER = 3
@@ -247,78 +248,99 @@ class BetaflightLink:
     # ------------------------------------------------------------------ handshake
 
     async def start(self) -> Mapping[str, Any]:
-        """Connect and check the FC is a Betaflight set up for swooper-rt; returns what it learned.
+        """Connect, :meth:`identify` the FC and refuse it when :meth:`problems` finds any.
 
-        Keys: api_version ("1.47"), variant, board, features, box_ids,
-        arm_box_index, override_box_index, mode_ranges, rc_tuning
-        (:class:`~swooper_rt.drivers.msp.RcTuning`), rate_profile
-        (``RateProfileConfig`` keyword arguments), arming_disable_flags,
-        receiver. Raises DriverError with the reason when it must not fly.
+        Returns the :meth:`identify` mapping. Raises DriverError naming every
+        reason the FC must not be flown by swooper-rt as configured.
         """
         await self.open()
         try:
-            info = await self._handshake()
+            info = await self.identify()
         except (msp.MspDecodeError, MspError) as e:
             await self.close()
             raise DriverError(f"fc: handshake failed: {e}") from e
         except DriverError:
             await self.close()
             raise
-        self.info = info
+        problems = self.problems(info)
+        if problems:
+            await self.close()
+            raise DriverError("fc: " + "; ".join(problems))
         return info
 
-    async def _handshake(self) -> dict[str, Any]:
+    async def identify(self) -> dict[str, Any]:
+        """Read what the FC is and how it is set up (no judgement; the link must be open).
+
+        Keys: api_version ("1.47"), variant ("BTFL"), board ("SITL", ...),
+        features (names), features_mask, box_ids (permanent ids in mode-flag
+        order), arm_box_index, failsafe_box_index, override_box_index,
+        mode_ranges, rc_tuning (:class:`~swooper_rt.drivers.msp.RcTuning`),
+        rate_profile (``RateProfileConfig`` keyword arguments),
+        arming_disable_flags (names), armed. Raises DriverError when the FC
+        does not run Betaflight.
+        """
         api = msp.decode_api_version((await self.request(Cmd.API_VERSION)).payload)
         variant = msp.decode_fc_variant((await self.request(Cmd.FC_VARIANT)).payload)
         if variant != "BTFL":
             raise DriverError(f"fc: flight controller firmware is {variant!r}, not Betaflight")
+        board = msp.decode_board_info((await self.request(Cmd.BOARD_INFO)).payload)
         box_ids = msp.decode_box_ids((await self.request(Cmd.BOXIDS)).payload)
-        if BoxId.ARM not in box_ids:
-            raise DriverError("fc: the FC reports no ARM mode")
-        self.arm_box_index = box_ids.index(BoxId.ARM)
-        self.failsafe_box_index = (
-            box_ids.index(BoxId.FAILSAFE) if BoxId.FAILSAFE in box_ids else None
-        )
-        self.override_box_index = (
-            box_ids.index(BoxId.MSP_OVERRIDE) if BoxId.MSP_OVERRIDE in box_ids else None
-        )
+
+        def index(box: int) -> int | None:
+            return box_ids.index(box) if box in box_ids else None
+
+        self.arm_box_index = index(BoxId.ARM)
+        self.failsafe_box_index = index(BoxId.FAILSAFE)
+        self.override_box_index = index(BoxId.MSP_OVERRIDE)
         tuning = msp.decode_rc_tuning((await self.request(Cmd.RC_TUNING)).payload)
         status = msp.decode_status((await self.request(Cmd.STATUS_EX)).payload)
         self.last_status = status
         features = msp.decode_feature_config((await self.request(Cmd.FEATURE_CONFIG)).payload)
         ranges = msp.decode_mode_ranges((await self.request(Cmd.MODE_RANGES)).payload)
-        info: dict[str, Any] = {
+        self.info = {
             "api_version": api.text,
             "variant": variant,
+            "board": board,
             "features": msp.feature_names(features),
+            "features_mask": features,
             "box_ids": box_ids,
             "arm_box_index": self.arm_box_index,
+            "failsafe_box_index": self.failsafe_box_index,
             "override_box_index": self.override_box_index,
             "mode_ranges": ranges,
             "rc_tuning": tuning,
             "rate_profile": tuning.rate_profile_fields(),
             "arming_disable_flags": status.arming_disable_names,
-            "armed": status.box_active(self.arm_box_index),
-            "receiver": self.cfg.receiver,
+            "armed": self.arm_box_index is not None and status.box_active(self.arm_box_index),
         }
-        self._check_receiver(features)
-        self._check_arm_range(ranges)
-        self._check_rates(tuning)
-        return info
+        return self.info
 
-    def _check_receiver(self, features: int) -> None:
-        rx_msp = bool(features >> RX_MSP_FEATURE_BIT & 1)
+    def problems(self, info: Mapping[str, Any]) -> list[str]:
+        """Reasons the identified FC must not be flown with this link's config (empty: fine)."""
+        out: list[str] = []
+        if info["arm_box_index"] is None:
+            out.append("the FC reports no ARM mode")
+        out += self._receiver_problems(info)
+        out += self._arm_range_problems(info["mode_ranges"])
+        out += self._rate_problems(info["rc_tuning"])
+        if info["board"] == "SITL" and self.cfg.acc_1g_lsb != SITL_ACC_1G_LSB:
+            out.append("the SITL's accelerometer reads 1 g = 256 LSB; set acc_1g_lsb: 256")
+        return out
+
+    def _receiver_problems(self, info: Mapping[str, Any]) -> list[str]:
+        rx_msp = bool(info["features_mask"] >> RX_MSP_FEATURE_BIT & 1)
         if self.cfg.receiver == "msp" and not rx_msp:
-            raise DriverError("fc: receiver 'msp' needs feature RX_MSP (CLI: feature RX_MSP)")
+            return ["receiver 'msp' needs feature RX_MSP (CLI: feature RX_MSP)"]
         if self.cfg.receiver == "msp_override":
+            out = []
             if rx_msp:
-                raise DriverError(
-                    "fc: receiver 'msp_override' needs a real receiver, but feature RX_MSP is on"
-                )
-            if self.override_box_index is None:
-                raise DriverError("fc: receiver 'msp_override' needs the MSP OVERRIDE mode")
+                out.append("receiver 'msp_override' needs a real receiver, but RX_MSP is on")
+            if info["override_box_index"] is None:
+                out.append("receiver 'msp_override' needs the MSP OVERRIDE mode")
+            return out
+        return []
 
-    def _check_arm_range(self, ranges: Sequence[msp.ModeRange]) -> None:
+    def _arm_range_problems(self, ranges: Sequence[msp.ModeRange]) -> list[str]:
         aux = self.cfg.arm_channel - 4
         arm = [
             r
@@ -326,28 +348,25 @@ class BetaflightLink:
             if r.permanent_id == BoxId.ARM and r.aux_index == aux and r.start_step < r.end_step
         ]
         if not arm:
-            raise DriverError(
-                f"fc: no ARM mode range on AUX{aux + 1} (CLI: aux 0 0 {aux} 1700 2100 0 0)"
-            )
+            return [f"no ARM mode range on AUX{aux + 1} (CLI: aux 0 0 {aux} 1700 2100 0 0)"]
         arms = any(r.start_us <= self.cfg.arm_us <= r.end_us for r in arm)
         disarms = not any(r.start_us <= self.cfg.disarm_us <= r.end_us for r in arm)
         if not (arms and disarms):
-            raise DriverError(
-                f"fc: ARM range on AUX{aux + 1} must contain arm_us {self.cfg.arm_us} "
+            return [
+                f"ARM range on AUX{aux + 1} must contain arm_us {self.cfg.arm_us} "
                 f"and not disarm_us {self.cfg.disarm_us}"
-            )
+            ]
+        return []
 
-    def _check_rates(self, tuning: msp.RcTuning) -> None:
+    def _rate_problems(self, tuning: msp.RcTuning) -> list[str]:
         if self.expected_rates is None:
-            return
-        fields = tuning.rate_profile_fields()
+            return []
         diffs = [
             f"{k}: FC {v} != config {getattr(self.expected_rates, k)}"
-            for k, v in fields.items()
-            if (tuple(v) if isinstance(v, tuple) else v) != getattr(self.expected_rates, k)
+            for k, v in tuning.rate_profile_fields().items()
+            if v != getattr(self.expected_rates, k)
         ]
-        if diffs:
-            raise DriverError("fc: rate profile differs from config: " + "; ".join(diffs))
+        return ["rate profile differs from config: " + "; ".join(diffs)] if diffs else []
 
     # ------------------------------------------------------------------ commands
 

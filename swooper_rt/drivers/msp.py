@@ -37,6 +37,7 @@ class Cmd(IntEnum):
     API_VERSION = 1
     FC_VARIANT = 2
     FC_VERSION = 3
+    BOARD_INFO = 4
     MODE_RANGES = 34
     SET_MODE_RANGE = 35
     FEATURE_CONFIG = 36
@@ -368,6 +369,12 @@ def encode_fc_variant(variant: str) -> bytes:
     if len(raw) != 4:
         raise ValueError("FC variant must be 4 ASCII characters")
     return raw
+
+
+def decode_board_info(payload: bytes) -> str:
+    """MSP_BOARD_INFO reply: the 4-character board identifier (``SITL`` for the simulator)."""
+    _need(payload, 4, "BOARD_INFO")
+    return payload[:4].decode("ascii", errors="replace").rstrip("\x00")
 
 
 ARMING_DISABLE_NAMES: tuple[str, ...] = (
