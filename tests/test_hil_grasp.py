@@ -1,4 +1,4 @@
-"""Grasping in the twin: a two-sided finger contact attaches the object, a one-sided one does not."""
+"""Grasping in the twin: two-sided finger contact attaches the object, one-sided does not."""
 
 from __future__ import annotations
 
@@ -9,11 +9,11 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from swooper_rt.config import CONFIG_DIR, load_config  # noqa: E402
-from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario  # noqa: E402
-from swooper_rt.hil.objects import load_object  # noqa: E402
-from swooper_rt.hil.scripted import ScriptedPilot  # noqa: E402
-from swooper_rt.hil.twin import Twin  # noqa: E402
+from swooper_rt.config import CONFIG_DIR, load_config
+from swooper_rt.hil.objects import load_object
+from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
+from swooper_rt.hil.scripted import ScriptedPilot
+from swooper_rt.hil.twin import Twin
 
 pytestmark = pytest.mark.hil
 

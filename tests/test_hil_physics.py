@@ -10,11 +10,11 @@ import pytest
 
 pytest.importorskip("pybullet")
 
-from swooper_rt.config import CONFIG_DIR, Config, load_config  # noqa: E402
-from swooper_rt.hil.airframe import GRAVITY, MOTOR_SPIN_YAW  # noqa: E402
-from swooper_rt.hil.scenario import find_scenario, load_scenario  # noqa: E402
-from swooper_rt.hil.scripted import ScriptedPilot  # noqa: E402
-from swooper_rt.hil.twin import Twin  # noqa: E402
+from swooper_rt.config import CONFIG_DIR, Config, load_config
+from swooper_rt.hil.airframe import GRAVITY, MOTOR_SPIN_YAW
+from swooper_rt.hil.scenario import find_scenario, load_scenario
+from swooper_rt.hil.scripted import ScriptedPilot
+from swooper_rt.hil.twin import Twin
 
 pytestmark = pytest.mark.hil
 
