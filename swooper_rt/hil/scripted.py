@@ -32,20 +32,20 @@ class ScriptedPilot:
         self.send(0.0, armed=False)
         self.run(0.02)
         self.send(0.0, armed=True)
-        self.run(self.twin.fc.latency_s + 2 * self.twin.dt)
+        self.run(self.twin.fc.latency_s + 3 * self.twin.dt)
         if not self.twin.fc.armed:
             raise RuntimeError(f"twin FC refused to arm: {self.twin.fc.arming_disable_flags}")
 
     def run(self, duration: float) -> None:
-        """Advance the twin by ``duration`` seconds."""
-        self.twin.step_to(self.twin.physics_time + duration + 1e-9)
+        """Advance the twin's time by ``duration`` seconds."""
+        self.twin.step_to(self.twin.t + duration)
 
     def start_in_hover(self, position: Sequence[float], yaw: float = 0.0) -> float:
         """Armed, motors spun up to hover, drone at rest at ``position``; returns hover throttle."""
         self.arm()
         h = self.twin.hover_throttle()
         self.send(h)
-        self.run(self.twin.fc.latency_s + 2 * self.twin.dt)
+        self.run(self.twin.fc.latency_s + 3 * self.twin.dt)
         self.twin.fc.settle_motors(h)
         self.twin.place_drone(position, yaw)
         return h
