@@ -31,6 +31,10 @@ drivers:
     close_time_s: 0.1
     failsafe: hold
 
+estimation:
+  position_noise_m: 0.0005    # Vicon-class mocap; raise for noisier systems
+  accel_noise_mps2: 2.0       # KF white-acceleration density: lower = smoother, more lag
+
 rates:
   rates_type: ACTUAL
   rc_rate: [7, 7, 7]

@@ -23,3 +23,4 @@ ground:
   authorized_keys: []
 hil:
   airframe: airframe/swooper.yaml
+  mocap_noise_m: 0.0005

@@ -98,15 +98,16 @@ class SimClock:
             await asyncio.sleep(0)
             return
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        fut.add_done_callback(self._uncount_cancelled)
         heapq.heappush(self._heap, (t, next(self._seq), fut))
         self._waiting += 1
         self._event().set()
-        try:
-            await fut
-        except asyncio.CancelledError:
-            if not fut.done() or fut.cancelled():
-                self._waiting -= 1
-            raise
+        await fut
+
+    def _uncount_cancelled(self, fut: asyncio.Future[None]) -> None:
+        if fut.cancelled():
+            self._waiting -= 1
+            self._event().set()
 
     def stop(self) -> None:
         self._stopped = True
@@ -115,6 +116,7 @@ class SimClock:
     async def run(self, until: float | None = None) -> None:
         """Advance time until ``until`` (or :meth:`stop`)."""
         event = self._event()
+        empty_spins = 0
         while not self._stopped:
             while self._waiting < self._participants or self._participants == 0:
                 if self._stopped:
@@ -125,7 +127,13 @@ class SimClock:
             while self._heap and self._heap[0][2].done():
                 heapq.heappop(self._heap)  # cancelled sleeper, already uncounted
             if not self._heap:
-                raise LockstepDeadlock("all participants wait but no deadline is pending")
+                # cancelled sleepers are uncounted by a done-callback on the next loop pass
+                empty_spins += 1
+                if empty_spins > 1000:
+                    raise LockstepDeadlock("all participants wait but no deadline is pending")
+                await asyncio.sleep(0)
+                continue
+            empty_spins = 0
             t_next = self._heap[0][0]
             if until is not None and t_next > until:
                 self._advance(until)

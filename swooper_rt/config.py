@@ -167,6 +167,10 @@ class EstimationConfig:
     rate_window_s: float = rng(1.0, 0.05, 30.0)
     """Sliding window (runtime clock, s) over which the mocap rate is measured."""
     propagate_attitude_with_gyro: bool = True
+    imu_aided: bool = True
+    """Drive the Kalman prediction with the IMU's specific force (rotated to world, minus g)."""
+    aided_accel_noise_mps2: float = rng(0.5, 1e-3, 200.0)
+    """Process noise when IMU-aided: accelerometer noise, bias and attitude error."""
     """Rotate the last mocap attitude forward with the latest gyro up to the estimate time."""
     max_gyro_radps: float = rng(40.0, 1.0, 200.0)
     """IMU samples with a gyro axis beyond this magnitude are rejected (rad/s)."""
@@ -192,6 +196,8 @@ class MissionConfig:
     terminal_yaw_deg: float = rng(0.0, -180.0, 180.0)
     terminal_hold_s: float = rng(1.0, 0.0, 30.0)
     approach_timeout_s: float = rng(8.0, 0.5, 120.0)
+    grasp_timeout_s: float = rng(2.0, 0.1, 60.0)
+    """Abort when no grasp is detected this long after the approach is done."""
     object_tilt_abort_deg: float = rng(45.0, 1.0, 180.0)
     """Abort the approach when the tracked object tilts beyond this (knocked over)."""
     lift_timeout_s: float = rng(10.0, 0.5, 120.0)

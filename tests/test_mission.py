@@ -77,7 +77,8 @@ def test_full_sequence_with_commands() -> None:
     assert m.phase == Phase.TERMINAL and m.lift_done
     m.step(6.0 + CFG.terminal_hold_s, est(terminal), carried, -1.0)
     assert m.phase == Phase.LAND
-    out = m.step(7.5, est(terminal), carried, 1.0)
+    m.step(7.5, est(terminal), carried, 1.0)  # over the landing point: descent starts
+    out = m.step(8.0, est(terminal), carried, 1.0)
     assert out.velocity[2] < 0 and out.position[2] < terminal[2]
     m.step(12.0, est([terminal[0], terminal[1], 0.02]), carried, 1.0)
     assert m.phase == Phase.DISARMED
@@ -138,6 +139,8 @@ def test_aborts() -> None:
     np.testing.assert_allclose(out.position, [0.2, 0, 1])
     m.step(5.5, est([0.2, 0, 1]), OBJ, 1)
     assert m.phase == Phase.LAND
+    out = m.step(5.6, est([0.2, 0, 1]), OBJ, 1)
+    np.testing.assert_allclose(out.position, [0, 0, 1])  # back over home first, level
     m2 = Mission(CFG)
     _to_approach(m2)
     m2.step(3.1 + CFG.approach_timeout_s + 0.1, est([0.3, 0, 1]), OBJ, 1)
@@ -178,3 +181,22 @@ def test_autopilot_runs_the_sequence() -> None:
     m.step(3.1 + CFG.hover_settle_s, est([0, 0, 1]), OBJ, 1)
     m.step(3.2 + CFG.hover_settle_s, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.APPROACH
+
+
+def test_touchdown_on_a_raised_surface() -> None:
+    """Landing where the ground is higher than home (a table): resting is detected."""
+    m = Mission(CFG)
+    m.command(OperatorCommand("arm"))
+    m.step(0, est([0, 0, 0]), OBJ, 1)
+    m.command(OperatorCommand("takeoff"))
+    m.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.command(OperatorCommand("land"))
+    m.step(3.1, est([0, 0, 1]), OBJ, 1)
+    assert m.phase == Phase.LAND
+    t = 3.2
+    while m.phase == Phase.LAND and t < 10:
+        m.step(t, est([0, 0, 0.6]), OBJ, 1)  # stuck at 0.6 m: on a table
+        t += 0.1
+    assert m.phase == Phase.DISARMED
+    assert t > 3.2 + (1.0 - 0.6) / CFG.land_speed_mps  # not before the setpoint passed it

@@ -104,6 +104,7 @@ class FlightCore:
         self._blind_vz = 0.0
         self._blind_t: float | None = None
         self._blind_start = 0.0
+        self._blind_duration = 0.0
         self._last_accel_z = GRAVITY
         self._events: list[str] = []
         self.nonfinite_actions = 0
@@ -162,7 +163,12 @@ class FlightCore:
         )
         safety = self.supervisor.assess(t, est, flying, overrun=overrun, fc=self.fc_status)
         self._apply_safety(t, est, safety)
-        out = self.mission.step(t, est, obj, gripper_width, arm_ok=arm_ok)
+        if self.supervisor.level >= Level.BLIND_DESCENT and self.mission.phase in FLYING_PHASES:
+            # without mocap the mission's own checks (touchdown, arrival) cannot be trusted:
+            # its phase is frozen and the blind descent decides when to disarm
+            out = self.mission._output(t, est)
+        else:
+            out = self.mission.step(t, est, obj, gripper_width, arm_ok=arm_ok)
         self._events.extend(out.events)
         if out.phase == Phase.DISARMED and self.supervisor.level != Level.NOMINAL:
             if self.supervisor.level < Level.DISARM or not flying:
@@ -173,13 +179,19 @@ class FlightCore:
         if self.supervisor.level >= Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
             cmd, action, pilot_name = self._blind_descent(t, est, out)
         armed = out.armed and self.supervisor.level < Level.DISARM
+        if out.phase not in FLYING_PHASES:
+            cmd = CtbrCommand(0.0, np.zeros(3), out.gripper)  # on the ground: motors at idle
+            action = encode_action(cmd, self.scaling)
         if not armed:
             cmd = CtbrCommand(0.0, np.zeros(3), cmd.gripper)
             action = encode_action(cmd, self.scaling)
             pilot_name = "off"
 
-        in_flight = armed and out.phase in FLYING_PHASES and est.position[2] > 0.15
-        self.ote.update(t, self._last_accel_z, in_flight)
+        airborne = float(est.position[2] - self.mission.home[2]) > 0.1
+        # the thrust model holds only in free flight: not resting on the ground or a table
+        in_flight = armed and out.phase in FLYING_PHASES and airborne and cmd.thrust > 0.6 * GRAVITY
+        for s in imu:
+            self.ote.update(s.t, float(s.accel[2]), in_flight)
         throttle = self.ote.throttle_for(cmd.thrust) if armed else 0.0
         self.ote.record_command(t, throttle)
         channels = self.encoder.encode(throttle, cmd.rates, armed)
@@ -206,7 +218,7 @@ class FlightCore:
             desired_position=out.position,
             desired_yaw=out.yaw,
             reasons=safety.reasons,
-            events=self._events + safety.transitions,
+            events=self._events,
             armed=armed,
         )
 
@@ -275,22 +287,29 @@ class FlightCore:
             self._blind_t = t
             self._blind_vz = float(est.velocity[2]) if np.isfinite(est.velocity[2]) else 0.0
             self._blind_start = t
+            height = float(est.position[2] - self.mission.home[2])
+            height = height if np.isfinite(height) else scfg.blind_descent_max_s
+            self._blind_duration = min(
+                max(height, 0.0) / scfg.blind_descent_mps + 1.5, scfg.blind_descent_max_s
+            )
         dt = max(0.0, min(t - self._blind_t, 0.1))
         self._blind_t = t
         self._blind_vz += (self._last_accel_z - GRAVITY) * dt
         thrust = GRAVITY + 1.5 * (-scfg.blind_descent_mps - self._blind_vz)
         thrust = float(np.clip(thrust, 0.6 * GRAVITY, 1.2 * GRAVITY))
-        att = self.fc_status.attitude if self.fc_status and self.fc_status.attitude is not None else None
+        att = (
+            self.fc_status.attitude
+            if self.fc_status and self.fc_status.attitude is not None
+            else None
+        )
         roll, pitch = (float(att[0]), float(att[1])) if att is not None else (0.0, 0.0)
         rates = np.array([-4.0 * roll, -4.0 * pitch, 0.0])
         rates = np.where(np.isfinite(rates), rates, 0.0)
-        if t - self._blind_start > scfg.blind_descent_max_s:
+        if t - self._blind_start > self._blind_duration:
             self.mission.kill(t, "blind descent over")
             self.supervisor.kill(t, "blind descent over")
         cmd = CtbrCommand(thrust, rates, self.last_command.gripper)
         return cmd, encode_action(cmd, self.scaling), "blind"
-
-
 
     def safe_channels(self, t: float) -> list[int]:
         """Channels for a tick whose step raised: if armed, a slow open-loop descent on the

@@ -111,6 +111,8 @@ class Mission:
         self._close_since: float | None = None
         self._events: list[str] = []
         self._land_from = np.zeros(3)
+        self._descent_t0: float | None = None
+        self._still_since: float | None = None
         self._gripper = 1.0
         self._arm_ok = False
         self._terminal_override: np.ndarray | None = None
@@ -196,10 +198,43 @@ class Mission:
         if self.phase != Phase.DISARMED:
             self._enter(Phase.DISARMED, t, reason)
 
-    def _start_land(self, t: float, est: StateEstimate, reason: str) -> None:
+    def _start_land(
+        self, t: float, est: StateEstimate, reason: str, xy: np.ndarray | None = None
+    ) -> None:
+        """Land: first fly level to ``xy`` (default: straight down), then descend."""
         self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
+        if xy is not None:
+            self._land_from[:2] = xy
+        self._descent_t0: float | None = None
+        self._still_since: float | None = None
         self.hold_yaw = float(est.euler[2])
         self._enter(Phase.LAND, t, reason)
+
+    def _land_z(self, t: float) -> float:
+        if self._descent_t0 is None:
+            return float(self._land_from[2])
+        return max(
+            float(self._land_from[2]) - self.cfg.land_speed_mps * (t - self._descent_t0),
+            float(self.home[2]) - 0.2,  # aim below the ground so the descent finishes
+        )
+
+    def _land_progress(self, t: float, est: StateEstimate) -> None:
+        """Start the descent over the landing point; detect touchdown (on any surface)."""
+        cfg = self.cfg
+        if self._descent_t0 is None:
+            if float(np.linalg.norm(est.position[:2] - self._land_from[:2])) < 0.15:
+                self._descent_t0 = t
+            return
+        z_des = self._land_z(t)
+        on_ground = est.position[2] <= self.home[2] + cfg.land_touchdown_height_m
+        blocked = z_des < est.position[2] - 0.15  # commanded well below, not moving: resting
+        if (on_ground or blocked) and abs(float(est.velocity[2])) < 0.1:
+            if self._still_since is None:
+                self._still_since = t
+            if on_ground or t - self._still_since >= 0.5:
+                self._enter(Phase.DISARMED, t, "touchdown")
+        else:
+            self._still_since = None
 
     def _apply_commands(self, t: float, est: StateEstimate, obj: ObjectEstimate) -> None:
         pending, self._pending = self._pending, []
@@ -229,6 +264,8 @@ class Mission:
         self.hold_position = np.array(
             [est.position[0], est.position[1], self.cfg.ground_height_m + self.cfg.hover_height_m]
         )
+        if self.hold_position[2] < self.home[2] + 0.2:
+            self.hold_position[2] = self.home[2] + 0.2
         self.hold_yaw = float(est.euler[2])
         self._settled_since = None
         self._enter(Phase.TAKEOFF, t, "take off")
@@ -340,7 +377,7 @@ class Mission:
                 self.grasped = True
                 self.t_grasp = t
                 self._enter(Phase.LIFT, t, "grasp detected")
-            elif self.phase == Phase.GRASP and t - self.t_phase > cfg.approach_timeout_s:
+            elif self.phase == Phase.GRASP and t - self.t_phase > cfg.grasp_timeout_s:
                 self.abort(t, est, "grasp timeout")
         elif p == Phase.LIFT:
             assert g.terminal is not None
@@ -361,11 +398,9 @@ class Mission:
                 self._start_land(t, est, "terminal hold done")
         elif p == Phase.ABORT:
             if t - self.t_phase >= 2.0:
-                self._start_land(t, est, "abort: hover done")
+                self._start_land(t, est, "abort: hover done, landing at home", self.home[:2])
         elif p == Phase.LAND:
-            ground = cfg.ground_height_m + cfg.land_touchdown_height_m
-            if est.position[2] <= ground and abs(est.velocity[2]) < 0.2:
-                self._enter(Phase.DISARMED, t, "touchdown")
+            self._land_progress(t, est)
 
     def _grasp_detected(
         self, t: float, est: StateEstimate, obj: ObjectEstimate, gripper_width: float
@@ -414,10 +449,10 @@ class Mission:
                 p, self.hold_position.copy(), self.hold_yaw, zero, False, armed, gripper
             )
         elif p == Phase.LAND:
-            ground = cfg.ground_height_m - 0.2  # aim below ground so the descent finishes
-            z = max(self._land_from[2] - cfg.land_speed_mps * (t - self.t_phase), ground)
+            z = self._land_z(t)
             pos = np.array([self._land_from[0], self._land_from[1], z])
-            vel = np.array([0.0, 0.0, -cfg.land_speed_mps])
+            descending = self._descent_t0 is not None and z > self.home[2] - 0.2
+            vel = np.array([0.0, 0.0, -cfg.land_speed_mps if descending else 0.0])
             out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
         elif p in PILOT_PHASES:
             assert g.grasp_point is not None and g.terminal is not None

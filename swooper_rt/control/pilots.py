@@ -72,8 +72,10 @@ class ClassicalPilot:
 
     From the hand-over point it flies to a pre-grasp point ``lead_m`` behind the
     grasp point (along the approach direction), then swoops through the grasp
-    point at ``speed_mps`` on a straight line, closing the gripper
-    ``close_lead_s`` before the predicted arrival, and after the grasp carries
+    point at ``speed_mps`` on a straight line (holding the speed for
+    ``overshoot_m`` past it, then braking to a stop within ``brake_m``), closing
+    the gripper ``close_lead_s`` before the arrival predicted from the drone's
+    actual position and velocity, and after the grasp carries
     the object to the terminal point on a minimum-jerk trajectory. The
     fallback controller's cascaded loops track the trajectory with feed-forward.
     """
@@ -86,7 +88,9 @@ class ClassicalPilot:
         scaling: ActionScaling,
         speed_mps: float = 1.2,
         lead_m: float = 0.5,
-        close_lead_s: float = 0.12,
+        close_lead_s: float = 0.10,
+        overshoot_m: float = 0.25,
+        brake_m: float = 0.5,
         pregrasp_speed_mps: float = 1.0,
         carry_speed_mps: float = 1.0,
     ) -> None:
@@ -95,15 +99,19 @@ class ClassicalPilot:
         self.speed = speed_mps
         self.lead = lead_m
         self.close_lead = close_lead_s
+        self.overshoot = overshoot_m
+        self.brake = brake_m
         self.pre_speed = pregrasp_speed_mps
         self.carry_speed = carry_speed_mps
         self._plan: dict | None = None
         self._lift_plan: dict | None = None
+        self._closing = False
 
     def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
         self.ctrl.reset(last_thrust, est)
         self._plan = None
         self._lift_plan = None
+        self._closing = False
 
     def _make_plan(self, t: float, est: StateEstimate, grasp: np.ndarray) -> dict:
         start = est.position.copy()
@@ -135,22 +143,45 @@ class ClassicalPilot:
             return sp, 1.0
         tau2 = tau - plan["t_pre"]
         acc = self.speed / plan["t_acc"]
+        t_brake = self.overshoot / self.speed
+        decel = self.speed**2 / (2.0 * self.brake)
+        t_stop = self.speed / decel
         if tau2 < plan["t_acc"]:
             dist, vel, a = 0.5 * acc * tau2**2, acc * tau2, acc
-        else:
+        elif tau2 < plan["t_acc"] + t_brake:
             dist = self.lead + self.speed * (tau2 - plan["t_acc"])
             vel, a = self.speed, 0.0
+        else:
+            tb = min(tau2 - plan["t_acc"] - t_brake, t_stop)
+            dist = self.lead + self.overshoot + self.speed * tb - 0.5 * decel * tb**2
+            vel = self.speed - decel * tb
+            a = -decel if tb < t_stop else 0.0
         pos = plan["pre"] + dist * plan["dir"]
-        t_arrive = plan["t_acc"] - tau2 if tau2 < plan["t_acc"] else (self.lead - dist) / self.speed
-        gripper = -1.0 if t_arrive <= self.close_lead else 1.0
-        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), gripper
+        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), 1.0
+
+    def _gripper_for_arrival(self, est: StateEstimate, grasp: np.ndarray, planned: float) -> float:
+        """Close once the drone's predicted arrival at the grasp point (from its actual
+        position and velocity along the approach) is within ``close_lead_s``."""
+        if self._closing:
+            return -1.0
+        to_go = grasp - est.position
+        closing_speed = float(est.velocity @ to_go) / max(float(np.linalg.norm(to_go)), 1e-6)
+        dist = float(np.linalg.norm(to_go))
+        if planned < 0 and (
+            dist < 0.03 or (closing_speed > 0.1 and dist / closing_speed <= self.close_lead)
+        ):
+            self._closing = True
+            return -1.0
+        return 1.0
 
     def act(self, inp: PilotInput) -> np.ndarray:
         m, est, t = inp.mission, inp.est, inp.t
         if m.phase in (Phase.APPROACH, Phase.GRASP):
             if self._plan is None:
                 self._plan = self._make_plan(t, est, m.position.copy())
-            sp, gripper = self._approach_setpoint(t, self._plan, m.yaw)
+            sp, _ = self._approach_setpoint(t, self._plan, m.yaw)
+            in_swoop = t - self._plan["t0"] >= self._plan["t_pre"]
+            gripper = self._gripper_for_arrival(est, m.position, -1.0 if in_swoop else 1.0)
         else:  # LIFT: carry to the terminal point, holding the object
             if self._lift_plan is None:
                 self._lift_plan = {"t0": t, "start": est.position.copy(), "v0": est.velocity.copy()}

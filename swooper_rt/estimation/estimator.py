@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+GRAVITY = 9.80665
+
 from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation import gates
 from swooper_rt.estimation.kalman import ConstantVelocityKF
@@ -55,9 +57,8 @@ class Estimator:
         self.cfg = cfg
         self.drone_body = drone_body
         self.object_body = object_body
-        self.kf = ConstantVelocityKF(
-            cfg.accel_noise_mps2, cfg.position_noise_m, cfg.initial_velocity_std_mps
-        )
+        q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
+        self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
         self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
         self._drone_run = gates.ConsistencyTracker(
@@ -156,7 +157,8 @@ class Estimator:
         )
         reason = gates.order_gate(ts, self._m_ts)
         if reason is None and not after_gap:
-            if gates.distance(pos, self.kf.predicted_position(t)) > cfg.max_position_jump_m:
+            predicted = self.kf.predicted_position(t, self._world_accel(t))
+            if gates.distance(pos, predicted) > cfg.max_position_jump_m:
                 reason = gates.POSITION_JUMP
             else:
                 speed = gates.implied_speed(
@@ -180,7 +182,8 @@ class Estimator:
             self._rate.clear()
             self._m_q_prev = None
         else:
-            self.kf.step(t, pos)
+            self.kf.predict(t, self._world_accel(t))
+            self.kf.update(pos)
             self._m_q_prev = self._m_q
             self._m_dts = ts - self._m_ts
         self._drone_run.clear()
@@ -205,6 +208,29 @@ class Estimator:
         self._o_q = gates.canonical_quaternion(quat)
         counts["object.accepted"] += 1
         return True
+
+    def _world_accel(self, t: float) -> list[float] | None:
+        """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
+        if not self.cfg.imu_aided or t - self._i_t > self.cfg.imu_timeout_s:
+            return None
+        w, x, y, z = self._m_q
+        f = self._accel
+        ax = (
+            (1 - 2 * (y * y + z * z)) * f[0]
+            + 2 * (x * y - w * z) * f[1]
+            + 2 * (x * z + w * y) * f[2]
+        )
+        ay = (
+            2 * (x * y + w * z) * f[0]
+            + (1 - 2 * (x * x + z * z)) * f[1]
+            + 2 * (y * z - w * x) * f[2]
+        )
+        az = (
+            2 * (x * z - w * y) * f[0]
+            + 2 * (y * z + w * x) * f[1]
+            + (1 - 2 * (x * x + y * y)) * f[2]
+        )
+        return [ax, ay, az - GRAVITY]
 
     # ------------------------------------------------------------------ outputs
 
@@ -256,12 +282,18 @@ class Estimator:
             omega = body_rates_from_quats(np.array(self._m_q_prev), np.array(q), self._m_dts)
         else:
             omega = np.zeros(3)
+        a = self._world_accel(t) if imu_fresh else None
+        if a is None:
+            pos = [p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon]
+            vel = v
+        else:
+            h2 = 0.5 * horizon * horizon
+            pos = [p[i] + v[i] * horizon + a[i] * h2 for i in range(3)]
+            vel = [v[i] + a[i] * horizon for i in range(3)]
         return StateEstimate(
             t=t,
-            position=np.array(
-                [p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon]
-            ),
-            velocity=np.array(v),
+            position=np.array(pos),
+            velocity=np.array(vel),
             quaternion=np.array(q),
             euler=np.array(quat_to_euler_zyx(q)),  # type: ignore[arg-type]
             omega=omega,

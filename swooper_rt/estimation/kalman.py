@@ -15,6 +15,7 @@ arithmetic is on Python floats (no per-call NumPy allocation).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 
 class ConstantVelocityKF:
@@ -49,15 +50,26 @@ class ConstantVelocityKF:
         self.P11 = self.var_v0
         self.initialised = True
 
-    def predict(self, t: float) -> None:
-        """Propagate the state and covariance to time ``t`` (s); never moves backwards."""
+    def predict(self, t: float, accel: Sequence[float] | None = None) -> None:
+        """Propagate the state and covariance to time ``t`` (s); never moves backwards.
+
+        ``accel`` (m/s^2, world) is a known acceleration input over the step (the
+        IMU's specific force rotated to world, minus gravity); without it the
+        model is constant velocity.
+        """
         dt = t - self.t
         if dt <= 0.0:
             return
         p, v, q = self.p, self.v, self.q
-        p[0] += v[0] * dt
-        p[1] += v[1] * dt
-        p[2] += v[2] * dt
+        if accel is not None:
+            h = 0.5 * dt * dt
+            for i in range(3):
+                p[i] += v[i] * dt + accel[i] * h
+                v[i] += accel[i] * dt
+        else:
+            p[0] += v[0] * dt
+            p[1] += v[1] * dt
+            p[2] += v[2] * dt
         dt2 = dt * dt
         self.P00 += 2.0 * dt * self.P01 + dt2 * self.P11 + q * dt2 * dt / 3.0
         self.P01 += dt * self.P11 + q * dt2 / 2.0
@@ -84,11 +96,20 @@ class ConstantVelocityKF:
         self.predict(t)
         self.update(position)
 
-    def predicted_position(self, t: float) -> tuple[float, float, float]:
+    def predicted_position(
+        self, t: float, accel: Sequence[float] | None = None
+    ) -> tuple[float, float, float]:
         """Mean position (m) at time ``t`` (s) without changing the filter."""
         dt = t - self.t
         p, v = self.p, self.v
-        return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
+        if accel is None:
+            return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
+        h = 0.5 * dt * dt
+        return (
+            p[0] + v[0] * dt + accel[0] * h,
+            p[1] + v[1] * dt + accel[1] * h,
+            p[2] + v[2] * dt + accel[2] * h,
+        )
 
     def position_std(self) -> float:
         """Current 1-sigma position uncertainty per axis (m)."""
