@@ -45,7 +45,9 @@ def policy_path(cfg: Config, override: str | None = None) -> str:
     return str(cfg.resolve(name))
 
 
-def choose_pilot(cfg: Config, controller: str | None = None, policy_file: str | None = None) -> PilotChoice:
+def choose_pilot(
+    cfg: Config, controller: str | None = None, policy_file: str | None = None
+) -> PilotChoice:
     """The pilot for APPROACH..LIFT. A policy that fails to load or self-test refuses to arm."""
     controller = controller or cfg.control.controller
     policy: Policy | None = None
@@ -114,7 +116,7 @@ class Runtime:
                     log.error("driver task %s died: %r", t.get_name(), t.exception())
                     raise DriverError(f"driver task {t.get_name()} died: {t.exception()!r}")
         finally:
-            await self.shutdown(tasks + [loop_task])
+            await self.shutdown([*tasks, loop_task])
 
     async def shutdown(self, tasks: Sequence[asyncio.Task] = ()) -> None:
         """Disarm, gripper failsafe, stop tasks, close drivers. Safe to call twice."""

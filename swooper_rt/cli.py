@@ -19,11 +19,17 @@ import sys
 from pathlib import Path
 
 from swooper_rt import __version__
-from swooper_rt.config import ConfigError, Config, default_config_path, find_config, load_config
+from swooper_rt.config import Config, ConfigError, default_config_path, find_config, load_config
 
 log = logging.getLogger("swooper_rt")
 
-_SYSLOG = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
+_SYSLOG = {
+    logging.DEBUG: 7,
+    logging.INFO: 6,
+    logging.WARNING: 4,
+    logging.ERROR: 3,
+    logging.CRITICAL: 2,
+}
 
 
 class _JournalFormatter(logging.Formatter):
@@ -62,10 +68,12 @@ def cmd_check(args: argparse.Namespace) -> int:
             print(f"policy refused: {choice.error}", file=sys.stderr)
             return 2
         assert choice.policy is not None
-        print(f"policy ok: {policy_path(cfg)} (sha256 {choice.policy.sha256[:12]}, self-test passed)")
+        print(
+            f"policy ok: {policy_path(cfg)} (sha256 {choice.policy.sha256[:12]}, self-test passed)"
+        )
     else:
         print(f"controller: {cfg.control.controller} (no policy needed)")
-    if cfg.drivers.fc.kind == "twin" or args.config and "hil" in Path(args.config).name:
+    if cfg.drivers.fc.kind == "twin" or (args.config and "hil" in Path(args.config).name):
         from swooper_rt.hil.airframe import load_airframe
 
         af = load_airframe(cfg.resolve(cfg.hil.airframe))
@@ -104,11 +112,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Swooper onboard runtime: the drone daemon, HIL missions and tools.",
     )
     p.add_argument("--version", action="version", version=f"swooper-rt {__version__}")
-    p.add_argument("--config", help="config file (default: config/drone.yaml, or hil.yaml with --hil)")
+    p.add_argument(
+        "--config", help="config file (default: config/drone.yaml, or hil.yaml with --hil)"
+    )
     p.add_argument("-v", "--verbose", action="count", default=0, help="more logging (-vv: debug)")
     hil = p.add_argument_group("HIL (with --hil)")
     hil.add_argument("--hil", action="store_true", help="fly one mission on the embedded twin")
-    hil.add_argument("--scenario", default="default", help="scenario file or name (config/scenarios)")
+    hil.add_argument(
+        "--scenario", default="default", help="scenario file or name (config/scenarios)"
+    )
     hil.add_argument("--seed", type=int, default=0, help="random seed of the twin (default 0)")
     hil.add_argument("--controller", choices=("policy", "classical"), help="pilot for the grasp")
     hil.add_argument("--policy", help="policy file (.npz) for --controller policy")

@@ -137,7 +137,7 @@ class RateProfileConfig:
     yaw_reversed: bool = True
     """Betaflight reverses yaw stick sense by default (stick right = yaw rate negative in FLU)."""
     quick_rates_rc_expo: bool = False
-    """Betaflight ``quickrates_rc_expo``: QUICK rates apply expo to the stick, not the super factor."""
+    """Betaflight ``quickrates_rc_expo``: QUICK rates apply expo to the stick."""
     thr_mid: int = rng(50, 0, 100)
     thr_expo: int = rng(0, 0, 100)
     thr_hover: int = rng(50, 0, 100)

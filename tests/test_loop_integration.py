@@ -99,7 +99,7 @@ def test_phase_sequence_and_grasp(nominal) -> None:
 def test_mocap_dropout_climbs_the_ladder(config_dir) -> None:
     cfg = fake_config(config_dir)
     # permanent dropout starting during the hover
-    rt, results, plant = run_mission(cfg, dropouts=[(4.0, 1e9)], until=20.0)
+    _, results, plant = run_mission(cfg, dropouts=[(4.0, 1e9)], until=20.0)
     levels = [r.level for r in results]
     assert Level.BLIND_DESCENT in levels
     first_blind = next(r for r in results if r.level == Level.BLIND_DESCENT)

@@ -55,7 +55,7 @@ def test_full_sequence_with_commands() -> None:
     assert out.position[2] < CFG.hover_height_m  # ramped climb
     out = m.step(3.0, est([0, 0, 1.0]), OBJ, 1.0)
     assert m.phase == Phase.HOVER
-    assert not m.command(OperatorCommand("takeoff")).accepted is False  # "already HOVER"
+    assert m.command(OperatorCommand("takeoff")).accepted is not False  # "already HOVER"
     m.command(OperatorCommand("grasp"))
     out = m.step(3.1, est([0, 0, 1.0]), OBJ, 1.0)
     assert m.phase == Phase.APPROACH and out.use_pilot

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from swooper_rt.control.policy import (
 
 def random_net(seed: int = 0, sizes=(17, 64, 64, 5)):
     rng = np.random.default_rng(seed)
-    ws = [rng.standard_normal((o, i)) * 0.3 for i, o in zip(sizes[:-1], sizes[1:], strict=True)]
+    ws = [rng.standard_normal((o, i)) * 0.3 for i, o in itertools.pairwise(sizes)]
     bs = [rng.standard_normal(o) * 0.1 for o in sizes[1:]]
     return ws, bs
 
@@ -142,7 +143,7 @@ def test_bad_files_are_refused(policy_file: Path, tmp_path: Path, mutate, messag
 def test_not_an_npz(tmp_path: Path) -> None:
     p = tmp_path / "junk.npz"
     p.write_bytes(b"this is not a zip file")
-    with pytest.raises(PolicyError, match="junk.npz: not a readable"):
+    with pytest.raises(PolicyError, match=r"junk\.npz: not a readable"):
         load_policy(p)
     with pytest.raises(PolicyError, match="file not found"):
         load_policy(tmp_path / "missing.npz")

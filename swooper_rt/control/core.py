@@ -153,7 +153,7 @@ class FlightCore:
             self._last_accel_z = float(imu[-1].accel[2])
 
         flying = self.mission.phase in FLYING_PHASES
-        arm_ok, arm_why = arming_check(
+        arm_ok, _ = arming_check(
             est,
             self.cfg.safety,
             self.cfg.estimation,
@@ -170,9 +170,9 @@ class FlightCore:
         else:
             out = self.mission.step(t, est, obj, gripper_width, arm_ok=arm_ok)
         self._events.extend(out.events)
-        if out.phase == Phase.DISARMED and self.supervisor.level != Level.NOMINAL:
-            if self.supervisor.level < Level.DISARM or not flying:
-                self.supervisor.reset(t)
+        landed_after_fault = out.phase == Phase.DISARMED and self.supervisor.level != Level.NOMINAL
+        if landed_after_fault and (self.supervisor.level < Level.DISARM or not flying):
+            self.supervisor.reset(t)
 
         obs = build_observation(est, out.position, out.yaw, self.prev_action)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)

@@ -14,8 +14,6 @@ import math
 
 import numpy as np
 
-GRAVITY = 9.80665
-
 from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation import gates
 from swooper_rt.estimation.kalman import ConstantVelocityKF
@@ -27,6 +25,7 @@ from swooper_rt.estimation.rotations import (
 )
 from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
 
+GRAVITY = 9.80665
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 OBJECT_POSE_REASONS = gates.POSE_REASONS[:6]
 """The object is only checked for form, finiteness, quaternion and order: it may be moved."""
