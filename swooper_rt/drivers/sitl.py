@@ -264,12 +264,21 @@ def pack_rc(t: float, channels_us: Sequence[int]) -> bytes:
     return RC_FORMAT.pack(t, *ch)
 
 
+def motors_in_betaflight_order(packet: Sequence[float]) -> tuple[float, float, float, float]:
+    """Motor packet -> (M1, M2, M3, M4) in Betaflight numbering.
+
+    The SITL sends motor 1 last: packet = (M2, M3, M4, M1) (sitl.c, confirmed
+    against MSP_MOTOR).
+    """
+    return float(packet[3]), float(packet[0]), float(packet[1]), float(packet[2])
+
+
 class SitlBridge:
     """UDP side of the SITL: streams :class:`SimState` at ``rate_hz`` (thread), collects motors.
 
     The firmware's scheduler follows the state packets' timestamps, so state
     must keep flowing while it runs (the bridge sends wall-clock time).
-    ``motors`` is the latest motor packet (Betaflight motor order, 0..1) and
+    ``motors`` is the latest motor output (Betaflight motor order M1..M4, 0..1) and
     ``motor_packets`` the count received. Set ``state`` at any time.
     """
 
@@ -308,7 +317,7 @@ class SitlBridge:
             except (BlockingIOError, TimeoutError):
                 break
             if len(data) >= MOTOR_FORMAT.size:
-                latest = MOTOR_FORMAT.unpack_from(data)
+                latest = motors_in_betaflight_order(MOTOR_FORMAT.unpack_from(data))
                 self.motor_packets += 1
         if latest is not None:
             self.motors = latest
@@ -359,6 +368,32 @@ class SitlBridge:
 
     def __enter__(self) -> SitlBridge:
         return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SitlRig:
+    """A provisioned SITL with its state bridge running: ``with SitlRig() as rig: rig.url``."""
+
+    def __init__(self, state_dir: str | Path | None = None, rate_hz: float = 500.0) -> None:
+        self.process = SitlProcess(state_dir)
+        self.bridge = SitlBridge(rate_hz)
+        self.url = self.process.url
+
+    def __enter__(self) -> SitlRig:
+        try:
+            self.bridge.start()
+            self.process.start()
+            provision(self.process)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        self.process.stop()
+        self.bridge.close()
 
     def __exit__(self, *exc: object) -> None:
         self.close()
