@@ -33,11 +33,11 @@ def make_fc(airframe, **kw) -> SimFc:
 def run(
     fc: SimFc, t0: float, seconds: float, gyro=LEVEL, tilt: float = 0.0
 ) -> tuple[float, np.ndarray]:
-    t, thrust = t0, np.zeros(4)
+    t, thrust = t0, [0.0] * 4
     for _ in range(round(seconds / DT)):
         thrust = fc.step(t, DT, gyro, tilt)
         t += DT
-    return t, thrust
+    return t, np.array(thrust)
 
 
 def test_mixer_signs_follow_body_flu() -> None:
@@ -53,8 +53,8 @@ def test_mixer_signs_follow_body_flu() -> None:
 
 def test_airmode_keeps_the_differential_at_zero_throttle() -> None:
     mix = mixer_matrix()
-    with_air = mix_motors(0.0, np.array([0.1, 0.0, 0.0]), mix, True)
-    without = mix_motors(0.0, np.array([0.1, 0.0, 0.0]), mix, False)
+    with_air = np.array(mix_motors(0.0, [0.1, 0.0, 0.0], mix, True))
+    without = np.array(mix_motors(0.0, [0.1, 0.0, 0.0], mix, False))
     assert with_air.max() - with_air.min() == pytest.approx(0.2)
     assert without.max() - without.min() == pytest.approx(0.1)
 

@@ -62,35 +62,44 @@ def betaflight_rc_decoding(profile: RateProfileConfig, fc: FcDriverConfig) -> Rc
     return decode
 
 
-def mixer_matrix() -> np.ndarray:
-    """(4, 3) QUADX mix: motor i's share of roll, pitch and yaw output (body FLU)."""
-    return np.array(
-        [[sy, -sx, spin] for (sx, sy), spin in zip(MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, strict=True)]
+def mixer_matrix() -> tuple[tuple[float, float, float], ...]:
+    """QUADX mix, one row per motor 1..4: its share of roll, pitch and yaw output (body FLU)."""
+    return tuple(
+        (float(sy), float(-sx), float(spin))
+        for (sx, sy), spin in zip(MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, strict=True)
     )
 
 
 def mix_motors(
-    throttle: float, pid: np.ndarray, mix: np.ndarray, airmode_active: bool
-) -> np.ndarray:
+    throttle: float,
+    pid: Sequence[float],
+    mix: Sequence[Sequence[float]],
+    airmode_active: bool,
+) -> list[float]:
     """Motor demands in [0, 1] before idle mapping (Betaflight-style mixer).
 
     The axis mix is scaled down when its spread exceeds the motor range; with
     airmode active (or throttle above 0.5) throttle is shifted so no motor
     clips, otherwise motors simply clip at 0 and 1.
     """
-    m = mix @ pid
-    lo, hi = float(m.min()), float(m.max())
+    r, p, y = pid
+    m = [row[0] * r + row[1] * p + row[2] * y for row in mix]
+    lo, hi = min(m), max(m)
     spread = hi - lo
     if spread > 1.0:
-        m = m / spread
+        m = [v / spread for v in m]
         lo, hi = lo / spread, hi / spread
     if airmode_active or throttle > 0.5:
         throttle = min(max(throttle, -lo), 1.0 - hi)
-    return np.clip(m + throttle, 0.0, 1.0)
+    return [min(1.0, max(0.0, v + throttle)) for v in m]
 
 
 class SimFc:
-    """The simulated FC. Call :meth:`push_rc` with frames, :meth:`step` every physics step."""
+    """The simulated FC. Call :meth:`push_rc` with frames, :meth:`step` every physics step.
+
+    The per-step path works on plain floats (it runs at the physics rate);
+    :attr:`motor`, :attr:`iterm` and :attr:`pid_out` are exposed as arrays.
+    """
 
     def __init__(
         self,
@@ -107,30 +116,49 @@ class SimFc:
         self.battery_sag_per_min = battery_sag_per_min
         self.thrust_gain = thrust_gain
         pid = airframe.pid
-        self._kp = np.array(pid.kp)
-        self._ki = np.array(pid.ki)
-        self._kd = np.array(pid.kd)
-        self._sum_limit = np.array(pid.pid_sum_limit)
+        self._kp, self._ki, self._kd = pid.kp, pid.ki, pid.kd
+        self._sum_limit = pid.pid_sum_limit
+        self._iterm_limit = pid.iterm_limit
         self._mix = mixer_matrix()
         self._idle = airframe.motor_idle
         self._tmax = airframe.max_thrust_per_motor_n
         self._q = airframe.thrust_curve_quadratic
-        self._yaw_k = airframe.torque_per_thrust_m * np.array(MOTOR_SPIN_YAW)
+        self._yaw_k = tuple(airframe.torque_per_thrust_m * s for s in MOTOR_SPIN_YAW)
         self._pending: deque[tuple[float, tuple[int, ...]]] = deque()
         self.rc: DecodedRc = DecodedRc(0.0, np.zeros(3), False)
+        self._setpoint = (0.0, 0.0, 0.0)
         self.rc_frames = 0
         self.rc_rejected = 0
         self.armed = False
         self.airmode_active = False
         self.arm_switch_latched = False
         self.armed_time_s = 0.0
-        self.iterm = np.zeros(3)
-        self.motor = np.zeros(4)
-        """Motor outputs in [0, 1] after the lag."""
-        self.motor_cmd = np.zeros(4)
-        self.pid_out = np.zeros(3)
-        self._prev_gyro: np.ndarray | None = None
+        self._iterm = [0.0, 0.0, 0.0]
+        self._motor = [0.0, 0.0, 0.0, 0.0]
+        self._motor_cmd = [0.0, 0.0, 0.0, 0.0]
+        self._pid = [0.0, 0.0, 0.0]
+        self._prev_gyro: Sequence[float] | None = None
+        self._alpha_dt = (0.0, 0.0)
         self.tilt = 0.0
+
+    @property
+    def motor(self) -> np.ndarray:
+        """Motor outputs (4,) in [0, 1] after the lag, motors 1..4."""
+        return np.array(self._motor)
+
+    @property
+    def motor_cmd(self) -> np.ndarray:
+        """Motor outputs (4,) the mixer asks for, before the lag."""
+        return np.array(self._motor_cmd)
+
+    @property
+    def iterm(self) -> np.ndarray:
+        return np.array(self._iterm)
+
+    @property
+    def pid_out(self) -> np.ndarray:
+        """Last PID sum (3,) per axis roll, pitch, yaw, as a fraction of the motor range."""
+        return np.array(self._pid)
 
     # ------------------------------------------------------------------ inputs
 
@@ -146,12 +174,14 @@ class SimFc:
             except (ValueError, IndexError, TypeError):
                 self.rc_rejected += 1
                 continue
+            self._setpoint = tuple(float(v) for v in self.rc.rates)
             self.rc_frames += 1
 
     def settle_motors(self, throttle: float) -> None:
         """Set the motor lag to its steady state for ``throttle`` with zero axis demand
         (scripted tests that start in flight)."""
-        self.motor[:] = self._idle + (1.0 - self._idle) * min(max(throttle, 0.0), 1.0)
+        u = self._idle + (1.0 - self._idle) * min(max(throttle, 0.0), 1.0)
+        self._motor = [u, u, u, u]
 
     # ------------------------------------------------------------------ state
 
@@ -190,46 +220,57 @@ class SimFc:
 
     # ------------------------------------------------------------------ the loop
 
-    def step(self, t: float, dt: float, gyro: np.ndarray, tilt: float) -> np.ndarray:
+    def step(self, t: float, dt: float, gyro: Sequence[float], tilt: float) -> list[float]:
         """Advance the FC by ``dt`` at time ``t`` with body rates ``gyro`` (rad/s, FLU)
-        and tilt (rad); returns the per-motor thrust (4,) in N (motors 1..4)."""
+        and tilt (rad); returns the per-motor thrust in N (motors 1..4)."""
         self.tilt = tilt
-        self._apply_due_rc(t)
+        if self._pending and self._pending[0][0] <= t + 1e-12:
+            self._apply_due_rc(t)
         self._update_arming()
         prev = self._prev_gyro
         self._prev_gyro = gyro
         if not self.armed:
-            self.iterm[:] = 0.0
-            self.pid_out[:] = 0.0
-            self.motor_cmd[:] = 0.0
+            self._iterm = [0.0, 0.0, 0.0]
+            self._pid = [0.0, 0.0, 0.0]
+            self._motor_cmd = [0.0, 0.0, 0.0, 0.0]
         else:
-            self.armed_time_s += dt
-            throttle = self.rc.throttle
-            af = self.airframe.pid
-            if af.airmode and throttle >= af.airmode_latch_throttle:
-                self.airmode_active = True
-            err = self.rc.rates - gyro
-            if self.airmode_active or throttle > 0.0:
-                self.iterm = np.clip(
-                    self.iterm + self._ki * err * dt, -af.iterm_limit, af.iterm_limit
-                )
-            else:
-                self.iterm[:] = 0.0
-            dgyro = (gyro - prev) / dt if prev is not None else 0.0
-            pid = np.clip(
-                self._kp * err + self.iterm - self._kd * dgyro, -self._sum_limit, self._sum_limit
-            )
-            if not self.airmode_active:
-                pid = pid * min(1.0, throttle / 0.5)
-            self.pid_out = pid
-            demand = mix_motors(throttle, pid, self._mix, self.airmode_active)
-            self.motor_cmd = self._idle + (1.0 - self._idle) * demand
-        alpha = 1.0 - math.exp(-dt / self.airframe.motor_time_constant_s)
-        self.motor = self.motor + alpha * (self.motor_cmd - self.motor)
-        u = self.motor
-        frac = (1.0 - self._q) * u + self._q * u * u
-        return (self._tmax * self.thrust_gain * self.battery_gain) * frac
+            self._motor_cmd = self._armed_motor_commands(dt, gyro, prev)
+        if self._alpha_dt[1] != dt:
+            self._alpha_dt = (1.0 - math.exp(-dt / self.airframe.motor_time_constant_s), dt)
+        a = self._alpha_dt[0]
+        q = self._q
+        k = self._tmax * self.thrust_gain * self.battery_gain
+        motor = [m + a * (c - m) for m, c in zip(self._motor, self._motor_cmd, strict=True)]
+        self._motor = motor
+        return [k * ((1.0 - q) * u + q * u * u) for u in motor]
 
-    def yaw_torque(self, thrusts: np.ndarray) -> float:
+    def _armed_motor_commands(
+        self, dt: float, gyro: Sequence[float], prev: Sequence[float] | None
+    ) -> list[float]:
+        self.armed_time_s += dt
+        throttle = self.rc.throttle
+        cfg = self.airframe.pid
+        if cfg.airmode and throttle >= cfg.airmode_latch_throttle:
+            self.airmode_active = True
+        integrate = self.airmode_active or throttle > 0.0
+        lim = self._iterm_limit
+        pid = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e = self._setpoint[i] - gyro[i]
+            it = min(lim, max(-lim, self._iterm[i] + self._ki[i] * e * dt)) if integrate else 0.0
+            self._iterm[i] = it
+            d = (gyro[i] - prev[i]) / dt if prev is not None else 0.0
+            s = self._sum_limit[i]
+            pid[i] = min(s, max(-s, self._kp[i] * e + it - self._kd[i] * d))
+        if not self.airmode_active:
+            scale = min(1.0, throttle / 0.5)
+            pid = [v * scale for v in pid]
+        self._pid = pid
+        idle = self._idle
+        demand = mix_motors(throttle, pid, self._mix, self.airmode_active)
+        return [idle + (1.0 - idle) * v for v in demand]
+
+    def yaw_torque(self, thrusts: Sequence[float]) -> float:
         """Rotor drag torque about body z (N m) for per-motor thrusts (N)."""
-        return float(self._yaw_k @ thrusts)
+        k = self._yaw_k
+        return k[0] * thrusts[0] + k[1] * thrusts[1] + k[2] * thrusts[2] + k[3] * thrusts[3]

@@ -207,7 +207,7 @@ class Twin:
         self._pos, self._orn, self._vel = pos, orn, vel
         r = rotmat_xyzw(orn)
         self._r = r
-        self._gyro = np.array(to_body(r, omega))
+        self._gyro = to_body(r, omega)
         self._tilt = math.acos(max(-1.0, min(1.0, r[8])))
         self._opos, self._oorn = self.world.object_pose()
 
@@ -327,7 +327,7 @@ class Twin:
             position=np.array(self._pos),
             quaternion=wxyz(self._orn),
             velocity=np.array(self._vel),
-            omega=self._gyro.copy(),
+            omega=np.array(self._gyro),
             object_position=np.array(self._opos),
             object_quaternion=wxyz(self._oorn),
             gripper_width=self.gripper_width,
@@ -343,7 +343,7 @@ class Twin:
 
     def imu_sample(self) -> tuple[np.ndarray, np.ndarray]:
         """(gyro rad/s, specific force m/s^2), body FLU, with the IMU's bias and noise."""
-        return self.imu.measure(self._gyro, self.specific_force())
+        return self.imu.measure(np.array(self._gyro), self.specific_force())
 
     def pose_at(self, body: str, t: float) -> tuple[np.ndarray, np.ndarray]:
         """True pose (position m, quaternion w, x, y, z) of ``drone`` or ``object`` at ``t``,
