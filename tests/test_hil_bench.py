@@ -33,7 +33,8 @@ def flying_twin(near_object: bool) -> tuple[Twin, ScriptedPilot]:
 
 @pytest.mark.parametrize("near_object", [False, True], ids=["free_air", "at_object"])
 def test_bench_2400_physics_steps_with_fc_and_sensors(benchmark, near_object: bool) -> None:
-    """10 s of simulated flight: FC model, physics, state reads, events, 30 Hz RC, 150 Hz mocap."""
+    """10 s of flight as a mission loads the twin: 30 Hz RC, 150 Hz mocap of both bodies,
+    150 Hz IMU polls."""
 
     def setup():
         twin, pilot = flying_twin(near_object)
@@ -47,7 +48,8 @@ def test_bench_2400_physics_steps_with_fc_and_sensors(benchmark, near_object: bo
             twin.step_to(t0 + (k + 1) / 30.0)
             for j in range(5):
                 twin.mocap_sample("drone", 5 * k + j)
-            twin.imu_sample()
+                twin.mocap_sample("object", 5 * k + j)
+                twin.imu_sample()
         twin.close()
 
     benchmark.pedantic(fly, setup=setup, rounds=3, iterations=1)

@@ -20,18 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swooper_rt.estimation.rotations import quat_multiply, quat_normalize
 from swooper_rt.hil.scenario import DropoutWindow
-
-
-def small_rotation_quat(rotvec: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation vector (rad)."""
-    angle = float(np.linalg.norm(rotvec))
-    if angle < 1e-12:
-        return np.array([1.0, 0.0, 0.0, 0.0])
-    axis = rotvec / angle
-    s = math.sin(angle / 2.0)
-    return np.array([math.cos(angle / 2.0), axis[0] * s, axis[1] * s, axis[2] * s])
 
 
 def specific_force_body(
@@ -63,16 +52,35 @@ class MocapModel:
     def dropped(self, body: str, t: float) -> bool:
         return any(w.covers(body, t) for w in self.dropouts)
 
-    def measure(self, position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def measure(
+        self, position: Sequence[float], quat: Sequence[float]
+    ) -> tuple[np.ndarray, np.ndarray]:
         """A noisy (position (3,) m, quaternion (w, x, y, z)) of a true pose."""
-        pos = position + self.rng.normal(0.0, self.noise_m, 3) if self.noise_m > 0 else position
-        if self.rot_noise_rad > 0:
-            quat = quat_normalize(
-                quat_multiply(
-                    quat, small_rotation_quat(self.rng.normal(0.0, self.rot_noise_rad, 3))
-                )
-            )
-        return np.array(pos, dtype=float), np.array(quat, dtype=float)
+        n = self.rng.normal(0.0, 1.0, 6).tolist()
+        s = self.noise_m
+        pos = np.array([position[0] + s * n[0], position[1] + s * n[1], position[2] + s * n[2]])
+        r = self.rot_noise_rad
+        return pos, perturb_quat(quat, r * n[3], r * n[4], r * n[5])
+
+
+def perturb_quat(q: Sequence[float], rx: float, ry: float, rz: float) -> np.ndarray:
+    """q * exp(r / 2): a (w, x, y, z) quaternion turned by the small body rotation vector r (rad),
+    normalised with w >= 0."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        bw, bx, by, bz = 1.0, 0.0, 0.0, 0.0
+    else:
+        k = math.sin(angle / 2.0) / angle
+        bw, bx, by, bz = math.cos(angle / 2.0), rx * k, ry * k, rz * k
+    aw, ax, ay, az = q
+    w = aw * bw - ax * bx - ay * by - az * bz
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        norm = -norm
+    return np.array([w / norm, x / norm, y / norm, z / norm])
 
 
 @dataclass

@@ -345,7 +345,7 @@ class Twin:
         """(gyro rad/s, specific force m/s^2), body FLU, with the IMU's bias and noise."""
         return self.imu.measure(np.array(self._gyro), self.specific_force())
 
-    def pose_at(self, body: str, t: float) -> tuple[np.ndarray, np.ndarray]:
+    def pose_at(self, body: str, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """True pose (position m, quaternion w, x, y, z) of ``drone`` or ``object`` at ``t``,
         interpolated between physics steps (held at the newest step beyond it)."""
         h = self._history
@@ -353,16 +353,18 @@ class Twin:
         k = (h[-1][0] - t) / self.dt
         if k <= 0.0:
             s = h[-1]
-            return np.array(s[i_pos]), wxyz(s[i_orn])
+            x, y, z, w = s[i_orn]
+            return tuple(s[i_pos]), (w, x, y, z)
         j = min(len(h) - 1, math.ceil(k - 1e-9))
         a, b = h[-1 - j], h[-j] if j > 0 else h[-1]
         f = 0.0 if b[0] == a[0] else min(1.0, max(0.0, (t - a[0]) / (b[0] - a[0])))
-        pos = np.array(a[i_pos]) + f * (np.array(b[i_pos]) - np.array(a[i_pos]))
-        qa, qb = wxyz(a[i_orn]), wxyz(b[i_orn])
-        if float(qa @ qb) < 0.0:
-            qb = -qb
-        q = qa + f * (qb - qa)
-        return pos, q / np.linalg.norm(q)
+        pa, pb = a[i_pos], b[i_pos]
+        pos = tuple(u + f * (v - u) for u, v in zip(pa, pb, strict=True))
+        qa, qb = a[i_orn], b[i_orn]
+        sign = -1.0 if sum(u * v for u, v in zip(qa, qb, strict=True)) < 0.0 else 1.0
+        x, y, z, w = (u + f * (sign * v - u) for u, v in zip(qa, qb, strict=True))
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        return pos, (w / n, x / n, y / n, z / n)
 
     def mocap_sample(self, body: str, k: int) -> tuple[float, np.ndarray, np.ndarray] | None:
         """Mocap sample ``k`` of ``drone`` or ``object``: (t_source, position, quaternion)
