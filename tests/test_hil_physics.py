@@ -164,3 +164,42 @@ def test_hard_ground_impact_is_a_crash(twin: Twin) -> None:
     crash = [e for e in twin.events if e.kind == "crash"]
     assert len(crash) == 1 and crash[0].details["where"] == "ground"
     assert crash[0].details["speed_mps"] > 4.0
+
+
+@pytest.mark.parametrize("obj", ["foam_block", "cup"])
+def test_scene_with_visual_shapes_builds_and_flies(obj: str) -> None:
+    """The GUI's visual shapes (built here without a display) do not change the physics."""
+    from swooper_rt.hil.objects import load_object
+    from swooper_rt.hil.world import World
+
+    twin = Twin(quiet_config(), load_scenario(find_scenario("default")), seed=0)
+    lay, af = twin.layout, twin.airframe
+    world = World(af, load_object(obj), lay, 240.0, visuals=True)
+    world.set_drone_pose((0.0, -2.0, 2.0), (0, 0, 0, 1))
+    for _ in range(48):
+        world.apply_and_step([af.weight_n / 4] * 4, 0.0, (0.0, 0.0, 0.0))
+    assert world.drone_state()[0][2] == pytest.approx(2.0, abs=1e-6)
+    world.close()
+    twin.close()
+
+
+def test_mass_and_thrust_perturbations_move_the_hover_throttle() -> None:
+    sc = load_scenario(find_scenario("default"))
+    pert = dataclasses.replace(sc.spec.perturbations, mass_factor=1.15, thrust_gain_factor=0.9)
+    heavy = type(sc)(dataclasses.replace(sc.spec, perturbations=pert), sc.obj, sc.source)
+    nominal = Twin(quiet_config(), sc, seed=0)
+    twin = Twin(quiet_config(), heavy, seed=0)
+    af = twin.airframe
+    f = 1.15 * af.weight_n / (4 * af.max_thrust_per_motor_n * 0.9)
+    assert twin.hover_throttle() == pytest.approx((f - af.motor_idle) / (1 - af.motor_idle))
+    pilot = ScriptedPilot(twin)
+    pilot.start_in_hover(HIGH)
+    assert vertical_accel(twin, 0.5) == pytest.approx(0.0, abs=0.02)
+    nominal_pilot = ScriptedPilot(nominal)
+    nominal_pilot.start_in_hover(HIGH)
+    nominal_pilot.send(twin.hover_throttle())
+    nominal_pilot.run(2 * nominal.dt)
+    nominal.fc.settle_motors(twin.hover_throttle())
+    assert vertical_accel(nominal, 0.3) == pytest.approx(GRAVITY * (1.15 / 0.9 - 1), rel=0.05)
+    twin.close()
+    nominal.close()

@@ -69,7 +69,10 @@ class World:
         *,
         mass_factor: float = 1.0,
         gui: bool = False,
+        visuals: bool | None = None,
     ) -> None:
+        """``gui`` opens pybullet's viewer; ``visuals`` (default: as ``gui``) builds the
+        coloured visual shapes."""
         if p is None:
             raise PybulletMissing("the HIL twin needs pybullet: pip install 'swooper-rt[hil]'")
         self.airframe = airframe
@@ -77,6 +80,7 @@ class World:
         self.layout = layout
         self.dt = 1.0 / physics_hz
         self.gui = gui
+        self.visuals = gui if visuals is None else visuals
         self.cid = p.connect(p.GUI if gui else p.DIRECT)
         self._closed = False
         c = self.cid
@@ -103,7 +107,7 @@ class World:
     # ------------------------------------------------------------------ building
 
     def _visual(self, shape: int, color: tuple[float, ...], **kw: Any) -> int:
-        if not self.gui:
+        if not self.visuals:
             return -1
         return p.createVisualShape(shape, rgbaColor=color, physicsClientId=self.cid, **kw)
 
@@ -172,7 +176,7 @@ class World:
             physicsClientId=c,
         )  # fmt: skip
         base_vis = -1
-        if self.gui:
+        if self.visuals:
             base_vis = p.createVisualShapeArray(
                 [p.GEOM_BOX] * 3, halfExtents=halves, visualFramePositions=offsets,
                 rgbaColors=[(0.2, 0.2, 0.25, 1.0)] * 3, physicsClientId=c,
