@@ -123,8 +123,9 @@ class ControlLoop:
     def tick(self, t: float) -> TickResult | None:
         """One tick at clock time ``t``. Never raises."""
         wall0 = time.perf_counter()
+        period = t - self._last_start if self._last_start is not None else float("nan")
         if self._last_start is not None:
-            self.stats.periods.append(t - self._last_start)
+            self.stats.periods.append(period)
         self._last_start = t
         result: TickResult | None = None
         try:
@@ -160,6 +161,7 @@ class ControlLoop:
         if self._overrun_pending:
             self.stats.overruns += 1
         if result is not None:
+            result.period_s, result.compute_s = period, compute
             self.last = result
             for ev in result.events:
                 log.info("t=%.3f %s", t, ev)

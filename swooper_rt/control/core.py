@@ -45,7 +45,14 @@ from swooper_rt.control.pilots import Pilot, PilotInput
 from swooper_rt.control.rc import RcEncoder
 from swooper_rt.control.safety import Level, SafetyState, Supervisor, arming_check
 from swooper_rt.estimation.estimator import Estimator
-from swooper_rt.samples import CtbrCommand, FcStatus, ImuSample, PoseSample, StateEstimate
+from swooper_rt.samples import (
+    CtbrCommand,
+    FcStatus,
+    ImuSample,
+    ObjectEstimate,
+    PoseSample,
+    StateEstimate,
+)
 
 
 @dataclass(slots=True)
@@ -70,6 +77,17 @@ class TickResult:
     reasons: list[str] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     armed: bool = False
+    mocap: list[PoseSample] = field(default_factory=list)
+    imu: list[ImuSample] = field(default_factory=list)
+    object: ObjectEstimate | None = None
+    gripper_width: float = float("nan")  # measured width the tick saw (-1 closed, +1 open)
+    battery_v: float | None = None
+    grasp_point: np.ndarray | None = None  # mission target, m, world
+    terminal: np.ndarray | None = None  # mission target, m, world
+    ote_hover_throttle: float = float("nan")
+    ote_valid: bool = False
+    period_s: float = float("nan")  # filled by the loop: since the previous tick start
+    compute_s: float = float("nan")  # filled by the loop: this tick's wall compute time
 
 
 class FlightCore:
@@ -220,6 +238,15 @@ class FlightCore:
             reasons=safety.reasons,
             events=self._events,
             armed=armed,
+            mocap=mocap,
+            imu=imu,
+            object=obj,
+            gripper_width=gripper_width,
+            battery_v=self.fc_status.battery_v if self.fc_status is not None else None,
+            grasp_point=self.mission.targets.grasp_point,
+            terminal=self.mission.targets.terminal,
+            ote_hover_throttle=float(self.ote.hover_throttle),
+            ote_valid=self.ote.valid,
         )
 
     def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> None:
