@@ -1,4 +1,4 @@
-"""Simulated sensors and twin-backed drivers: IMU, mocap rate/latency/noise/dropouts, determinism."""
+"""Simulated sensors and twin drivers: IMU, mocap rate, latency, noise, dropouts, determinism."""
 
 from __future__ import annotations
 
@@ -88,8 +88,9 @@ def test_mocap_noise_statistics_on_the_resting_object() -> None:
 
 
 def run_lockstep(twin: Twin, cfg: Config, seconds: float, pilot=None) -> tuple[Inbox, dict]:
-    """Run the twin drivers on a SimClock for ``seconds``, collecting everything delivered."""
-    clock = SimClock()
+    """Run the twin drivers on a SimClock from the twin's start time for ``seconds``,
+    collecting everything delivered."""
+    clock = SimClock(start=twin.start_time)
     clock.add_advance_hook(lambda t0, t1: twin.step_to(t1))
     inbox = Inbox(limit=100000)
     mocap, fc, grip = TwinMocap(twin, cfg), TwinFlightController(twin, cfg), TwinGripper(twin, cfg)
@@ -99,7 +100,7 @@ def run_lockstep(twin: Twin, cfg: Config, seconds: float, pilot=None) -> tuple[I
         with clock.participant():
             k = 0
             while True:
-                await clock.sleep_until(k / 30.0)
+                await clock.sleep_until(twin.start_time + k / 30.0)
                 m, i, s = inbox.drain()
                 collected["mocap"] += m
                 collected["imu"] += i
@@ -117,7 +118,7 @@ def run_lockstep(twin: Twin, cfg: Config, seconds: float, pilot=None) -> tuple[I
             asyncio.create_task(c)
             for c in (mocap.run(inbox, clock), fc.run(inbox, clock), control())
         ]
-        await clock.run(until=seconds)
+        await clock.run(until=twin.start_time + seconds)
         for t in tasks:
             t.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
@@ -213,3 +214,26 @@ def test_same_seed_same_run_other_seed_other_noise() -> None:
     a, b, c = trace(11), trace(11), trace(12)
     assert a == b
     assert a != c
+
+
+def test_twin_runs_on_a_clock_that_does_not_start_at_zero() -> None:
+    cfg = config(mocap_latency_s=0.01)
+    start = 1234.5
+    sc = scenario(mocap_dropouts=[DropoutWindow("object", 0.2, 0.4)])
+    twin = Twin(cfg, sc, seed=0, start_time=start)
+    enc = RcEncoder(cfg.rates, cfg.drivers.fc)
+
+    def pilot(t: float, fc: TwinFlightController, grip: TwinGripper) -> None:
+        fc.set_rc(enc.encode(twin.hover_throttle() + 0.1 if t > start + 0.2 else 0.0,
+                             np.zeros(3), t > start + 0.1))  # fmt: skip
+
+    _, got = run_lockstep(twin, cfg, 1.0, pilot)
+    t_src = [s.t_source for s in got["mocap"] if s.body == cfg.drivers.mocap.drone_body]
+    assert t_src[0] == pytest.approx(start) and t_src[-1] <= start + 1.0
+    obj = [s.t_source - start for s in got["mocap"] if s.body == cfg.drivers.mocap.object_body]
+    assert not any(0.2 <= t < 0.4 for t in obj)
+    assert got["imu"][0].t == pytest.approx(start)
+    assert twin.physics_time == pytest.approx(start + 1.0, abs=twin.dt)
+    takeoff = [e.t for e in twin.events if e.kind == "takeoff"]
+    assert takeoff and start + 0.2 < takeoff[0] < start + 1.0
+    twin.close()

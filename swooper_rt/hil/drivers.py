@@ -54,7 +54,7 @@ class TwinMocap:
     async def run(self, inbox: Inbox, clock: Clock) -> None:
         model = self._twin.mocap
         with lockstep(clock):
-            k = max(0, math.ceil((clock.now() - model.latency_s) * model.rate_hz - 1e-9))
+            k = model.first_sample_delivered_after(clock.now())
             while not self._closed:
                 await clock.sleep_until(model.delivery_time(k))
                 t_recv = clock.now()

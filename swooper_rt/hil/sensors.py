@@ -40,17 +40,24 @@ class MocapModel:
     rot_noise_rad: float
     latency_s: float
     dropouts: Sequence[DropoutWindow] = ()
+    start_time: float = 0.0
+    """Runtime clock time of sample 0; dropout windows count from it."""
 
     def sample_time(self, k: int) -> float:
-        """Time at which sample ``k`` is valid (s)."""
-        return k / self.rate_hz
+        """Time at which sample ``k`` is valid (s, runtime clock)."""
+        return self.start_time + k / self.rate_hz
 
     def delivery_time(self, k: int) -> float:
-        """Time at which sample ``k`` reaches the receiver (s)."""
-        return k / self.rate_hz + self.latency_s
+        """Time at which sample ``k`` reaches the receiver (s, runtime clock)."""
+        return self.sample_time(k) + self.latency_s
+
+    def first_sample_delivered_after(self, t: float) -> int:
+        """Index of the first sample whose delivery time is at or after ``t``."""
+        return max(0, math.ceil((t - self.latency_s - self.start_time) * self.rate_hz - 1e-9))
 
     def dropped(self, body: str, t: float) -> bool:
-        return any(w.covers(body, t) for w in self.dropouts)
+        """Whether a sample of ``body`` valid at ``t`` (runtime clock) falls in a dropout."""
+        return any(w.covers(body, t - self.start_time) for w in self.dropouts)
 
     def measure(
         self, position: Sequence[float], quat: Sequence[float]

@@ -88,8 +88,19 @@ def resolve_airframe_path(cfg: Config) -> Path:
 class Twin:
     """Simulated Swooper, gripper, object and table for one run (deterministic per seed)."""
 
-    def __init__(self, cfg: Config, scenario: Scenario, seed: int, gui: bool = False) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        scenario: Scenario,
+        seed: int,
+        gui: bool = False,
+        *,
+        start_time: float = 0.0,
+    ) -> None:
+        """``start_time`` is the runtime clock's time at the twin's t = 0 (a WallClock's
+        ``now()`` in realtime mode); every time the twin takes or reports is on that clock."""
         scenario.check(cfg.mission)
+        self.start_time = start_time
         self.cfg = cfg
         self.scenario = scenario
         self.seed = seed
@@ -127,6 +138,7 @@ class Twin:
             hil.mocap_rot_noise_rad,
             pick(pert.mocap_latency_s, hil.mocap_latency_s),
             tuple(pert.mocap_dropouts),
+            start_time,
         )
         self.imu = ImuModel(
             imu_rng, hil.imu_gyro_noise, hil.imu_accel_noise, hil.imu_gyro_bias, hil.imu_accel_bias
@@ -160,7 +172,7 @@ class Twin:
         self._table_reach = 0.5 * max(self.layout.table_size_xy) + self.airframe.arm_length_m
         self._drag = self.airframe.drag_n_per_mps
         self.steps = 0
-        self.t = 0.0
+        self.t = start_time
         self._history: deque[tuple] = deque(maxlen=int(HISTORY_S * hil.physics_hz) + 2)
         self._read_state()
         self._v_prev = self._vel
@@ -193,11 +205,12 @@ class Twin:
 
     @property
     def physics_time(self) -> float:
-        return self.steps * self.dt
+        """Time of the current physics state on the runtime clock (s)."""
+        return self.start_time + self.steps * self.dt
 
     def step_to(self, t: float) -> None:
         """Advance the physics to the last grid point at or before ``t`` (s)."""
-        n = math.floor(t / self.dt + 1e-9)
+        n = math.floor((t - self.start_time) / self.dt + 1e-9)
         while self.steps < n:
             self._step()
         self.t = max(self.t, t)
@@ -212,10 +225,10 @@ class Twin:
         self._opos, self._oorn = self.world.object_pose()
 
     def _record(self) -> None:
-        self._history.append((self.steps * self.dt, self._pos, self._orn, self._opos, self._oorn))
+        self._history.append((self.physics_time, self._pos, self._orn, self._opos, self._oorn))
 
     def _step(self) -> None:
-        dt, t0 = self.dt, self.steps * self.dt
+        dt, t0 = self.dt, self.physics_time
         self._servo(dt)
         thrusts = self.fc.step(t0, dt, self._gyro, self._tilt)
         vb = to_body(self._r, self._vel)
@@ -226,7 +239,7 @@ class Twin:
         self.steps += 1
         self._read_state()
         self._record()
-        self._monitor(self.steps * dt)
+        self._monitor(self.physics_time)
 
     def _servo(self, dt: float) -> None:
         err = self.gripper_target - self.gripper_width
