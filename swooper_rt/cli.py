@@ -73,6 +73,13 @@ def cmd_check(args: argparse.Namespace) -> int:
         )
     else:
         print(f"controller: {cfg.control.controller} (no policy needed)")
+    if cfg.ground.enabled and getattr(args, "deployment", False):
+        from swooper_rt.ground.server import resolve_security
+
+        resolve_security(cfg.ground, Path(cfg.source).parent, Path(cfg.source).name)
+        print("ground link ok: keys readable, CURVE configured for non-loopback binds")
+    elif cfg.ground.enabled:
+        print("ground link: keys not checked (add --deployment on the drone)")
     if cfg.drivers.fc.kind == "twin" or (args.config and "hil" in Path(args.config).name):
         from swooper_rt.hil.airframe import load_airframe
 
@@ -136,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", metavar="{check,fc}")
     c = sub.add_parser("check", help="validate config and policy without touching hardware")
     c.add_argument("--config", dest="config", default=argparse.SUPPRESS)
+    c.add_argument(
+        "--deployment",
+        action="store_true",
+        help="also check deployment files (ground-link keys), as the systemd unit does",
+    )
     c.set_defaults(func=cmd_check)
     fc = sub.add_parser("fc", help="flight-controller tools")
     fcsub = fc.add_subparsers(dest="fc_command", required=True)

@@ -345,13 +345,20 @@ class Config:
     hil: HilConfig = field(default_factory=HilConfig)
     source: str = field(default="", metadata={"internal": True})
     """Path of the file this config was loaded from (set by the loader)."""
+    search_dirs: tuple[str, ...] = field(default=(), metadata={"internal": True})
+    """Folders of the file and its ``base`` chain, nearest first (set by the loader)."""
 
     def resolve(self, relative: str) -> Path:
-        """A path named in the config, resolved against the config file's folder."""
+        """A path named in the config: absolute, or relative to the folder of the config
+        file (or of one of its base files) where it exists, nearest first."""
         p = Path(relative).expanduser()
         if p.is_absolute() or not self.source:
             return p
-        return Path(self.source).parent / p
+        dirs = self.search_dirs or (str(Path(self.source).parent),)
+        for d in dirs:
+            if (Path(d) / p).exists():
+                return Path(d) / p
+        return Path(dirs[0]) / p
 
 
 # --------------------------------------------------------------------------- loading
@@ -490,19 +497,21 @@ def _read_yaml(path: Path, display: str) -> dict:
     return raw
 
 
-def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> dict:
+def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> tuple[dict, tuple[str, ...]]:
+    """The merged raw mapping of ``path`` and its base chain, and the chain's folders."""
     display = path.name
     if path.resolve() in seen:
         raise ConfigError(display, "base", "circular base files")
     raw = _read_yaml(path, display)
     base_name = raw.pop("base", None)
     convert(raw, Config, display, "")  # validate this file on its own
+    here = (str(path.resolve().parent),)
     if base_name is None:
-        return raw
+        return raw, here
     if not isinstance(base_name, str):
         raise ConfigError(display, "base", f"expected a file name, got {_describe(base_name)}")
-    base = _load_raw(path.parent / base_name, (*seen, path.resolve()))
-    return _merge(base, raw)
+    base, dirs = _load_raw(path.parent / base_name, (*seen, path.resolve()))
+    return _merge(base, raw), here + tuple(d for d in dirs if d not in here)
 
 
 def _cross_check(cfg: Config, file: str) -> None:
@@ -537,10 +546,10 @@ def _cross_check(cfg: Config, file: str) -> None:
 def load_config(path: str | Path) -> Config:
     """Load and validate a config file (and its ``base`` chain)."""
     path = Path(path)
-    raw = _load_raw(path)
+    raw, dirs = _load_raw(path)
     cfg = convert(raw, Config, path.name, "")
     _cross_check(cfg, path.name)
-    return dataclasses.replace(cfg, source=str(path.resolve()))
+    return dataclasses.replace(cfg, source=str(path.resolve()), search_dirs=dirs)
 
 
 def find_config(name_or_path: str) -> Path:

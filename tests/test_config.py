@@ -123,3 +123,20 @@ def test_check_fails_with_exit_2(tmp_path: Path, text: str, expected: str) -> No
     assert r.returncode == 2
     assert expected in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_check_deployment_validates_ground_keys(tmp_path: Path, config_dir: Path) -> None:
+    """--deployment refuses a non-loopback ground bind whose key files are missing."""
+    p = write(
+        tmp_path,
+        "d.yaml",
+        f"base: {config_dir / 'hil.yaml'}\n"
+        "ground:\n  enabled: true\n  command_bind: tcp://0.0.0.0:5570\n"
+        "  server_secret_key: missing.key_secret\n  authorized_keys: [missing.key]\n",
+    )
+    plain = run_cli("check", "--config", str(p))
+    assert plain.returncode == 0, plain.stderr
+    assert "keys not checked" in plain.stdout
+    deploy = run_cli("check", "--deployment", "--config", str(p))
+    assert deploy.returncode == 2
+    assert "d.yaml: ground." in deploy.stderr
