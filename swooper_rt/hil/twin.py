@@ -108,14 +108,6 @@ class Twin:
         self.airframe: Airframe = load_airframe(resolve_airframe_path(cfg))
         self.dt = 1.0 / hil.physics_hz
         self.layout = scenario.layout(cfg.mission)
-        self.world = World(
-            self.airframe,
-            scenario.obj,
-            self.layout,
-            hil.physics_hz,
-            mass_factor=pert.mass_factor,
-            gui=gui,
-        )
         self.mass_kg = self.airframe.mass_kg * pert.mass_factor
 
         def pick(override: float | None, default: float) -> float:
@@ -142,6 +134,14 @@ class Twin:
         )
         self.imu = ImuModel(
             imu_rng, hil.imu_gyro_noise, hil.imu_accel_noise, hil.imu_gyro_bias, hil.imu_accel_bias
+        )
+        self.world = World(  # after the parts that can reject the config: no leaked client
+            self.airframe,
+            scenario.obj,
+            self.layout,
+            hil.physics_hz,
+            mass_factor=pert.mass_factor,
+            gui=gui,
         )
         g = cfg.safety.geofence
         self.table_top_z = self.layout.table_top_z(scenario.obj)
