@@ -237,3 +237,46 @@ def test_twin_runs_on_a_clock_that_does_not_start_at_zero() -> None:
     takeoff = [e.t for e in twin.events if e.kind == "takeoff"]
     assert takeoff and start + 0.2 < takeoff[0] < start + 1.0
     twin.close()
+
+
+def test_realtime_wallclock_with_rebase_delivers_and_flies() -> None:
+    """A short realtime run: drivers on a WallClock, physics stepped by a task."""
+    from swooper_rt.clock import WallClock
+
+    cfg = config()
+    twin = Twin(cfg, scenario(), seed=0)
+    enc = RcEncoder(cfg.rates, cfg.drivers.fc)
+    mocap, fc = TwinMocap(twin, cfg), TwinFlightController(twin, cfg)
+    inbox = Inbox(limit=100000)
+
+    async def main() -> None:
+        clock = WallClock()
+        twin.rebase(clock.now())
+        t0 = twin.start_time
+
+        async def physics() -> None:
+            while True:
+                await clock.sleep(twin.dt)
+                twin.step_to(clock.now())
+
+        async def control() -> None:
+            while True:
+                t = clock.now() - t0
+                fc.set_rc(enc.encode(0.0, np.zeros(3), t > 0.05))
+                await clock.sleep(1 / 30)
+
+        tasks = [
+            asyncio.create_task(c)
+            for c in (physics(), mocap.run(inbox, clock), fc.run(inbox, clock), control())
+        ]
+        await asyncio.sleep(0.3)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+
+    asyncio.run(main())
+    m, imu, status = inbox.drain()
+    assert m and imu and status is not None and status.armed
+    assert all(s.t_source >= twin.start_time for s in m)
+    assert twin.physics_time > twin.start_time + 0.2
+    twin.close()

@@ -84,7 +84,9 @@ class TwinFlightController:
     ``run`` polls the IMU at ``drivers.fc.imu_rate_hz``, reports
     :class:`FcStatus` at ``drivers.fc.status_rate_hz`` and forwards the latest
     ``set_rc`` channels to the twin at ``drivers.fc.rc_rate_hz``, as the MSP
-    link resends them; the twin's FC applies each frame after its command latency.
+    link resends them; the twin's FC applies each frame after its command latency,
+    counted from the twin's own time (so a realtime twin stepped on another time
+    base still receives them).
     """
 
     def __init__(self, twin: Twin, cfg: Config) -> None:
@@ -133,7 +135,7 @@ class TwinFlightController:
                     self._stats["imu_samples"] += 1
                 elif name == "rc":
                     if self._channels is not None:
-                        self._twin.push_rc(self._channels, t)
+                        self._twin.push_rc(self._channels)
                         self._stats["rc_frames"] += 1
                 else:
                     inbox.put_fc_status(self.status(t))

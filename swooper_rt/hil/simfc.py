@@ -177,6 +177,10 @@ class SimFc:
             self._setpoint = tuple(float(v) for v in self.rc.rates)
             self.rc_frames += 1
 
+    def rebase(self, t: float) -> None:
+        """Frames still pending take effect at ``t`` + latency (the clock moved under them)."""
+        self._pending = deque((t + self.latency_s, ch) for _, ch in self._pending)
+
     def settle_motors(self, throttle: float) -> None:
         """Set the motor lag to its steady state for ``throttle`` with zero axis demand
         (scripted tests that start in flight)."""

@@ -178,6 +178,18 @@ class Twin:
         self._v_prev = self._vel
         self._record()
 
+    def rebase(self, start_time: float) -> None:
+        """Move the twin's t = 0 to ``start_time`` on the runtime clock; only before the
+        first physics step (realtime: ``twin.rebase(clock.now())`` once the loop runs,
+        then ``twin.step_to(clock.now())``)."""
+        if self.steps:
+            raise RuntimeError("rebase() after the twin has stepped")
+        self.start_time = self.t = start_time
+        self.mocap.start_time = start_time
+        self.fc.rebase(start_time)
+        self._history.clear()
+        self._record()
+
     # ------------------------------------------------------------------ inputs
 
     def push_rc(self, channels_us: Sequence[int], t: float | None = None) -> None:
