@@ -290,6 +290,18 @@ class TelemetryConfig:
     queue_size: int = rng(256, 1, 100000)
     log_dir: str = ""
     """Flight recorder directory (empty: no recording)."""
+    log_queue_size: int = rng(4096, 1, 1000000)
+    """Flight recorder queue (ticks); beyond it ticks are dropped and counted."""
+    log_flush_s: float = rng(0.5, 0.05, 1.0)
+    """Flight recorder chunk period (wall s): at most this much is lost on a hard kill."""
+    object_size_m: Vec3 = rng([0.06, 0.06, 0.12], 0.0, 5.0)
+    """Rerun scene: the object's box (m)."""
+    table_footprint_m: tuple[float, float] = rng([0.4, 0.4], 0.0, 10.0)
+    """Rerun scene: the table (x, y size, m) reaching from the ground to the object's first pose."""
+    gripper_span_m: float = rng(0.12, 0.0, 1.0)
+    """Rerun scene: finger separation at full opening (m)."""
+    gripper_offset_m: Vec3 = rng([0.0, 0.0, -0.1], -1.0, 1.0)
+    """Rerun scene: gripper centre in the body frame (m, FLU)."""
 
 
 @dataclass(frozen=True)
@@ -328,6 +340,10 @@ class HilConfig:
     """Ground contact or geofence exit above this speed is a crash event."""
     knocked_over_deg: float = rng(45.0, 1.0, 90.0)
     """An unheld object tilted beyond this counts as knocked over."""
+    serial_update_rate_hz: float = rng(100.0, 100.0, 2000.0)
+    """Wire-level HIL: the simulated FC's serial task rate (one MSP command per run)."""
+    wire_ready_timeout_s: float = rng(60.0, 1.0, 600.0)
+    """Wire-level HIL and SITL: how long to wait for the twin process / firmware to come up."""
 
 
 @dataclass(frozen=True)

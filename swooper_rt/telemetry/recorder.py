@@ -1,0 +1,367 @@
+"""The flight recorder: every tick to disk, off the control path, crash-safe.
+
+A log is a directory::
+
+    meta.json            written at start: format, versions, config snapshot, policy hashes
+    chunk-000000.npz     one chunk per ``flush_s`` of wall time (default 0.5 s)
+    chunk-000001.npz     ...
+    summary.json         written at a clean close: ticks, drops, chunks
+
+Each chunk is a plain ``numpy.savez`` archive written to a temporary name,
+fsync'ed and renamed, so a chunk on disk is always complete: after
+``kill -9`` only the ticks not yet flushed (at most ``flush_s`` plus one
+write) are lost and every file still reads. Arrays in a chunk (n ticks, m
+mocap samples, k IMU samples, e events, r reasons):
+
+- per tick: ``tick`` (int64, counts every tick offered, so dropped ticks
+  leave gaps), every field of :data:`~swooper_rt.telemetry.snapshot.FIELDS`
+  under its own name (``(n,)`` or ``(n, width)`` float64), ``channels``
+  (``(n, 16)`` uint16 µs, zero-padded), ``phase`` and ``pilot`` (str);
+- raw mocap: ``mocap_tick``, ``mocap_body`` (str), ``mocap_t``,
+  ``mocap_t_source``, ``mocap_position`` (m, 3), ``mocap_quaternion``
+  (w, x, y, z), ``mocap_quality``, ``mocap_seq``;
+- raw IMU: ``imu_tick``, ``imu_t``, ``imu_gyro`` (rad/s FLU), ``imu_accel``
+  (m/s^2 FLU);
+- ``event_tick`` / ``event_text`` and ``reason_tick`` / ``reason_text``
+  (safety reasons).
+
+:func:`read_log` concatenates the chunks into a :class:`FlightLog`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import platform
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swooper_rt import __version__
+from swooper_rt.config import Config
+from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, TickSnapshot
+from swooper_rt.telemetry.worker import BackgroundSink
+
+log = logging.getLogger("swooper_rt.recorder")
+
+FORMAT = "swooper-flight-log"
+FORMAT_VERSION = 1
+MAX_CHANNELS = 16
+CHUNK_GLOB = "chunk-*.npz"
+TICK_KEYS = ("tick", *(n for n, _ in FIELDS), "channels", "phase", "pilot")
+MOCAP_KEYS = (
+    "mocap_tick",
+    "mocap_body",
+    "mocap_t",
+    "mocap_t_source",
+    "mocap_position",
+    "mocap_quaternion",
+    "mocap_quality",
+    "mocap_seq",
+)
+IMU_KEYS = ("imu_tick", "imu_t", "imu_gyro", "imu_accel")
+TEXT_KEYS = ("event_tick", "event_text", "reason_tick", "reason_text")
+
+
+class LogError(ValueError):
+    """A flight log that cannot be opened or read."""
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def policy_record(policy_file: str | None) -> dict[str, Any] | None:
+    """Path, file sha256 and weights sha256 of the policy flown (None when no policy)."""
+    if not policy_file:
+        return None
+    path = Path(policy_file).resolve()
+    rec: dict[str, Any] = {"path": str(path)}
+    try:
+        rec["file_sha256"] = file_sha256(path)
+        from swooper_rt.control.policy import load_policy
+
+        rec["weights_sha256"] = load_policy(path).sha256
+    except Exception as exc:
+        rec["error"] = str(exc)
+    return rec
+
+
+def build_meta(cfg: Config, controller: str, policy_file: str | None, flush_s: float) -> dict:
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "created_unix": time.time(),
+        "swooper_rt_version": __version__,
+        "python": sys.version.split()[0],
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "config_source": cfg.source,
+        "config": _jsonable(dataclasses.asdict(cfg)),
+        "controller": controller,
+        "policy": policy_record(policy_file),
+        "fields": [[n, w] for n, w in FIELDS],
+        "flush_s": flush_s,
+    }
+
+
+def _write_atomic(path: Path, write) -> None:
+    """Write via ``write(fh)`` to a temporary file, fsync, rename, fsync the directory."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        write(fh)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+    dfd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(dfd)
+    finally:
+        os.close(dfd)
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    _write_atomic(path, lambda fh: fh.write(json.dumps(obj, indent=1).encode()))
+
+
+def chunk_arrays(snaps: list[TickSnapshot]) -> dict[str, np.ndarray]:
+    """The arrays of one chunk (see the module docstring) for these snapshots."""
+    rows = np.stack([s.row for s in snaps])
+    out: dict[str, np.ndarray] = {"tick": np.array([s.tick for s in snaps], dtype=np.int64)}
+    for name, _ in FIELDS:
+        out[name] = rows[:, INDEX[name]]
+    channels = np.zeros((len(snaps), MAX_CHANNELS), dtype=np.uint16)
+    for i, s in enumerate(snaps):
+        ch = s.channels[:MAX_CHANNELS]
+        channels[i, : len(ch)] = ch
+    out["channels"] = channels
+    out["phase"] = np.array([s.phase for s in snaps], dtype=str)
+    out["pilot"] = np.array([s.pilot for s in snaps], dtype=str)
+    mocap = [(s.tick, p) for s in snaps for p in s.mocap]
+    out["mocap_tick"] = np.array([k for k, _ in mocap], dtype=np.int64)
+    out["mocap_body"] = np.array([p.body for _, p in mocap], dtype=str)
+    out["mocap_t"] = np.array([p.t for _, p in mocap], dtype=np.float64)
+    out["mocap_t_source"] = np.array([p.t_source for _, p in mocap], dtype=np.float64)
+    out["mocap_position"] = np.array([p.position for _, p in mocap], dtype=np.float64).reshape(
+        -1, 3
+    )
+    out["mocap_quaternion"] = np.array([p.quaternion for _, p in mocap], dtype=np.float64).reshape(
+        -1, 4
+    )
+    out["mocap_quality"] = np.array([p.quality for _, p in mocap], dtype=np.float64)
+    out["mocap_seq"] = np.array([p.seq for _, p in mocap], dtype=np.int64)
+    imu = [(s.tick, m) for s in snaps for m in s.imu]
+    out["imu_tick"] = np.array([k for k, _ in imu], dtype=np.int64)
+    out["imu_t"] = np.array([m.t for _, m in imu], dtype=np.float64)
+    out["imu_gyro"] = np.array([m.gyro for _, m in imu], dtype=np.float64).reshape(-1, 3)
+    out["imu_accel"] = np.array([m.accel for _, m in imu], dtype=np.float64).reshape(-1, 3)
+    for key, attr in (("event", "events"), ("reason", "reasons")):
+        items = [(s.tick, text) for s in snaps for text in getattr(s, attr)]
+        out[f"{key}_tick"] = np.array([k for k, _ in items], dtype=np.int64)
+        out[f"{key}_text"] = np.array([t for _, t in items], dtype=str)
+    return out
+
+
+class FlightRecorder(BackgroundSink):
+    """A tick sink writing a flight log directory (module docstring). ``close()`` at the end."""
+
+    name = "recorder"
+
+    def __init__(
+        self,
+        path: str | Path,
+        meta: dict,
+        queue_size: int = 4096,
+        flush_s: float = 0.5,
+        max_rows: int = 3000,
+    ) -> None:
+        self.path = Path(path)
+        if (self.path / "meta.json").exists():
+            raise LogError(f"{self.path}: already holds a flight log; choose a new directory")
+        self.path.mkdir(parents=True, exist_ok=True)
+        _write_json(self.path / "meta.json", meta)
+        self.flush_s = flush_s
+        self.max_rows = max_rows
+        self.chunks = 0
+        self.written = 0
+        self._buffer: list[TickSnapshot] = []
+        self._last_flush = time.monotonic()
+        super().__init__(queue_size, idle_s=min(flush_s / 2, 0.25))
+
+    @classmethod
+    def open_dir(
+        cls,
+        path: str | Path,
+        cfg: Config,
+        controller: str | None = None,
+        policy_file: str | None = None,
+    ) -> FlightRecorder:
+        """A recorder into ``path`` (created) with the config and policy hashes in meta.json."""
+        tcfg = cfg.telemetry
+        controller = controller or cfg.control.controller
+        meta = build_meta(cfg, controller, policy_file, tcfg.log_flush_s)
+        return cls(path, meta, tcfg.log_queue_size, tcfg.log_flush_s)
+
+    def consume(self, snap: TickSnapshot) -> None:
+        self._buffer.append(snap)
+        if len(self._buffer) >= self.max_rows:
+            self._flush()
+
+    def idle(self, now: float) -> None:
+        if self._buffer and now - self._last_flush >= self.flush_s:
+            self._flush()
+
+    def finish(self) -> None:
+        self._flush()
+        c = self.counters
+        _write_json(
+            self.path / "summary.json",
+            {
+                "ticks_offered": c.offered,
+                "ticks_written": self.written,
+                "ticks_dropped": c.dropped,
+                "writer_errors": c.errors,
+                "chunks": self.chunks,
+                "closed_unix": time.time(),
+            },
+        )
+
+    def _flush(self) -> None:
+        self._last_flush = time.monotonic()
+        if not self._buffer:
+            return
+        snaps, self._buffer = self._buffer, []
+        arrays = chunk_arrays(snaps)
+        name = self.path / f"chunk-{self.chunks:06d}.npz"
+        _write_atomic(name, lambda fh: np.savez(fh, **arrays))
+        self.chunks += 1
+        self.written += len(snaps)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+@dataclass
+class FlightLog:
+    """A flight log read back: per-tick columns, raw samples and texts (numpy arrays)."""
+
+    path: Path
+    meta: dict[str, Any]
+    ticks: dict[str, np.ndarray]
+    mocap: dict[str, np.ndarray]
+    imu: dict[str, np.ndarray]
+    text: dict[str, np.ndarray]
+    summary: dict[str, Any] | None = None
+    bad_chunks: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return int(self.ticks["tick"].shape[0])
+
+    @property
+    def complete(self) -> bool:
+        """True when the recorder was closed cleanly (``summary.json`` present)."""
+        return self.summary is not None
+
+    def rows(self) -> np.ndarray:
+        """All ticks as rows ``(n, ROW_WIDTH)`` in the FIELDS layout."""
+        if len(self) == 0:
+            return np.empty((0, ROW_WIDTH))
+        return np.concatenate([self.ticks[n].reshape(len(self), -1) for n, _ in FIELDS], axis=1)
+
+    def snapshots(self) -> Iterator[TickSnapshot]:
+        """The ticks again as :class:`TickSnapshot` (samples omitted), for rerun conversion."""
+        rows = self.rows()
+        ev: dict[int, list[str]] = {}
+        for k, text in zip(self.text["event_tick"], self.text["event_text"], strict=True):
+            ev.setdefault(int(k), []).append(str(text))
+        rs: dict[int, list[str]] = {}
+        for k, text in zip(self.text["reason_tick"], self.text["reason_text"], strict=True):
+            rs.setdefault(int(k), []).append(str(text))
+        for i in range(len(self)):
+            k = int(self.ticks["tick"][i])
+            yield TickSnapshot(
+                k,
+                rows[i],
+                tuple(int(c) for c in self.ticks["channels"][i]),
+                str(self.ticks["phase"][i]),
+                str(self.ticks["pilot"][i]),
+                tuple(rs.get(k, ())),
+                tuple(ev.get(k, ())),
+                (),
+                (),
+            )
+
+
+def _concat(parts: list[dict[str, np.ndarray]], keys: tuple[str, ...]) -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for key in keys:
+        arrays = [p[key] for p in parts if key in p]
+        out[key] = np.concatenate(arrays) if arrays else np.empty(0)
+    return out
+
+
+def read_log(path: str | Path) -> FlightLog:
+    """Read a flight log directory; unreadable chunks are skipped and listed in ``bad_chunks``."""
+    path = Path(path)
+    try:
+        meta = json.loads((path / "meta.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise LogError(f"{path}: not a flight log (meta.json: {exc})") from None
+    if meta.get("format") != FORMAT:
+        raise LogError(f"{path}: meta.json format is {meta.get('format')!r}, not {FORMAT!r}")
+    if int(meta.get("format_version", 0)) > FORMAT_VERSION:
+        raise LogError(f"{path}: format version {meta['format_version']} is newer than this reader")
+    if [list(f) for f in meta.get("fields", [])] != [[n, w] for n, w in FIELDS]:
+        raise LogError(f"{path}: field layout differs from this version's")
+    parts: list[dict[str, np.ndarray]] = []
+    bad: list[str] = []
+    for chunk in sorted(path.glob(CHUNK_GLOB)):
+        try:
+            with np.load(chunk, allow_pickle=False) as z:
+                parts.append({k: z[k] for k in z.files})
+        except Exception as exc:
+            bad.append(f"{chunk.name}: {exc}")
+            log.warning("flight log %s: chunk %s unreadable: %s", path, chunk.name, exc)
+    summary = None
+    if (path / "summary.json").exists():
+        try:
+            summary = json.loads((path / "summary.json").read_text())
+        except ValueError:
+            bad.append("summary.json unreadable")
+    if not parts:
+        empty = {k: np.empty(0) for k in TICK_KEYS}
+        empty["tick"] = np.empty(0, dtype=np.int64)
+        empty["channels"] = np.empty((0, MAX_CHANNELS), dtype=np.uint16)
+        return FlightLog(path, meta, empty, {}, {}, _concat([], TEXT_KEYS), summary, bad)
+    return FlightLog(
+        path,
+        meta,
+        _concat(parts, TICK_KEYS),
+        _concat(parts, MOCAP_KEYS),
+        _concat(parts, IMU_KEYS),
+        _concat(parts, TEXT_KEYS),
+        summary,
+        bad,
+    )
