@@ -311,17 +311,33 @@ def hil_main(args: argparse.Namespace) -> int:
 
 
 def telemetry_sinks(args: argparse.Namespace, cfg: Config) -> list:
-    """Telemetry and recorder sinks asked for on the command line (none by default)."""
+    """Telemetry and recorder sinks asked for on the command line (none by default).
+
+    Lockstep runs have no deadline to protect, so their queues hold the whole
+    mission (nothing is dropped); realtime runs use the configured sizes.
+    """
     sinks: list = []
+    tcfg = cfg.telemetry
+    if not getattr(args, "realtime", False):
+        whole = int(cfg.hil.max_mission_s * cfg.control.rate_hz) + 64
+        tcfg = dataclasses.replace(
+            tcfg,
+            queue_size=max(tcfg.queue_size, whole),
+            log_queue_size=max(tcfg.log_queue_size, whole),
+        )
+    cfg = dataclasses.replace(hil_config(cfg, args.controller), telemetry=tcfg)
     wants_rerun = args.rerun or args.rerun_connect or args.rerun_save
     if wants_rerun:
         from swooper_rt.telemetry.rerun_sink import RerunSink
 
         sinks.append(RerunSink.from_args(args, cfg))
     if getattr(args, "log", None):
+        from swooper_rt.app import policy_path
         from swooper_rt.telemetry.recorder import FlightRecorder
 
-        sinks.append(FlightRecorder.open_dir(args.log, cfg))
+        uses_policy = cfg.control.controller == "policy" or args.policy
+        policy = policy_path(cfg, args.policy) if uses_policy else None
+        sinks.append(FlightRecorder.open_dir(args.log, cfg, policy_file=policy))
     return sinks
 
 
