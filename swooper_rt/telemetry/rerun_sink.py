@@ -44,6 +44,9 @@ TRAJECTORY_POINTS = 6000
 TRAJECTORY_EVERY = 5
 """Re-log the trajectory strip every this many ticks (it grows; the tick rate needs no more)."""
 
+FINGER_HALF = (0.01, 0.005, 0.04)
+"""Rerun scene: half sizes of one gripper finger (m, body FLU)."""
+
 SERIES: dict[str, tuple[str, ...]] = {
     "plots/position_error": ("x", "y", "z"),
     "plots/yaw_error": ("yaw",),
@@ -166,10 +169,11 @@ class RerunScene:
         width = s.get("gripper_width")
         width = width if math.isfinite(width) else s.get("gripper_cmd")
         sep = self.gripper_span * (min(max(width, -1.0), 1.0) + 1.0) / 2.0
-        centres = [self.gripper_offset + [0.0, y, 0.0] for y in (sep / 2 + 0.005, -sep / 2 - 0.005)]
+        half_gap = sep / 2 + 0.005
+        centres = [self.gripper_offset + np.array([0.0, y, 0.0]) for y in (half_gap, -half_gap)]
         rec.log(
             "world/drone/gripper",
-            rr.Boxes3D(centers=centres, half_sizes=[[0.01, 0.005, 0.04]] * 2, colors=[[240, 170, 0]]),
+            rr.Boxes3D(centers=centres, half_sizes=[FINGER_HALF] * 2, colors=[[240, 170, 0]]),
         )
         opos = np.asarray(s.get("object_position"))
         oq = np.asarray(s.get("object_quaternion"))
