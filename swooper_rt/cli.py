@@ -4,6 +4,7 @@
     swooper-rt --hil [options]            fly one lockstep HIL mission on the embedded twin
     swooper-rt check [--config FILE]      validate config and policy, touch no hardware
     swooper-rt fc info --port URL         ask a Betaflight FC what swooper-rt needs to know
+    swooper-rt eval [options]             Monte-Carlo HIL evaluation, fault campaigns
 
 Exit codes: 0 ok / mission success, 1 mission failed, 2 bad config, bad policy
 or unreachable hardware (nothing moved).
@@ -157,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--timeout", type=float, default=3.0)
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")
     info.set_defaults(func=cmd_fc)
+    from swooper_rt.evaluation.cli import add_eval_parser
+
+    add_eval_parser(sub)
     return p
 
 

@@ -1,0 +1,98 @@
+# Fault-injection campaign (docs/reliability.md): every fault the failsafe ladder claims to handle,
+# injected into Table I case A. Keys of a fault: docs/evaluation.md and swooper_rt/evaluation/faults.py.
+# `phases` / `durations_s` expand one entry into one case per value (null = permanent).
+# End states: finished, landed, descended, disarmed, grounded, airborne, crashed.
+name: campaign
+scenario: table1_a
+trials: 20
+faults:
+  # mocap dropouts (whole mocap system): 0.1 s is below mocap_timeout_s + mocap_lost_s, so the
+  # mission goes on; 0.5 s and permanent exceed safety.mocap_lost_s (0.3 s): blind descent.
+  - kind: mocap_dropout
+    durations_s: [0.1]
+    phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
+    delay_s: 0.2
+    expected: [finished]
+  - kind: mocap_dropout
+    durations_s: [0.5, null]
+    phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
+    delay_s: 0.2
+    expected: [descended]
+  - name: imu_stall_0.5s_APPROACH
+    kind: imu_stall
+    phase: APPROACH
+    delay_s: 0.3
+    duration_s: 0.5
+    expected: [landed]
+  - name: imu_stall_perm_HOVER
+    kind: imu_stall
+    phase: HOVER
+    delay_s: 0.5
+    expected: [landed]
+  - name: fc_link_loss_perm_HOVER
+    kind: fc_link_loss
+    phase: HOVER
+    delay_s: 0.5
+    expected: [landed]
+  - name: fc_link_loss_perm_LIFT
+    kind: fc_link_loss
+    phase: LIFT
+    delay_s: 0.2
+    expected: [landed]
+  - name: nan_action_APPROACH
+    kind: nan_action
+    phase: APPROACH
+    delay_s: 0.3
+    expected: [landed]
+  - name: nan_observation_APPROACH
+    kind: nan_observation
+    phase: APPROACH
+    delay_s: 0.3
+    expected: [landed]
+    expected_classical: [finished]   # the classical pilot does not read the observation
+  - name: geofence_breach_HOVER
+    kind: geofence_shrink
+    phase: HOVER
+    delay_s: 0.5
+    expected: [landed]
+  - name: geofence_breach_LIFT
+    kind: geofence_shrink
+    phase: LIFT
+    delay_s: 0.3
+    expected: [landed]
+  - name: kill_HOVER
+    kind: kill
+    phase: HOVER
+    delay_s: 0.5
+    expected: [disarmed]
+  - name: kill_APPROACH
+    kind: kill
+    phase: APPROACH
+    delay_s: 0.5
+    expected: [disarmed]
+  - name: object_missing
+    kind: mocap_dropout
+    body: object
+    phase: START
+    expected: [landed]
+  - name: object_knocked_over_APPROACH
+    kind: object_knocked_over
+    phase: APPROACH
+    delay_s: 0.2
+    expected: [landed]
+  - name: servo_stuck_open
+    kind: servo_stuck_open
+    phase: START
+    expected: [landed]
+  - name: overrun_burst_0.2s_HOVER
+    kind: overrun_burst
+    phase: HOVER
+    delay_s: 0.5
+    duration_s: 0.2
+    expected: [finished]
+  - name: overrun_burst_2s_APPROACH
+    kind: overrun_burst
+    phase: APPROACH
+    delay_s: 0.2
+    duration_s: 2.0
+    expected: [landed]

@@ -1,0 +1,6 @@
+# Yaw sweep (the paper's Fig. 5): Table I case A with the object turned by 45 deg.
+name: yaw_p45
+description: foam block at [0.85, 0.05, -0.15] m, relative yaw 45 deg
+object_position_m: [0.85, 0.05, -0.15]
+object_yaw_deg: 45
+object: foam_block
