@@ -4,6 +4,7 @@
     swooper-rt --hil [options]            fly one lockstep HIL mission on the embedded twin
     swooper-rt check [--config FILE]      validate config and policy, touch no hardware
     swooper-rt fc info --port URL         ask a Betaflight FC what swooper-rt needs to know
+    swooper-rt replay LOG [--policy F]    re-run a flight log through its policy, bit for bit
     swooper-rt eval [options]             Monte-Carlo HIL evaluation, fault campaigns
 
 Exit codes: 0 ok / mission success, 1 mission failed, 2 bad config, bad policy
@@ -108,6 +109,12 @@ def cmd_daemon(args: argparse.Namespace) -> int:
         return 2
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from swooper_rt.telemetry.replay import replay_main
+
+    return replay_main(args)
+
+
 def cmd_hil(args: argparse.Namespace) -> int:
     from swooper_rt.hil.runner import hil_main
 
@@ -141,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--rerun", action="store_true", help="spawn a rerun viewer")
     hil.add_argument("--rerun-connect", metavar="URL", help="stream to a rerun viewer")
     hil.add_argument("--rerun-save", metavar="FILE", help="save a rerun recording (.rrd)")
-    sub = p.add_subparsers(dest="command", metavar="{check,fc}")
+    sub = p.add_subparsers(dest="command", metavar="{check,fc,replay}")
     c = sub.add_parser("check", help="validate config and policy without touching hardware")
     c.add_argument("--config", dest="config", default=argparse.SUPPRESS)
     c.add_argument(
@@ -158,6 +165,11 @@ def build_parser() -> argparse.ArgumentParser:
     info.add_argument("--timeout", type=float, default=3.0)
     info.add_argument("--json", action="store_true", help="one JSON object on stdout")
     info.set_defaults(func=cmd_fc)
+    rp = sub.add_parser("replay", help="re-run a flight log through its policy, bit for bit")
+    rp.add_argument("log", help="flight-recorder directory (--log DIR of the flight)")
+    rp.add_argument("--policy", help="policy file to replay with instead of the recorded one")
+    rp.add_argument("--rerun-save", metavar="FILE", help="also convert the log to a .rrd")
+    rp.set_defaults(func=cmd_replay)
     from swooper_rt.evaluation.cli import add_eval_parser
 
     add_eval_parser(sub)
