@@ -109,6 +109,17 @@ async def test_arming_flags_clear_with_rc_and_state_flowing(rig: SitlRig) -> Non
         await task
 
 
+async def _settled(read, expected: np.ndarray, tol: float, timeout_s: float = 2.0) -> np.ndarray:
+    """Poll ``read()`` until it is within ``tol`` of ``expected`` (state packets take a few
+    firmware cycles to arrive); returns the last reading either way."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = np.asarray(await read())
+        if np.all(np.abs(value - expected) <= tol) or time.monotonic() > deadline:
+            return value
+        await asyncio.sleep(0.02)
+
+
 @pytest.mark.parametrize(
     "gyro",
     [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.5, -1.5, 3.0), (-4.0, 2.0, -0.25)],
@@ -116,14 +127,17 @@ async def test_arming_flags_clear_with_rc_and_state_flowing(rig: SitlRig) -> Non
 async def test_gyro_scale_and_signs(rig: SitlRig, gyro: tuple[float, float, float]) -> None:
     rig.bridge.set_state(SimState(gyro=np.array(gyro)))
     link = await _link(rig)
+
+    async def read_gyro() -> np.ndarray:
+        return (await link.read_imu(WallClock())).gyro
+
     try:
-        await asyncio.sleep(0.05)
-        imu = await link.read_imu(WallClock())
+        measured = await _settled(read_gyro, np.array(gyro), 2e-3 + 2e-3 * np.abs(gyro))
         raw = msp.decode_raw_imu((await link.request(Cmd.RAW_IMU)).payload)
     finally:
         await link.close()
         rig.bridge.set_state(SimState())
-    assert imu.gyro == pytest.approx(gyro, rel=2e-3, abs=2e-3)
+    assert measured == pytest.approx(gyro, rel=2e-3, abs=2e-3)
     expected_raw = [round(math.degrees(g) * 16.4) for g in gyro]
     assert list(raw.gyro) == pytest.approx(expected_raw, abs=1)
 
@@ -136,13 +150,20 @@ async def test_specific_force_scale_and_signs(
 ) -> None:
     rig.bridge.set_state(SimState(specific_force=np.array(force)))
     link = await _link(rig)
+
+    async def read_acc() -> np.ndarray:
+        return (await link.read_imu(WallClock())).accel
+
     try:
-        await asyncio.sleep(0.05)
-        imu = await link.read_imu(WallClock())
+        measured = await _settled(read_acc, np.array(force), G / 256)
     finally:
         await link.close()
         rig.bridge.set_state(SimState())
-    assert imu.accel == pytest.approx(force, abs=G / 256)
+    assert measured == pytest.approx(force, abs=G / 256)
+
+
+def _wrapped(a: np.ndarray) -> np.ndarray:
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @pytest.mark.parametrize(
@@ -152,15 +173,18 @@ async def test_attitude_signs(rig: SitlRig, euler_deg: tuple[float, float, float
     euler = np.radians(euler_deg)
     rig.bridge.set_state(SimState(quaternion=euler_zyx_to_quat(*euler)))
     link = await _link(rig)
+
+    async def read_error() -> np.ndarray:
+        frame = await link.request(Cmd.ATTITUDE)
+        return _wrapped(attitude_to_rad(msp.decode_attitude(frame.payload)) - euler)
+
+    tol = np.radians([0.2, 0.2, 1.0])
     try:
-        await asyncio.sleep(0.05)
-        att = attitude_to_rad(msp.decode_attitude((await link.request(Cmd.ATTITUDE)).payload))
+        err = await _settled(read_error, np.zeros(3), tol)
     finally:
         await link.close()
         rig.bridge.set_state(SimState())
-    assert att[:2] == pytest.approx(euler[:2], abs=math.radians(0.2))
-    yaw_err = (att[2] - euler[2] + math.pi) % (2 * math.pi) - math.pi
-    assert abs(yaw_err) <= math.radians(1.0)
+    assert np.all(np.abs(err) <= tol), np.degrees(err)
 
 
 async def test_scheduler_rates_against_firmware(rig: SitlRig) -> None:
