@@ -147,6 +147,10 @@ def test_rate_meter_reads_steady_rate_and_decays() -> None:
     last = 10.0 + 299 / 150.0
     assert m.rate(last + 0.5) < 110.0
     assert m.rate(last + 1.5) == 0.0
+    burst = RateMeter(1.0)
+    for _ in range(5):
+        burst.add(3.0)
+    assert burst.rate() == 0.0
 
 
 # --------------------------------------------------------------------------- driver over ZMQ

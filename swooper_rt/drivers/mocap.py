@@ -182,6 +182,7 @@ class RateMeter:
         ``(n - 1) / span`` with span from the oldest event in the window to
         ``now`` (at least to the newest event), so a steady stream reads its
         true rate as soon as two events arrived, and a stopped one decays to 0.
+        Events that all share one time stamp give 0 (no span to measure).
         """
         if not self._times:
             return 0.0
@@ -189,7 +190,8 @@ class RateMeter:
         self._prune(end)
         if len(self._times) < 2:
             return 0.0
-        return (len(self._times) - 1) / (end - self._times[0])
+        span = end - self._times[0]
+        return (len(self._times) - 1) / span if span > 0.0 else 0.0
 
     def _prune(self, now: float) -> None:
         while self._times and self._times[0] < now - self.window_s:
