@@ -10,6 +10,8 @@ import struct
 import numpy as np
 import pytest
 import zmq
+from hypothesis import given
+from hypothesis import strategies as st
 
 from swooper_rt.config import MocapDriverConfig
 from swooper_rt.drivers.base import DriverError, MocapSource
@@ -325,3 +327,34 @@ def test_sequence_wraps_around_without_restart() -> None:
         drv.accept(encode_pose("object", seq, 0.0, (0, 0, 0), (1, 0, 0, 0)), 0.0)
     assert drv.stats["seq_gaps"] == 1
     assert "seq_restarts" not in drv.stats
+
+
+@given(st.lists(st.binary(max_size=120), max_size=4))
+def test_random_frames_never_raise_anything_but_malformed(frames: list[bytes]) -> None:
+    try:
+        pose = decode_pose(frames)
+    except MalformedPose as e:
+        assert e.reason in MALFORMED_REASONS
+    else:
+        assert np.all(np.isfinite(pose.position))
+        assert np.linalg.norm(pose.quaternion) == pytest.approx(1.0)
+
+
+@given(st.binary(min_size=PAYLOAD_SIZE, max_size=PAYLOAD_SIZE))
+def test_random_payloads_are_accepted_or_counted(payload: bytes) -> None:
+    drv = ZmqMocap(MocapDriverConfig())
+    sample = drv.accept([b"drone", payload], 1.0)
+    stats = drv.stats
+    assert stats["received"] == 1
+    assert (sample is not None) == (stats.get("delivered", 0) == 1)
+    assert stats.get("dropped_malformed", 0) + stats.get("delivered", 0) == 1
+
+
+async def test_close_while_running_ends_the_task_quietly(pub: tuple[zmq.Socket, str]) -> None:
+    drv = ZmqMocap(MocapDriverConfig(endpoint=pub[1]))
+    await drv.start()
+    task = asyncio.create_task(drv.run(Inbox(), ManualClock()))
+    await asyncio.sleep(0.05)
+    await drv.close()
+    await asyncio.wait_for(task, 2.0)
+    assert task.exception() is None

@@ -28,6 +28,7 @@ is counted by reason and dropped; the task never dies of its input.
 
 from __future__ import annotations
 
+import asyncio
 import math
 import struct
 from collections import Counter, deque
@@ -243,13 +244,23 @@ class ZmqMocap:
         self._socket = sock
 
     async def run(self, inbox: Inbox, clock: Clock) -> None:
-        """Receive poses forever and deliver them into ``inbox``, dated on ``clock``."""
+        """Receive poses and deliver them into ``inbox``, dated on ``clock``, until closed."""
         if self._socket is None:
             await self.start()
         sock = self._socket
         assert sock is not None
         while True:
-            frames = await sock.recv_multipart(copy=True)
+            try:
+                frames = await sock.recv_multipart(copy=True)
+            except asyncio.CancelledError:
+                task = asyncio.current_task()
+                if self._socket is None and task is not None and not task.cancelling():
+                    return  # close() cancelled the pending receive
+                raise
+            except zmq.ZMQError as e:
+                if self._socket is None:
+                    return
+                raise DriverError(f"mocap: receive on {self._cfg.endpoint!r} failed: {e}") from e
             sample = self.accept(frames, clock.now())
             if sample is not None:
                 inbox.put_mocap(sample)
