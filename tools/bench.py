@@ -1,0 +1,493 @@
+#!/usr/bin/env python3
+"""Benchmarks of the runtime, against baselines in the same run (docs/performance.md).
+
+python tools/bench.py [--quick] [--json] [--realtime-s 12]
+
+- policy inference: the runtime's NumPy MLP vs Stable-Baselines3 ``predict`` of the same
+  weights vs the same network in torch (median, p99, us per call, single observation);
+- tick compute: ``FlightCore.step`` replaying the inputs recorded from a lockstep HIL mission
+  (classical pilot, and the same with a random-weight policy), p50/p99/max;
+- tick-to-wire: tick start -> ``FlightCore.step`` -> SET_RAW_RC frame encoded -> written to a
+  pty through pyserial (the link's wait for its next RC slot is not included), p50/p99;
+- realtime HIL (wall clock counted from 0, see ``bench_realtime``, 30 Hz): p99
+  |period - 33.3 ms|, CPU (whole process: daemon and the pybullet twin; and the control tick's own share) and RSS;
+- lockstep HIL real-time factor;
+- MSP codec: SET_RAW_RC encode and RAW_IMU reply parse, swooper_rt.drivers.msp vs YAMSPy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from swooper_rt.config import default_config_path, load_config  # noqa: E402
+from swooper_rt.control.contract import ACT_DIM, OBS_DIM, ActionScaling  # noqa: E402
+
+
+def percentiles_us(samples_s: list[float]) -> dict[str, float]:
+    """Median, p99 and max of durations given in seconds, in microseconds."""
+    a = np.asarray(samples_s) * 1e6
+    return {
+        "median": float(np.median(a)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+def time_calls(fn: Callable[[], Any], n: int, warmup: int = 200) -> dict[str, float]:
+    """Per-call wall time of ``fn`` over ``n`` calls (us)."""
+    for _ in range(warmup):
+        fn()
+    clock = time.perf_counter
+    out = []
+    for _ in range(n):
+        t0 = clock()
+        fn()
+        out.append(clock() - t0)
+    return percentiles_us(out)
+
+
+# --------------------------------------------------------------------------- policy
+
+
+class _Spaces:
+    """A gymnasium environment shell with the runtime's observation and action spaces."""
+
+    def __new__(cls) -> Any:
+        import gymnasium as gym
+
+        class Shell(gym.Env):
+            observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+            action_space = gym.spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+
+            def reset(self, *, seed: int | None = None, options: dict | None = None):
+                super().reset(seed=seed)
+                return np.zeros(OBS_DIM, np.float32), {}
+
+            def step(self, action: np.ndarray):
+                return np.zeros(OBS_DIM, np.float32), 0.0, True, False, {}
+
+        return Shell()
+
+
+def bench_policy(n: int) -> dict[str, Any]:
+    """NumPy MLP vs SB3 predict vs torch on the same weights (SB3 PPO, 2x64 tanh)."""
+    from swooper_rt.control.policy import load_policy, save_policy
+
+    out: dict[str, Any] = {}
+    obs = np.random.default_rng(0).normal(size=OBS_DIM)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "bench.npz"
+        model = None
+        try:
+            import torch
+            import torch.nn as nn
+            from stable_baselines3 import PPO
+
+            from swooper_rt.training.export import export_model
+
+            torch.set_num_threads(1)
+            kwargs = {"net_arch": {"pi": [64, 64], "vf": [64, 64]}, "activation_fn": nn.Tanh}
+            model = PPO("MlpPolicy", _Spaces(), policy_kwargs=kwargs, device="cpu", seed=0)
+            export_model(model, path, ActionScaling(), provenance={"tool": "tools/bench.py"})
+        except ImportError:
+            rng = np.random.default_rng(0)
+            dims = [OBS_DIM, 64, 64, ACT_DIM]
+            ws = [rng.normal(0, 0.3, (dims[i + 1], dims[i])) for i in range(3)]
+            bs = [rng.normal(0, 0.1, dims[i + 1]) for i in range(3)]
+            save_policy(path, ws, bs, ActionScaling(), {"tool": "tools/bench.py (random)"})
+        policy = load_policy(path)
+    out["policy"] = time_calls(lambda: policy(obs), n)
+    if model is not None:
+        import torch
+
+        obs32 = obs.astype(np.float32)
+        out["sb3_predict"] = time_calls(lambda: model.predict(obs32, deterministic=True), n // 4)
+        pol = model.policy
+        x = torch.as_tensor(obs32).unsqueeze(0)
+
+        def torch_forward() -> Any:
+            with torch.no_grad():
+                return pol.action_net(pol.mlp_extractor.forward_actor(x))
+
+        out["torch"] = time_calls(torch_forward, n // 2)
+        ref = model.predict(obs32, deterministic=True)[0]
+        out["max_abs_diff_vs_sb3"] = float(np.max(np.abs(np.clip(policy(obs), -1, 1) - ref)))
+    return out
+
+
+# --------------------------------------------------------------------------- ticks
+
+
+def record_mission_inputs(cfg: Any) -> tuple[list[tuple], Any]:
+    """Inputs of every ``FlightCore.step`` of one lockstep mission (table1_a, classical)."""
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    calls: list[tuple] = []
+
+    def setup(rt: Any, twin: Any) -> None:
+        step = rt.core.step
+
+        def recording(t, mocap, imu, status, width, overrun=False):  # type: ignore[no-untyped-def]
+            calls.append((t, list(mocap), list(imu), status, width, overrun))
+            return step(t, mocap, imu, status, width, overrun)
+
+        rt.core.step = recording
+
+    result = run_mission(cfg, load_scenario(find_scenario("table1_a")), 0, "classical", setup=setup)
+    return calls, result
+
+
+def fresh_core(cfg: Any, controller: str, policy_file: str | None = None) -> Any:
+    from swooper_rt.app import choose_pilot
+    from swooper_rt.control.core import FlightCore
+    from swooper_rt.hil.runner import hil_config
+
+    cfg = hil_config(cfg, controller)
+    choice = choose_pilot(cfg, controller, policy_file)
+    return FlightCore(cfg, choice.pilot, choice.scaling, choice.policy_ok, auto=True)
+
+
+def replay_ticks(core: Any, calls: list[tuple]) -> list[float]:
+    clock = time.perf_counter
+    out = []
+    for t, mocap, imu, status, width, overrun in calls:
+        t0 = clock()
+        core.step(t, mocap, imu, status, width, overrun)
+        out.append(clock() - t0)
+    return out
+
+
+def random_policy_file(folder: Path) -> str:
+    from swooper_rt.control.policy import save_policy
+
+    rng = np.random.default_rng(1)
+    dims = [OBS_DIM, 64, 64, ACT_DIM]
+    ws = [rng.normal(0, 0.3, (dims[i + 1], dims[i])) for i in range(3)]
+    bs = [rng.normal(0, 0.1, dims[i + 1]) for i in range(3)]
+    p = folder / "random.npz"
+    save_policy(p, ws, bs, ActionScaling(), {"tool": "tools/bench.py (random weights)"})
+    return str(p)
+
+
+def bench_ticks(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
+    out: dict[str, Any] = {"ticks_per_mission": len(calls)}
+    samples: list[float] = []
+    for _ in range(repeats):
+        samples += replay_ticks(fresh_core(cfg, "classical"), calls)
+    out["classical"] = percentiles_us(samples)
+    with tempfile.TemporaryDirectory() as tmp:
+        pf = random_policy_file(Path(tmp))
+        samples = []
+        for _ in range(repeats):
+            samples += replay_ticks(fresh_core(cfg, "policy", pf), calls)
+    out["policy"] = percentiles_us(samples)
+    return out
+
+
+def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
+    """Tick start to SET_RAW_RC bytes written into a pty (pyserial on the slave side)."""
+    import pty
+
+    import serial
+
+    from swooper_rt.drivers import msp
+
+    master, slave = pty.openpty()
+    port = serial.Serial(os.ttyname(slave), 115200, timeout=0, write_timeout=1)
+    clock = time.perf_counter
+    samples: list[float] = []
+    drained = 0
+    try:
+        for _ in range(repeats):
+            core = fresh_core(cfg, "classical")
+            for t, mocap, imu, status, width, overrun in calls:
+                t0 = clock()
+                r = core.step(t, mocap, imu, status, width, overrun)
+                port.write(msp.encode(msp.Cmd.SET_RAW_RC, msp.encode_set_raw_rc(r.channels)))
+                samples.append(clock() - t0)
+                drained += len(os.read(master, 4096))
+    finally:
+        port.close()
+        os.close(master)
+        os.close(slave)
+    return {**percentiles_us(samples), "bytes_on_wire": drained}
+
+
+# --------------------------------------------------------------------------- HIL
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    return math.nan
+
+
+def bench_realtime(cfg: Any, seconds: float) -> dict[str, Any]:
+    """One realtime HIL mission (cut at ``seconds``): period jitter, CPU, RSS."""
+    import dataclasses
+
+    import swooper_rt.hil.runner as hil_runner
+    from swooper_rt.clock import WallClock
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    class ZeroedWallClock(WallClock):
+        """The wall clock counted from its first reading (the twin's time base starts at 0)."""
+
+        t0: float | None = None
+
+        def now(self) -> float:
+            t = super().now()
+            if self.t0 is None:
+                self.t0 = t
+            return t - self.t0
+
+    cfg = dataclasses.replace(cfg, hil=dataclasses.replace(cfg.hil, max_mission_s=seconds))
+    hil_runner.WallClock = ZeroedWallClock  # type: ignore[misc]
+    starts: list[float] = []
+    loop_ref: list[Any] = []
+
+    def setup(rt: Any, twin: Any) -> None:
+        loop_ref.append(rt.loop)
+        rt.loop.sinks.append(lambda r: starts.append(r.t))
+
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    result = run_mission(
+        cfg, load_scenario(find_scenario("table1_a")), 0, "classical", realtime=True, setup=setup
+    )
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    period = 1.0 / cfg.control.rate_hz
+    dev = np.abs(np.diff(np.asarray(starts)) - period) * 1e3
+    compute = float(np.sum(np.asarray(loop_ref[0].stats.compute))) if loop_ref else math.nan
+    return {
+        "ticks": len(starts),
+        "period_jitter_ms_p50": float(np.median(dev)),
+        "period_jitter_ms_p99": float(np.percentile(dev, 99)),
+        "period_jitter_ms_max": float(dev.max()),
+        "missed_deadlines": result.timing.get("missed_deadlines", 0),
+        "overruns": result.timing.get("overruns", 0),
+        "cpu_percent_process": 100.0 * cpu / wall,
+        "cpu_percent_tick": 100.0 * compute / wall,
+        "rss_mb": rss_mb(),
+        "wall_s": wall,
+    }
+
+
+def bench_lockstep(cfg: Any, missions: int) -> dict[str, Any]:
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    sim = wall = 0.0
+    for seed in range(missions):
+        r = run_mission(cfg, load_scenario(find_scenario("table1_a")), seed, "classical")
+        sim += r.mission_time_s
+        wall += r.wall_time_s
+    return {"missions": missions, "sim_s": sim, "wall_s": wall, "rtf": sim / wall}
+
+
+# --------------------------------------------------------------------------- MSP
+
+
+class _Sink:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def write(self, data: bytes | bytearray) -> int:
+        self.n += len(data)
+        return len(data)
+
+
+class _Source:
+    def __init__(self, data: bytes) -> None:
+        self.buf = io.BytesIO(data)
+
+    def read(self, n: int = 1) -> bytes:
+        return self.buf.read(n)
+
+
+def bench_msp(n: int) -> dict[str, Any]:
+    """Frames per second: SET_RAW_RC encode, RAW_IMU reply parse; ours vs YAMSPy."""
+    from swooper_rt.drivers import msp
+
+    channels = [1500, 1500, 1500, 1000, 1800, 1000, 1000, 1000]
+    imu = msp.encode(msp.Cmd.RAW_IMU, bytes(range(18)), direction=">")
+    stream = imu * n
+    out: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    for _ in range(n):
+        msp.encode(msp.Cmd.SET_RAW_RC, msp.encode_set_raw_rc(channels))
+    out["encode_fps"] = n / (time.perf_counter() - t0)
+    parser = msp.MspParser()
+    t0 = time.perf_counter()
+    frames = []
+    for i in range(0, len(stream), 64):
+        frames += parser.feed(stream[i : i + 64])
+    out["parse_fps"] = len(frames) / (time.perf_counter() - t0)
+    out["parsed_frames"] = len(frames)
+    try:
+        from yamspy import MSPy
+    except ImportError:
+        return out
+    with contextlib.redirect_stderr(io.StringIO()):
+        board = MSPy("/dev/null", logfilename=os.devnull, loglevel="WARNING")
+    sink = _Sink()
+    board.conn = sink
+    ours = msp.encode(msp.Cmd.SET_RAW_RC, msp.encode_set_raw_rc(channels))
+    board.send_RAW_RC(channels)
+    out["yamspy_same_bytes"] = sink.n == len(ours)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        board.send_RAW_RC(channels)
+    out["yamspy_encode_fps"] = n / (time.perf_counter() - t0)
+    board.conn = _Source(stream)
+    m = n // 4
+    t0 = time.perf_counter()
+    ok = 0
+    for _ in range(m):
+        d = board.receive_msg()
+        ok += int(not d.get("crcError", True) and d.get("code") == msp.Cmd.RAW_IMU)
+    out["yamspy_parse_fps"] = m / (time.perf_counter() - t0)
+    out["yamspy_parsed_ok"] = ok
+    return out
+
+
+# --------------------------------------------------------------------------- main
+
+
+def machine() -> dict[str, Any]:
+    cpu = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
+        for line in f:
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "openblas_coretype": os.environ.get("OPENBLAS_CORETYPE"),
+        "platform": platform.platform(),
+    }
+
+
+def run(quick: bool, realtime_s: float) -> dict[str, Any]:
+    cfg = load_config(default_config_path(True))
+    n = 2000 if quick else 20000
+    res: dict[str, Any] = {"machine": machine(), "quick": quick}
+    res["policy_bench"] = bench_policy(n)
+    calls, mission = record_mission_inputs(cfg)
+    if quick:
+        calls = calls[:: max(1, len(calls) // 60)]
+    res["tick_bench"] = bench_ticks(cfg, calls, 1 if quick else 5)
+    res["tick_to_wire_bench"] = bench_tick_to_wire(cfg, calls, 1 if quick else 5)
+    res["realtime_bench"] = bench_realtime(cfg, 2.0 if quick else realtime_s)
+    res["lockstep_bench"] = (
+        {"missions": 1, "rtf": mission.mission_time_s / mission.wall_time_s}
+        if quick
+        else bench_lockstep(cfg, 5)
+    )
+    res["msp_bench"] = bench_msp(2000 if quick else 50000)
+    p = res["policy_bench"]
+    rt = res["realtime_bench"]
+
+    def get(d: dict, *keys: str) -> Any:
+        for k in keys:
+            if not isinstance(d, dict) or k not in d:
+                return None
+            d = d[k]
+        return d
+
+    res.update(
+        policy_us_median=get(p, "policy", "median"),
+        policy_us_p99=get(p, "policy", "p99"),
+        sb3_predict_us_median=get(p, "sb3_predict", "median"),
+        sb3_predict_us_p99=get(p, "sb3_predict", "p99"),
+        torch_us_median=get(p, "torch", "median"),
+        torch_us_p99=get(p, "torch", "p99"),
+        tick_us_p50=res["tick_bench"]["classical"]["median"],
+        tick_us_p99=res["tick_bench"]["classical"]["p99"],
+        tick_us_max=res["tick_bench"]["classical"]["max"],
+        tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
+        tick_to_wire_us_p99=res["tick_to_wire_bench"]["p99"],
+        period_jitter_ms_p99=rt["period_jitter_ms_p99"],
+        cpu_percent=rt["cpu_percent_process"],
+        cpu_percent_tick=rt["cpu_percent_tick"],
+        rss_mb=rt["rss_mb"],
+        hil_rtf=res["lockstep_bench"]["rtf"],
+    )
+    sb3 = res["sb3_predict_us_median"]
+    res["numpy_speedup_vs_sb3"] = sb3 / res["policy_us_median"] if sb3 else None
+    return res
+
+
+def table(res: dict[str, Any]) -> str:
+    m = res["msp_bench"]
+
+    def f(v: Any, d: int = 1) -> str:
+        return "-" if v is None else f"{v:.{d}f}"
+
+    rows = [
+        ("policy NumPy MLP, median / p99 (us)", f"{f(res['policy_us_median'], 2)} / "
+         f"{f(res['policy_us_p99'], 2)}", "<= 10 us median"),
+        ("SB3 predict, median / p99 (us)", f"{f(res['sb3_predict_us_median'])} / "
+         f"{f(res['sb3_predict_us_p99'])}", ""),
+        ("torch forward, median / p99 (us)", f"{f(res['torch_us_median'])} / "
+         f"{f(res['torch_us_p99'])}", ""),
+        ("NumPy speed-up vs SB3 predict", f"{f(res['numpy_speedup_vs_sb3'])}x", ">= 20x"),
+        ("tick compute p50 / p99 / max (us)", f"{f(res['tick_us_p50'])} / "
+         f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", ""),
+        ("tick-to-wire p50 / p99 (us)", f"{f(res['tick_to_wire_us_p50'])} / "
+         f"{f(res['tick_to_wire_us_p99'])}", ""),
+        ("period jitter p99 (ms)", f(res["period_jitter_ms_p99"], 3), "<= 1 ms"),
+        ("CPU, process / tick only (% of a core)", f"{f(res['cpu_percent'])} / "
+         f"{f(res['cpu_percent_tick'], 2)}", "<= 5%"),
+        ("RSS (MB)", f(res["rss_mb"]), ""),
+        ("lockstep HIL real-time factor", f"{f(res['hil_rtf'])}x", ">= 30x"),
+        ("MSP encode ours / YAMSPy (frames/s)", f"{f(m.get('encode_fps'), 0)} / "
+         f"{f(m.get('yamspy_encode_fps'), 0)}", ""),
+        ("MSP parse ours / YAMSPy (frames/s)", f"{f(m.get('parse_fps'), 0)} / "
+         f"{f(m.get('yamspy_parse_fps'), 0)}", ""),
+    ]  # fmt: skip
+    lines = ["| benchmark | result | target |", "|---|---|---|"]
+    lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="small iteration counts (CI smoke)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--realtime-s", type=float, default=12.0, help="realtime HIL run length (s)")
+    a = p.parse_args(argv)
+    import logging
+
+    logging.disable(logging.WARNING)
+    res = run(a.quick, a.realtime_s)
+    print(json.dumps(res) if a.json else table(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
