@@ -111,3 +111,44 @@ def choose_grasp_yaw(object_yaw: float, current_yaw: float) -> float:
     a = wrap_angle(object_yaw)
     b = wrap_angle(object_yaw + math.pi)
     return a if abs(wrap_angle(a - current_yaw)) <= abs(wrap_angle(b - current_yaw)) else b
+
+
+def wrap_angle_batch(a: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped to [-pi, pi), element-wise (same convention as ``wrap_angle``)."""
+    return (np.asarray(a, dtype=float) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def build_observation_batch(
+    position: np.ndarray,
+    euler: np.ndarray,
+    velocity: np.ndarray,
+    omega: np.ndarray,
+    p_desired: np.ndarray,
+    yaw_desired: np.ndarray,
+    prev_action: np.ndarray,
+) -> np.ndarray:
+    """:func:`build_observation` for N drones at once: (N, 17).
+
+    ``position``, ``velocity`` and ``p_desired`` (N, 3) world m and m/s,
+    ``euler`` (N, 3) ZYX roll, pitch, yaw rad, ``omega`` (N, 3) body FLU rad/s,
+    ``yaw_desired`` (N,) rad, ``prev_action`` (N, 5) the applied actions.
+    """
+    n = position.shape[0]
+    obs = np.empty((n, OBS_DIM))
+    obs[:, 0:3] = position - p_desired
+    obs[:, 3:5] = euler[:, 0:2]
+    obs[:, 5] = wrap_angle_batch(euler[:, 2] - yaw_desired)
+    obs[:, 6:9] = velocity
+    obs[:, 9:12] = omega
+    obs[:, 12:17] = prev_action
+    return obs
+
+
+def decode_action_batch(
+    a: np.ndarray, scaling: ActionScaling
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`decode_action` for (N, 5) clipped actions: thrust (N,) m/s^2,
+    body rates (N, 3) rad/s FLU, gripper width (N,)."""
+    thrust = scaling.thrust_offset + scaling.thrust_scale * a[:, 0]
+    rates = a[:, 1:4] * np.asarray(scaling.rate_scale)
+    return thrust, rates, a[:, 4].copy()

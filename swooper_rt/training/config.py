@@ -1,0 +1,141 @@
+# ruff: noqa: RUF009 -- rng() builds range-checked dataclass fields, as in config.py
+"""Training hyper-parameters (``config/training/*.yaml``), validated like the runtime config.
+
+Units: seconds, metres, degrees where the key says ``_deg``. The reward
+weights are the paper's (FACTS 1). Keys are documented in docs/training.md.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Paper weights l1..l7 and the safety-violation penalty."""
+
+    l1: float = rng(1.0, 0.0, 100.0)
+    l2: float = rng(0.1, 0.0, 100.0)
+    l3: float = rng(0.1, 0.0, 100.0)
+    l4: float = rng(0.4, 0.0, 100.0)
+    l5: float = rng(10.0, 1.0, 100.0)
+    l6: float = rng(4.0, 0.0, 100.0)
+    l7: float = rng(5.0, 0.0, 100.0)
+    crash: float = rng(-10.0, -1000.0, 0.0)
+    alive_bonus: float = rng(2.0, 0.0, 100.0)
+    """Constant reward per step in flight (not in the paper: with only penalties per step,
+    crashing early (-10) beats flying a 5 s episode, and PPO learns to crash)."""
+    fly_terms_in_grasp: bool = True
+    """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
+
+
+@dataclass(frozen=True)
+class RandomizationConfig:
+    """Domain randomisation, drawn per episode (uniform) unless noted."""
+
+    enabled: bool = True
+    mass_frac: float = rng(0.2, 0.0, 0.9)
+    thrust_gain_frac: float = rng(0.15, 0.0, 0.9)
+    latency_s: tuple[float, float] = rng([0.0, 0.04], 0.0, 0.2)
+    """Command latency range (RC frame -> FC), s."""
+    jitter_s: float = rng(0.005, 0.0, 0.03)
+    """Control-period jitter: extra per-tick delay drawn in [0, jitter_s]."""
+    mocap_noise_m: float = rng(0.001, 0.0, 0.05)
+    """Position noise (1 sigma, m) of the state the policy sees."""
+    velocity_noise_mps: float = rng(0.02, 0.0, 1.0)
+    attitude_noise_rad: float = rng(0.003, 0.0, 0.2)
+    gyro_noise_radps: float = rng(0.01, 0.0, 1.0)
+    mocap_delay_s: tuple[float, float] = rng([0.0, 0.02], 0.0, 0.03)
+    """Age of the state the policy sees (s)."""
+    ote_gain_error_frac: float = rng(0.05, 0.0, 0.5)
+    """Error of the runtime's thrust-gain estimate at hand-over (uniform +-)."""
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Yaw curriculum of stage 1: initial yaw error range widened as tracking becomes reliable."""
+
+    start_deg: float = rng(0.0, 0.0, 180.0)
+    step_deg: float = rng(15.0, 0.1, 180.0)
+    max_deg: float = rng(90.0, 0.0, 180.0)
+    window: int = rng(256, 1, 100000)
+    """Episodes per evaluation window."""
+    threshold: float = rng(0.7, 0.0, 1.0)
+    """Fraction of episodes ending within d_dist of the target that widens the range."""
+
+
+@dataclass(frozen=True)
+class FlyTaskConfig:
+    """Stage 1: set-point flight from a hover to a random target (heading frame offsets)."""
+
+    episode_s: float = rng(5.0, 0.5, 120.0)
+    target_min_m: Vec3 = rng([-0.6, -1.0, -0.6], -5.0, 5.0)
+    target_max_m: Vec3 = rng([1.6, 1.0, 0.5], -5.0, 5.0)
+    start_pos_noise_m: float = rng(0.1, 0.0, 1.0)
+    start_speed_mps: float = rng(0.15, 0.0, 2.0)
+
+
+@dataclass(frozen=True)
+class GraspTaskConfig:
+    """Stage 2: object relative to the hover pose (heading frame), as Table I."""
+
+    episode_s: float = rng(12.0, 1.0, 120.0)
+    object: str = "foam_block"
+    object_min_m: Vec3 = rng([0.6, -0.8, -0.45], -5.0, 5.0)
+    object_max_m: Vec3 = rng([1.3, 0.8, -0.1], -5.0, 5.0)
+    object_yaw_deg: float = rng(60.0, 0.0, 180.0)
+    table_size_m: tuple[float, float] = rng([0.4, 0.4], 0.05, 5.0)
+    start_pos_noise_m: float = rng(0.08, 0.0, 1.0)
+    start_speed_mps: float = rng(0.1, 0.0, 2.0)
+
+
+@dataclass(frozen=True)
+class PpoConfig:
+    """Stable-Baselines3 PPO settings of one stage (net 2x64 tanh fixed by the paper)."""
+
+    total_steps: int = rng(2_000_000, 1, 10**10)
+    learning_rate: float = rng(3e-4, 1e-7, 1.0)
+    n_steps: int = rng(128, 8, 100000)
+    batch_size: int = rng(4096, 8, 10**7)
+    n_epochs: int = rng(5, 1, 100)
+    gamma: float = rng(0.99, 0.5, 1.0)
+    gae_lambda: float = rng(0.95, 0.5, 1.0)
+    clip_range: float = rng(0.2, 0.01, 1.0)
+    ent_coef: float = rng(0.0, 0.0, 1.0)
+    vf_coef: float = rng(0.5, 0.0, 10.0)
+    max_grad_norm: float = rng(0.5, 0.01, 100.0)
+    log_std_init: float = rng(-0.5, -5.0, 2.0)
+    target_kl: float | None = rng(None, 0.0, 10.0)
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    seed: int = rng(1, 0, 2**31 - 1)
+    n_envs: int = rng(128, 1, 100000)
+    physics_hz: float = rng(240.0, 60.0, 2000.0)
+    control_hz: float = rng(30.0, 1.0, 500.0)
+    config: str = "hil.yaml"
+    """Runtime config (relative to config/) whose mission, safety, rates and airframe are used."""
+    normalize_obs: bool = True
+    normalize_reward: bool = True
+    checkpoint_every_steps: int = rng(1_000_000, 1000, 10**10)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    fly: FlyTaskConfig = field(default_factory=FlyTaskConfig)
+    grasp: GraspTaskConfig = field(default_factory=GraspTaskConfig)
+    stage1: PpoConfig = field(default_factory=PpoConfig)
+    stage2: PpoConfig = field(default_factory=PpoConfig)
+    scratch: PpoConfig = field(default_factory=PpoConfig)
+    source: str = field(default="", metadata={"internal": True})
+
+
+def load_training_config(path: str | Path | None = None) -> TrainingConfig:
+    """Load ``config/training/swooper.yaml`` (or ``path``); errors name file and key."""
+    p = Path(path) if path is not None else CONFIG_DIR / "training" / "swooper.yaml"
+    raw = _read_yaml(p, p.name)
+    cfg = convert(raw, TrainingConfig, p.name, "")
+    return TrainingConfig(**{**cfg.__dict__, "source": str(p.resolve())})

@@ -1,0 +1,462 @@
+"""Batched training environment: N Swoopers stepped at once in NumPy, as an SB3 ``VecEnv``.
+
+One policy step (``1 / control_hz``) is ``physics_hz / control_hz`` physics
+steps. The action goes through the runtime's own path: clip ->
+:func:`~swooper_rt.control.contract.decode_action_batch` -> OTE thrust ->
+throttle (the true gain times a hand-over error) -> RC channels (µs, same
+rate-curve inverse and throttle curve as the runtime's encoder) -> command
+latency (+ jitter) -> the FC's decode -> rate PID -> mixer -> motor lag ->
+thrust and torque -> rigid body (:mod:`swooper_rt.training.dynamics`).
+
+Tasks: ``fly`` (stage 1, set-point flight, r_fly, yaw curriculum) and
+``grasp`` (stage 2 and the from-scratch run: the runtime mission's phases,
+geometric gripper, r_grasp). Episodes start in a hover as the runtime hands
+over. Safety violations (tilt, speed, geofence, ground, table, knocking the
+object) end the episode with the crash penalty.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env import VecEnv
+
+from swooper_rt.config import CONFIG_DIR, Config, load_config
+from swooper_rt.control.contract import (
+    ACT_DIM,
+    GRAVITY,
+    OBS_DIM,
+    ActionScaling,
+    build_observation_batch,
+    decode_action_batch,
+    wrap_angle_batch,
+)
+from swooper_rt.hil.airframe import Airframe, load_airframe
+from swooper_rt.hil.objects import load_object
+from swooper_rt.training.batchfc import BatchFc, RcTables
+from swooper_rt.training.config import TrainingConfig
+from swooper_rt.training.curriculum import YawCurriculum
+from swooper_rt.training.dynamics import (
+    RigidBodies,
+    euler_zyx_batch,
+    rotmat_batch,
+    rotmat_from_euler_batch,
+    yaw_quat_batch,
+)
+from swooper_rt.training.grasp import GripperBoxes, grasp_and_hits, object_half_extents
+from swooper_rt.training.phases import ABORT, GRASP, LIFT, TERMINAL, BatchMission
+from swooper_rt.training.rewards import fly_reward, gripper_reward, phase_reward
+
+Task = Literal["fly", "grasp"]
+CMD_SLOTS = 4
+"""RC frames in flight at once (latency up to ~3 policy periods)."""
+
+
+def runtime_config(cfg: TrainingConfig) -> Config:
+    """The runtime config the environment mirrors (mission, safety, rates, airframe)."""
+    return load_config(CONFIG_DIR / cfg.config)
+
+
+def airframe_of(rt: Config) -> Airframe:
+    p = rt.resolve(rt.hil.airframe)
+    return load_airframe(p if p.is_file() else CONFIG_DIR / rt.hil.airframe)
+
+
+class SwoopVecEnv(VecEnv):
+    """N drones of one task (see module doc). Infos of finished episodes carry
+    ``episode`` (r, l), ``is_success``, ``crash``, ``grasped`` and ``grasp_speed``."""
+
+    def __init__(
+        self,
+        cfg: TrainingConfig,
+        task: Task,
+        n_envs: int | None = None,
+        seed: int | None = None,
+        scaling: ActionScaling | None = None,
+    ) -> None:
+        n = n_envs or cfg.n_envs
+        obs_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
+        act_space = gym.spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+        super().__init__(n, obs_space, act_space)
+        self.cfg = cfg
+        self.task = task
+        self.rt = runtime_config(cfg)
+        self.airframe = airframe_of(self.rt)
+        self.scaling = scaling or ActionScaling()
+        self.rng = np.random.default_rng(cfg.seed if seed is None else seed)
+        self.substeps = max(1, round(cfg.physics_hz / cfg.control_hz))
+        self.dt = 1.0 / cfg.physics_hz
+        self.period = self.substeps * self.dt
+        a = self.airframe
+        self.tables = RcTables(self.rt.rates, self.rt.drivers.fc)
+        self.fc = BatchFc(a, n)
+        self.body = RigidBodies(n, a.inertia_kgm2, a.drag_n_per_mps)
+        self.geo = GripperBoxes.from_airframe(a)
+        self.mission = BatchMission(self.rt.mission, n)
+        obj = load_object(cfg.grasp.object, (CONFIG_DIR / "objects",))
+        self.obj_spec = obj
+        self.obj_half = object_half_extents(obj)
+        self.curriculum = YawCurriculum(cfg.curriculum)
+        self.hover = np.array([0.0, 0.0, self.rt.mission.hover_height_m])
+        self._alloc(n)
+        self._pending_actions: np.ndarray | None = None
+        self.reset_all = True
+
+    # ------------------------------------------------------------------ state
+
+    def _alloc(self, n: int) -> None:
+        z3 = lambda: np.zeros((n, 3))  # noqa: E731
+        self.t = np.zeros(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.ep_return = np.zeros(n)
+        self.prev_action = np.zeros((n, ACT_DIM))
+        self.p_des, self.yaw_des = z3(), np.zeros(n)
+        self.k_est = np.ones(n)
+        self.latency = np.zeros(n)
+        self.mocap_delay = np.zeros(n, dtype=np.int64)
+        self.cmd_thr = np.full((n, CMD_SLOTS), 1000, dtype=np.int64)
+        self.cmd_rate = np.full((n, CMD_SLOTS, 3), 1500, dtype=np.int64)
+        self.cmd_due = np.full((n, CMD_SLOTS), np.inf)
+        self.width = np.ones(n)
+        self.grip_target = np.ones(n)
+        self.obj_pos, self.obj_yaw = z3(), np.zeros(n)
+        self.obj_init = z3()
+        self.obj_rel = z3()
+        self.attached = np.zeros(n, dtype=bool)
+        self.knocked = np.zeros(n, dtype=bool)
+        self.grasp_speed = np.full(n, np.nan)
+        self.done_phase = np.zeros((n, 4), dtype=bool)
+        self.table_top = np.zeros(n)
+        self.history = np.zeros((n, self.substeps, 12))
+        self.max_steps = np.zeros(n, dtype=np.int64)
+
+    def _uniform(self, lo: float, hi: float, k: int) -> np.ndarray:
+        return self.rng.uniform(lo, hi, k)
+
+    def _reset_idx(self, idx: np.ndarray) -> None:
+        k = len(idx)
+        if k == 0:
+            return
+        cfg, dr, a = self.cfg, self.cfg.randomization, self.airframe
+        on = dr.enabled
+        mass = a.mass_kg * (1.0 + (self._uniform(-dr.mass_frac, dr.mass_frac, k) if on else 0.0))
+        gain = 1.0 + (self._uniform(-dr.thrust_gain_frac, dr.thrust_gain_frac, k) if on else 0.0)
+        lat = self._uniform(*dr.latency_s, k) if on else np.full(k, dr.latency_s[0])
+        md = self._uniform(*dr.mocap_delay_s, k) if on else np.zeros(k)
+        ote = 1.0 + (self._uniform(-dr.ote_gain_error_frac, dr.ote_gain_error_frac, k) if on else 0)
+        task = cfg.fly if self.task == "fly" else cfg.grasp
+        yaw0 = self._uniform(-math.pi, math.pi, k)
+        p0 = self.hover + self.rng.normal(0.0, task.start_pos_noise_m / 2.0, (k, 3))
+        v0 = self.rng.normal(0.0, task.start_speed_mps / 2.0, (k, 3))
+        b = self.body
+        b.p[idx], b.v[idx], b.w[idx] = p0, v0, 0.0
+        b.q[idx] = yaw_quat_batch(yaw0)
+        b.mass[idx] = mass
+        b.inertia[idx] = np.asarray(a.inertia_kgm2) * (mass / a.mass_kg)[:, None]
+        full = 4.0 * a.max_thrust_per_motor_n * gain / mass  # m/s^2 at full motor output
+        self.k_est[idx] = full * ote
+        hover_shape = GRAVITY / full
+        thr = (hover_shape - a.motor_idle) / (1.0 - a.motor_idle)
+        self.fc.reset(idx, thr, gain)
+        self.latency[idx] = lat
+        self.mocap_delay[idx] = np.minimum(np.round(md / self.dt), self.substeps - 1).astype(int)
+        self.cmd_due[idx] = np.inf
+        self.t[idx] = 0.0
+        self.steps[idx] = 0
+        self.ep_return[idx] = 0.0
+        self.prev_action[idx] = 0.0
+        self.prev_action[idx, 4] = 1.0
+        self.width[idx] = self.grip_target[idx] = 1.0
+        self.attached[idx] = self.knocked[idx] = False
+        self.grasp_speed[idx] = np.nan
+        self.done_phase[idx] = False
+        self.max_steps[idx] = round(task.episode_s / self.period)
+        heading = np.stack([np.cos(yaw0), np.sin(yaw0)], axis=1)
+        if self.task == "fly":
+            off = self.rng.uniform(cfg.fly.target_min_m, cfg.fly.target_max_m, (k, 3))
+            self.p_des[idx] = self.hover + _rotate_xy(off, heading)
+            rng_rad = math.radians(self.curriculum.range_deg)
+            self.yaw_des[idx] = wrap_angle_batch(yaw0 + self._uniform(-rng_rad, rng_rad, k))
+            self.obj_pos[idx] = [0.0, 0.0, -10.0]
+            self.table_top[idx] = -10.0
+        else:
+            g = cfg.grasp
+            off = self.rng.uniform(g.object_min_m, g.object_max_m, (k, 3))
+            opos = self.hover + _rotate_xy(off, heading)
+            oyaw = yaw0 + np.radians(self._uniform(-g.object_yaw_deg, g.object_yaw_deg, k))
+            self.obj_pos[idx], self.obj_init[idx], self.obj_yaw[idx] = opos, opos, oyaw
+            self.table_top[idx] = opos[:, 2] - self.obj_half[2]
+            self.mission.start(idx, 0.0, opos, oyaw, yaw0)
+        self._refresh_rot(idx)
+        self.history[idx] = self._state_vector(idx)[:, None, :]
+
+    def _refresh_rot(self, idx: np.ndarray) -> None:
+        self.body.r[idx] = rotmat_batch(self.body.q[idx])
+
+    def _state_vector(self, idx: np.ndarray | slice = slice(None)) -> np.ndarray:
+        b = self.body
+        eul = euler_zyx_batch(b.r[idx])
+        return np.concatenate([b.p[idx], eul, b.v[idx], b.w[idx]], axis=1)
+
+    # ------------------------------------------------------------------ observation
+
+    def _observed_state(self) -> np.ndarray:
+        """The delayed, noisy state the policy sees (N, 12): p, euler, v, omega."""
+        n = self.num_envs
+        s = self.history[np.arange(n), self.substeps - 1 - self.mocap_delay].copy()
+        dr = self.cfg.randomization
+        if dr.enabled:
+            noise = np.concatenate(
+                [
+                    np.full(3, dr.mocap_noise_m),
+                    np.full(3, dr.attitude_noise_rad),
+                    np.full(3, dr.velocity_noise_mps),
+                    np.full(3, dr.gyro_noise_radps),
+                ]
+            )
+            s += self.rng.normal(0.0, 1.0, s.shape) * noise
+        return s
+
+    def _desired(self) -> tuple[np.ndarray, np.ndarray]:
+        if self.task == "fly":
+            return self.p_des, self.yaw_des
+        return self.mission.desired()
+
+    def _obs(self, s: np.ndarray) -> np.ndarray:
+        pd, yd = self._desired()
+        return build_observation_batch(
+            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action
+        ).astype(np.float32)
+
+    # ------------------------------------------------------------------ VecEnv API
+
+    def reset(self) -> np.ndarray:
+        self._reset_idx(np.arange(self.num_envs))
+        return self._obs(self._observed_state())
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._pending_actions = np.asarray(actions, dtype=float)
+
+    def step_wait(self):
+        assert self._pending_actions is not None
+        return self.step_actions(self._pending_actions)
+
+    def close(self) -> None:
+        return None
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(self, attr_name)] * len(self._indices(indices))
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
+        return [getattr(self, method_name)(*args, **kwargs)]
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))
+
+    def seed(self, seed: int | None = None):
+        self.rng = np.random.default_rng(seed)
+        return [seed] * self.num_envs
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+    # ------------------------------------------------------------------ stepping
+
+    def _command(self, action: np.ndarray) -> None:
+        """Encode the action as RC channels and queue them with latency + jitter."""
+        thrust, rates, grip = decode_action_batch(action, self.scaling)
+        a = self.airframe
+        shape = thrust / self.k_est
+        q, idle = a.thrust_curve_quadratic, a.motor_idle
+        if q > 0.0:
+            b = 1.0 - q
+            hs = np.maximum(shape, 0.0)
+            m = np.where(shape > 0.0, 2.0 * hs / (b + np.sqrt(b * b + 4.0 * q * hs)), 0.0)
+        else:
+            m = shape
+        throttle = np.clip((m - idle) / (1.0 - idle), 0.0, 1.0)
+        thr_us = self.tables.throttle_us(throttle)
+        rate_us = self.tables.rate_us(rates)
+        dr = self.cfg.randomization
+        jitter = self.rng.uniform(0.0, dr.jitter_s, self.num_envs) if dr.enabled else 0.0
+        due = self.t + self.latency + jitter
+        due = np.maximum(due, np.max(np.where(np.isfinite(self.cmd_due), self.cmd_due, -1), 1))
+        self.cmd_thr = np.roll(self.cmd_thr, 1, axis=1)
+        self.cmd_rate = np.roll(self.cmd_rate, 1, axis=1)
+        self.cmd_due = np.roll(self.cmd_due, 1, axis=1)
+        self.cmd_thr[:, 0], self.cmd_rate[:, 0], self.cmd_due[:, 0] = thr_us, rate_us, due
+        self.grip_target = grip
+
+    def _apply_due_rc(self, t: np.ndarray) -> None:
+        due = self.cmd_due <= t[:, None] + 1e-9
+        if not due.any():
+            return
+        newest = np.argmax(due, axis=1)  # slot 0 is the newest
+        rows = np.flatnonzero(due.any(axis=1))
+        slot = newest[rows]
+        thr, sp = self.tables.decode(self.cmd_thr[rows, slot], self.cmd_rate[rows, slot])
+        self.fc.set_rc(rows, thr, sp)
+        keep = np.arange(CMD_SLOTS)[None, :] < slot[:, None]
+        self.cmd_due[rows] = np.where(keep, self.cmd_due[rows], np.inf)
+
+    def _servo(self) -> None:
+        rate = 2.0 / self.airframe.gripper.close_time_s * self.dt
+        err = self.grip_target - self.width
+        self.width = np.where(
+            np.abs(err) <= rate, self.grip_target, self.width + np.sign(err) * rate
+        )
+
+    def _physics_substep(self, k: int, crashed: np.ndarray) -> None:
+        t_sub = self.t + k * self.dt
+        self._apply_due_rc(t_sub)
+        prev_width = self.width
+        self._servo()
+        b = self.body
+        thrusts = self.fc.step(self.dt, b.w)
+        torque = self.fc.body_torque(thrusts)
+        extra = np.where(self.attached, self.obj_spec.mass_kg, 0.0)
+        mass = b.mass
+        b.mass = mass + extra
+        b.step(self.dt, thrusts.sum(axis=1), torque)
+        b.mass = mass
+        self.history[:, k] = self._state_vector()
+        if self.task == "grasp":
+            self._gripper_contacts(prev_width, crashed)
+
+    def _gripper_contacts(self, prev_width: np.ndarray, crashed: np.ndarray) -> None:
+        b = self.body
+        rel = np.einsum("nji,nj->ni", b.r, self.obj_pos - b.p)
+        held = self.attached
+        self.obj_pos = np.where(
+            held[:, None], b.p + np.einsum("nij,nj->ni", b.r, self.obj_rel), self.obj_pos
+        )
+        free = ~held & ~self.knocked
+        if not free.any():
+            return
+        yaw = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
+        opening = self.geo.max_opening * (self.width + 1.0) / 2.0
+        closing = self.width < prev_width
+        grasped, hit = grasp_and_hits(
+            self.geo, rel, self.obj_yaw - yaw, self.obj_half, opening, closing
+        )
+        new = free & grasped
+        if new.any():
+            self.attached |= new
+            self.obj_rel = np.where(new[:, None], rel, self.obj_rel)
+            speed = np.linalg.norm(b.v, axis=1)
+            self.grasp_speed = np.where(new, speed, self.grasp_speed)
+        self.knocked |= free & hit & ~new
+        crashed |= free & hit & ~new
+
+    def _safety(self) -> np.ndarray:
+        b, s = self.body, self.rt.safety
+        tilt = np.arccos(np.clip(b.r[:, 2, 2], -1.0, 1.0))
+        speed = np.linalg.norm(b.v, axis=1)
+        lo, hi = np.asarray(s.geofence.min), np.asarray(s.geofence.max)
+        out = np.any((b.p < lo) | (b.p > hi), axis=1)
+        low = b.p[:, 2] + self.geo.skid_bottom
+        ground = low < 0.0
+        half_t = np.asarray(self.cfg.grasp.table_size_m) / 2.0
+        over = np.all(np.abs(b.p[:, :2] - self.obj_init[:, :2]) < half_t + 0.06, axis=1)
+        table = (self.task == "grasp") & over & (low < self.table_top)
+        return (
+            (tilt > math.radians(s.max_tilt_deg)) | (speed > s.max_speed_mps) | out | ground | table
+        )
+
+    def step_actions(self, raw: np.ndarray):
+        """One policy step for all drones: (obs, rewards, dones, infos), SB3 conventions."""
+        n = self.num_envs
+        action = np.clip(np.nan_to_num(raw, nan=0.0), -1.0, 1.0)
+        self._command(action)
+        crashed = np.zeros(n, dtype=bool)
+        for k in range(self.substeps):
+            self._physics_substep(k, crashed)
+        self.t = self.t + self.period
+        self.steps += 1
+        crashed |= self._safety()
+        s = self._observed_state()
+        b = self.body
+        w = self.cfg.reward
+        pd, yd = self._desired()
+        yaw_true = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
+        reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, w)
+        reward += w.alive_bonus
+        success = np.zeros(n, dtype=bool)
+        ended = np.zeros(n, dtype=bool)
+        if self.task == "grasp":
+            if not w.fly_terms_in_grasp:
+                reward = np.zeros(n)
+            reward += self._grasp_step(s, action, success, ended)
+        reward = np.where(crashed, w.crash, reward)
+        self.prev_action = action
+        timeout = self.steps >= self.max_steps
+        done = crashed | success | ended | timeout
+        if self.task == "fly":
+            dist = np.linalg.norm(b.p - self.p_des, axis=1)
+            yaw_ok = np.abs(wrap_angle_batch(yaw_true - self.yaw_des)) < math.radians(
+                self.rt.mission.d_yaw_deg
+            )
+            tracked = dist < self.rt.mission.d_dist_m
+            success = done & ~crashed & tracked & yaw_ok
+        self.ep_return += reward
+        obs = self._obs(s)
+        infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        finished = np.flatnonzero(done)
+        for i in finished:
+            info = infos[i]
+            info["terminal_observation"] = obs[i].copy()
+            info["TimeLimit.truncated"] = bool(timeout[i] and not (crashed[i] or success[i]))
+            info["is_success"] = bool(success[i])
+            info["crash"] = bool(crashed[i])
+            info["grasped"] = bool(self.attached[i])
+            info["grasp_speed"] = float(self.grasp_speed[i])
+            info["episode"] = {"r": float(self.ep_return[i]), "l": int(self.steps[i])}
+            if self.task == "fly":
+                self.curriculum.record(bool(tracked[i]) and not crashed[i])
+        if len(finished):
+            self._reset_idx(finished)
+            obs[finished] = self._obs(self._observed_state())[finished]
+        return obs, reward.astype(np.float32), done, infos
+
+    def _grasp_step(
+        self, s: np.ndarray, action: np.ndarray, success: np.ndarray, ended: np.ndarray
+    ) -> np.ndarray:
+        m, w = self.mission, self.cfg.reward
+        rot = rotmat_from_euler_batch(s[:, 3:6])
+        active = np.ones(self.num_envs, dtype=bool)
+        ev = m.step(self.t, s[:, 0:3], s[:, 5], rot, self.obj_pos, self.width, active)
+        approach_now = (m.phase >= GRASP) & (m.phase != ABORT) & ~self.done_phase[:, 1]
+        self.done_phase[:, 1] |= approach_now
+        grasp_now = self.attached & ~self.done_phase[:, 2]
+        self.done_phase[:, 2] |= grasp_now
+        lift_now = ev["lift_done"] & ~self.done_phase[:, 3]
+        self.done_phase[:, 3] |= lift_now
+        r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
+        r += phase_reward(lift_now, 3, w)
+        r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
+        success |= m.phase == TERMINAL
+        ended |= m.phase == ABORT
+        ended |= (m.phase == LIFT) & ~self.attached
+        return r
+
+
+def _rotate_xy(off: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Offsets (N, 3) given in heading frames (cos, sin) (N, 2) -> world."""
+    c, s = heading[:, 0], heading[:, 1]
+    out = off.copy()
+    out[:, 0] = c * off[:, 0] - s * off[:, 1]
+    out[:, 1] = s * off[:, 0] + c * off[:, 1]
+    return out
+
+
+def default_config_path() -> Path:
+    return CONFIG_DIR / "training" / "swooper.yaml"

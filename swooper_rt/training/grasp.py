@@ -1,0 +1,120 @@
+"""Geometric gripper/object model of the training environment (the twin has the contacts).
+
+Body frame FLU, SI. The two fingers hang under the body (top at
+``-mount_offset``, length ``finger_length``), close along body y, inner faces
+at ``+-opening/2``, extent ``finger_width`` along x, ``finger_thickness``
+along y. The object is a box (centre, yaw, half extents) standing upright.
+
+Grasp rule (the twin's two-sided-contact rule, geometrically): while the
+fingers close and the object is not held, the fingers touch both sides of
+the object once the opening has shrunk to the object's width across them;
+it is a grasp if at that moment the object's centre lies between the inner
+faces and the fingers overlap it along x and z. A finger, the body or a skid
+intersecting the object otherwise knocks it over.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from swooper_rt.hil.airframe import Airframe
+from swooper_rt.hil.objects import ObjectSpec
+
+CONTACT_MARGIN_M = 0.002
+MIN_OVERLAP_M = 0.005
+
+
+@dataclass(frozen=True)
+class GripperBoxes:
+    """Geometry of fingers, body and skids in the body frame (m)."""
+
+    finger_top: float
+    finger_bottom: float
+    finger_half_x: float
+    finger_thickness: float
+    max_opening: float
+    body_half: tuple[float, float, float]
+    skid_half: tuple[float, float, float]
+    skid_y: float
+    skid_z: float
+    skid_bottom: float
+
+    @classmethod
+    def from_airframe(cls, a: Airframe) -> GripperBoxes:
+        g = a.gripper
+        bx, by, bz = a.body_size_m
+        skid_h = a.skid_depth_m - bz / 2.0
+        return cls(
+            finger_top=-g.mount_offset_m,
+            finger_bottom=-(g.mount_offset_m + g.finger_length_m),
+            finger_half_x=g.finger_width_m / 2.0,
+            finger_thickness=g.finger_thickness_m,
+            max_opening=g.max_opening_m,
+            body_half=(bx / 2.0, by / 2.0, bz / 2.0),
+            skid_half=(bx / 2.0, 0.004, skid_h / 2.0),
+            skid_y=a.skid_spacing_m / 2.0,
+            skid_z=-(bz / 2.0 + skid_h / 2.0),
+            skid_bottom=-a.skid_depth_m,
+        )
+
+
+def object_extent_in_body(
+    half: tuple[float, float, float], rel_yaw: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Half extents (N,), (N,), scalar of an upright box along body x, y, z for its yaw
+    relative to the body (rad)."""
+    hx, hy, hz = half
+    c, s = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
+    return c * hx + s * hy, s * hx + c * hy, hz
+
+
+def _overlap(c: np.ndarray, h: np.ndarray | float, lo: float, hi: float) -> np.ndarray:
+    """Whether the interval ``c +- h`` overlaps [lo, hi] by more than MIN_OVERLAP_M."""
+    return (np.minimum(c + h, hi) - np.maximum(c - h, lo)) > MIN_OVERLAP_M
+
+
+def _box_hit(rel: np.ndarray, ex, ey, ez, centre: tuple[float, float, float], half) -> np.ndarray:
+    return (
+        (np.abs(rel[:, 0] - centre[0]) < ex + half[0])
+        & (np.abs(rel[:, 1] - centre[1]) < ey + half[1])
+        & (np.abs(rel[:, 2] - centre[2]) < ez + half[2])
+    )
+
+
+def grasp_and_hits(
+    geo: GripperBoxes,
+    rel: np.ndarray,
+    rel_yaw: np.ndarray,
+    half: tuple[float, float, float],
+    opening: np.ndarray,
+    closing: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(grasped, knocked) (N,) bool for objects at ``rel`` (N, 3), body frame m, with
+    relative yaw ``rel_yaw`` (N,), finger ``opening`` (N,) m, ``closing`` (N,) bool."""
+    ex, ey, ez = object_extent_in_body(half, rel_yaw)
+    x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
+    along_x = _overlap(x, ex, -geo.finger_half_x, geo.finger_half_x)
+    along_z = _overlap(z, ez, geo.finger_bottom, geo.finger_top)
+    inner = opening / 2.0
+    between = np.abs(y) < inner
+    reaches = opening <= 2.0 * ey + CONTACT_MARGIN_M
+    grasped = closing & between & reaches & along_x & along_z
+    t = geo.finger_thickness
+    in_left = (y + ey > inner) & (y - ey < inner + t)
+    in_right = (y - ey < -inner) & (y + ey > -inner - t)
+    finger_hit = (in_left | in_right) & along_x & along_z & ~grasped
+    finger_hit &= ~(closing & between)
+    body_hit = _box_hit(rel, ex, ey, ez, (0.0, 0.0, 0.0), geo.body_half)
+    skid_hit = _box_hit(rel, ex, ey, ez, (0.0, geo.skid_y, geo.skid_z), geo.skid_half)
+    skid_hit |= _box_hit(rel, ex, ey, ez, (0.0, -geo.skid_y, geo.skid_z), geo.skid_half)
+    return grasped, finger_hit | body_hit | skid_hit
+
+
+def object_half_extents(obj: ObjectSpec) -> tuple[float, float, float]:
+    """Half extents (m) of an object's bounding box (a cylinder's diameter on x and y)."""
+    sx, sy, sz = obj.size_m
+    if obj.shape == "cylinder":
+        sy = sx
+    return sx / 2.0, sy / 2.0, sz / 2.0

@@ -1,0 +1,54 @@
+"""The paper's rewards (FACTS 1), vectorised over N environments.
+
+Stage 1, Learning-to-fly::
+
+    r_fly = -l1 |p - p_d| + (1 - exp(l2 (yaw - yaw_d)^2)) - l3 |omega|^2
+            - l4 |a_fly - a_fly_prev|            (-10 and end on a safety violation)
+
+Stage 2, Learning-to-grasp: ``l5^i`` on the first completion of phase i
+(1 approach, 2 grasp, 3 lift), gripper instruction
+``l6 a_gp (0.5 - I{approach done})``, gripper smoothness
+``-l7 |a_gp - a_gp_prev|``, -10 on a crash. Norms are Euclidean; yaw errors
+are wrapped to [-pi, pi).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from swooper_rt.control.contract import wrap_angle_batch
+from swooper_rt.training.config import RewardConfig
+
+
+def fly_reward(
+    pos_err: np.ndarray,
+    yaw_err: np.ndarray,
+    omega: np.ndarray,
+    action: np.ndarray,
+    prev_action: np.ndarray,
+    w: RewardConfig,
+) -> np.ndarray:
+    """r_fly (N,) without the crash term: ``pos_err`` (N, 3) m, ``yaw_err`` (N,) rad,
+    ``omega`` (N, 3) rad/s body, actions (N, 5) normalised (CTBR = first four)."""
+    dist = np.linalg.norm(pos_err, axis=1)
+    e = wrap_angle_batch(yaw_err)
+    smooth = np.linalg.norm(action[:, :4] - prev_action[:, :4], axis=1)
+    return (
+        -w.l1 * dist
+        + (1.0 - np.exp(w.l2 * e * e))
+        - w.l3 * np.sum(omega * omega, axis=1)
+        - w.l4 * smooth
+    )
+
+
+def phase_reward(newly_done: np.ndarray, phase_index: int, w: RewardConfig) -> np.ndarray:
+    """``l5 ** phase_index`` where phase ``phase_index`` (1, 2, 3) completed this step."""
+    return np.where(newly_done, w.l5**phase_index, 0.0)
+
+
+def gripper_reward(
+    gripper: np.ndarray, prev_gripper: np.ndarray, approach_done: np.ndarray, w: RewardConfig
+) -> np.ndarray:
+    """Gripper instruction plus smoothness (N,): ``gripper`` in [-1, 1] (-1 closed)."""
+    instruction = w.l6 * gripper * (0.5 - approach_done.astype(float))
+    return instruction - w.l7 * np.abs(gripper - prev_gripper)

@@ -1,0 +1,322 @@
+"""Two-stage PPO training (Learning-to-fly, then Learning-to-grasp) and the from-scratch run.
+
+``train(cfg, stage, out)`` writes into ``out``::
+
+    stage1/ stage2/ scratch/   model.zip, vecnormalize.pkl, curve.csv, checkpoints/
+    curves.csv, curves.png     success rate and return vs environment steps (Fig. 4)
+    policy.npz                 the exported policy (manifest with full provenance)
+
+PPO as the paper: SB3 ``MlpPolicy``, ``net_arch`` pi/vf [64, 64], tanh.
+Stage 2 starts from the stage-1 weights and observation statistics.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from swooper_rt.control.contract import ActionScaling
+from swooper_rt.training.config import PpoConfig, TrainingConfig
+from swooper_rt.training.env import SwoopVecEnv
+from swooper_rt.training.export import export_model, git_commit
+
+Stage = Literal["1", "2", "both", "scratch"]
+CURVE_FIELDS = (
+    "stage", "steps", "wall_s", "episodes", "mean_return", "success_rate", "crash_rate",
+    "grasp_rate", "mean_grasp_speed_mps", "yaw_range_deg",
+)  # fmt: skip
+
+
+def _callback_class():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class CurveCallback(BaseCallback):
+        """Learning curve rows per rollout, checkpoints, and a tqdm progress bar."""
+
+        def __init__(
+            self,
+            stage: str,
+            out: Path,
+            total: int,
+            step_offset: int,
+            checkpoint_every: int,
+            progress: bool,
+        ) -> None:
+            super().__init__()
+            self.stage, self.out, self.total = stage, out, total
+            self.offset = step_offset
+            self.checkpoint_every = checkpoint_every
+            self.progress = progress
+            self.rows: list[dict[str, Any]] = []
+            self._eps: list[tuple[float, bool, bool, bool, float]] = []
+            self._t0 = time.monotonic()
+            self._next_ckpt = checkpoint_every
+            self._bar = None
+
+        def _on_training_start(self) -> None:
+            if self.progress:
+                from tqdm import tqdm
+
+                self._bar = tqdm(total=self.total, desc=f"stage {self.stage}", unit="step")
+
+        def _on_step(self) -> bool:
+            for info in self.locals["infos"]:
+                ep = info.get("episode")
+                if ep is not None:
+                    self._eps.append(
+                        (
+                            ep["r"],
+                            info["is_success"],
+                            info["crash"],
+                            info["grasped"],
+                            info["grasp_speed"],
+                        )
+                    )
+            if self._bar is not None:
+                self._bar.update(self.training_env.num_envs)
+            if self.num_timesteps >= self._next_ckpt:
+                self._next_ckpt += self.checkpoint_every
+                ck = self.out / "checkpoints"
+                ck.mkdir(parents=True, exist_ok=True)
+                self.model.save(ck / f"model_{self.num_timesteps}.zip")
+                self.training_env.save(str(ck / f"vecnormalize_{self.num_timesteps}.pkl"))
+            return True
+
+        def _on_rollout_end(self) -> None:
+            eps, self._eps = self._eps, []
+            if not eps:
+                return
+            r = np.array([e[0] for e in eps])
+            speeds = [e[4] for e in eps if e[3] and math.isfinite(e[4])]
+            env = self.training_env.venv if hasattr(self.training_env, "venv") else None
+            yaw_range = env.curriculum.range_deg if env is not None else float("nan")
+            row = {
+                "stage": self.stage,
+                "steps": self.offset + self.num_timesteps,
+                "wall_s": round(time.monotonic() - self._t0, 1),
+                "episodes": len(eps),
+                "mean_return": float(r.mean()),
+                "success_rate": float(np.mean([e[1] for e in eps])),
+                "crash_rate": float(np.mean([e[2] for e in eps])),
+                "grasp_rate": float(np.mean([e[3] for e in eps])),
+                "mean_grasp_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
+                "yaw_range_deg": yaw_range,
+            }
+            self.rows.append(row)
+            write_curve(self.out / "curve.csv", self.rows)
+            if self._bar is not None:
+                self._bar.set_postfix(
+                    ret=f"{row['mean_return']:.1f}",
+                    succ=f"{row['success_rate']:.2f}",
+                    crash=f"{row['crash_rate']:.2f}",
+                    yaw=f"{yaw_range:.0f}",
+                )
+
+        def _on_training_end(self) -> None:
+            if self._bar is not None:
+                self._bar.close()
+
+    return CurveCallback
+
+
+def write_curve(path: Path, rows: list[dict[str, Any]]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=CURVE_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def read_curve(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def plot_curves(rows: list[dict[str, Any]], out_png: Path, title: str) -> None:
+    """Success rate and mean episode return vs environment steps, one line per stage."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for stage in sorted({str(r["stage"]) for r in rows}):
+        sel = [r for r in rows if str(r["stage"]) == stage]
+        x = [float(r["steps"]) / 1e6 for r in sel]
+        ax1.plot(x, [float(r["success_rate"]) for r in sel], label=f"stage {stage}")
+        ax2.plot(x, [float(r["mean_return"]) for r in sel], label=f"stage {stage}")
+    ax1.set_ylabel("success rate")
+    ax1.set_ylim(-0.02, 1.02)
+    ax2.set_ylabel("mean episode return")
+    ax2.set_xlabel("environment steps [M]")
+    ax1.set_title(title)
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+
+
+def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
+    """SB3 PPO with the paper's network (pi/vf [64, 64], tanh)."""
+    import torch.nn as nn
+    from stable_baselines3 import PPO
+
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=p.learning_rate,
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        target_kl=p.target_kl,
+        policy_kwargs={
+            "net_arch": {"pi": [64, 64], "vf": [64, 64]},
+            "activation_fn": nn.Tanh,
+            "log_std_init": p.log_std_init,
+        },
+        seed=seed,
+        device="cpu",
+        verbose=verbose,
+    )
+
+
+def _wrap(cfg: TrainingConfig, task: str, seed: int, obs_rms: Any | None = None) -> Any:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = SwoopVecEnv(cfg, task, seed=seed)  # type: ignore[arg-type]
+    vn = VecNormalize(
+        env, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, clip_obs=10.0
+    )
+    if obs_rms is not None:
+        vn.obs_rms = obs_rms
+    return vn
+
+
+def run_stage(
+    cfg: TrainingConfig,
+    name: str,
+    task: str,
+    ppo_cfg: PpoConfig,
+    out: Path,
+    init_from: Any | None = None,
+    step_offset: int = 0,
+    progress: bool = True,
+    total_steps: int | None = None,
+) -> tuple[Any, Any, list[dict[str, Any]], float]:
+    """Train one stage; returns (model, vecnormalize, curve rows, wall seconds)."""
+    import torch
+
+    seed = cfg.seed + {"1": 0, "2": 1000, "scratch": 2000}.get(name, 0)
+    torch.set_num_threads(1)
+    obs_rms = init_from[1].obs_rms if init_from is not None else None
+    env = _wrap(cfg, task, seed, obs_rms)
+    model = make_ppo(env, ppo_cfg, seed)
+    if init_from is not None:
+        model.policy.load_state_dict(init_from[0].policy.state_dict())
+    total = total_steps if total_steps is not None else ppo_cfg.total_steps
+    cb = _callback_class()(name, out, total, step_offset, cfg.checkpoint_every_steps, progress)
+    t0 = time.monotonic()
+    model.learn(total_timesteps=total, callback=cb)
+    wall = time.monotonic() - t0
+    out.mkdir(parents=True, exist_ok=True)
+    model.save(out / "model.zip")
+    env.save(str(out / "vecnormalize.pkl"))
+    return model, env, cb.rows, wall
+
+
+def config_dict(cfg: TrainingConfig) -> dict[str, Any]:
+    d = dataclasses.asdict(cfg)
+    d.pop("source", None)
+    return d
+
+
+def train(
+    cfg: TrainingConfig,
+    stage: Stage,
+    out: str | Path,
+    progress: bool = True,
+    steps_override: int | None = None,
+    command: str = "",
+) -> dict[str, Any]:
+    """Run ``stage`` ("1", "2", "both" or "scratch") into ``out``; returns a summary dict."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    walls: dict[str, float] = {}
+    model = vn = None
+    steps = 0
+    if stage in ("1", "both"):
+        model, vn, r, walls["1"] = run_stage(
+            cfg, "1", "fly", cfg.stage1, out / "stage1", None, 0, progress, steps_override
+        )
+        rows += r
+        steps += model.num_timesteps
+    if stage in ("2", "both"):
+        if model is None:
+            model, vn = _load_stage(out / "stage1")
+        model, vn, r, walls["2"] = run_stage(
+            cfg, "2", "grasp", cfg.stage2, out / "stage2", (model, vn), steps, progress,
+            steps_override,
+        )  # fmt: skip
+        rows += r
+        steps += model.num_timesteps
+    if stage == "scratch":
+        model, vn, r, walls["scratch"] = run_stage(
+            cfg, "scratch", "grasp", cfg.scratch, out / "scratch", None, 0, progress,
+            steps_override,
+        )  # fmt: skip
+        rows += r
+        steps += model.num_timesteps
+    assert model is not None and vn is not None
+    write_curve(out / "curves.csv", rows)
+    if rows:
+        plot_curves(rows, out / "curves.png", f"swooper-rt train --stage {stage}")
+    env = vn.venv
+    provenance = {
+        "tool": "swooper-rt train",
+        "command": command,
+        "commit": git_commit(),
+        "seed": cfg.seed,
+        "stage": stage,
+        "steps": int(steps),
+        "wall_time_s": {k: round(v, 1) for k, v in walls.items()},
+        "config": config_dict(cfg),
+        "config_file": Path(cfg.source).name if cfg.source else "",
+        "final_curve_row": rows[-1] if rows else {},
+    }
+    policy = export_model(model, out / "policy.npz", env.scaling, vn, provenance, cfg.control_hz)
+    summary = {"policy": str(policy), "steps": steps, "wall_time_s": walls, "last": rows[-1:]}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    return summary
+
+
+def _load_stage(folder: Path) -> tuple[Any, Any]:
+    import pickle
+
+    from stable_baselines3 import PPO
+
+    model = PPO.load(str(folder / "model.zip"), device="cpu")
+    with open(folder / "vecnormalize.pkl", "rb") as fh:
+        vn = pickle.load(fh)  # our own file, written by run_stage
+    return model, vn
+
+
+def default_scaling() -> ActionScaling:
+    return ActionScaling()
