@@ -10,7 +10,8 @@ python tools/bench.py [--quick] [--json] [--realtime-s 12]
 - tick-to-wire: tick start -> ``FlightCore.step`` -> SET_RAW_RC frame encoded -> written to a
   pty through pyserial (the link's wait for its next RC slot is not included), p50/p99;
 - realtime HIL (wall clock counted from 0, see ``bench_realtime``, 30 Hz): p99
-  |period - 33.3 ms|, CPU (whole process: daemon and the pybullet twin; and the control tick's own share) and RSS;
+  |period - 33.3 ms|, CPU (whole process: daemon and the pybullet twin; and the control
+  tick's own share) and RSS;
 - lockstep HIL real-time factor;
 - MSP codec: SET_RAW_RC encode and RAW_IMU reply parse, swooper_rt.drivers.msp vs YAMSPy.
 """
