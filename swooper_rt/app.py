@@ -166,6 +166,26 @@ def assemble(
     return Runtime(cfg, clock, mocap, fc, gripper, core, loop, inbox)
 
 
+def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
+    """Telemetry sinks the config asks for: rerun (``telemetry.rerun``) and the flight
+    recorder (``telemetry.log_dir``, one time-stamped sub-directory per start)."""
+    import argparse
+    import time
+
+    sinks: list = []
+    t = cfg.telemetry
+    if t.rerun != "off":
+        from swooper_rt.telemetry.rerun_sink import RerunSink
+
+        sinks.append(RerunSink.from_args(argparse.Namespace(), cfg))
+    if t.log_dir:
+        from swooper_rt.telemetry.recorder import FlightRecorder
+
+        run_dir = cfg.resolve(t.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S")
+        sinks.append(FlightRecorder.open_dir(run_dir, cfg, policy_file=policy_file))
+    return sinks
+
+
 async def run_daemon(cfg: Config) -> int:
     """The drone daemon: hardware drivers, wall clock, ground link, until SIGTERM/SIGINT."""
     from swooper_rt.watchdog import Watchdog
@@ -175,12 +195,33 @@ async def run_daemon(cfg: Config) -> int:
         log.error("policy refused, the drone will not arm: %s", choice.error)
     mocap, fc, gripper = build_hardware_drivers(cfg)
     wd = Watchdog()
-    rt = assemble(cfg, mocap, fc, gripper, WallClock(), choice, kick=wd.kick)
+    sinks = daemon_sinks(cfg, choice.policy.path if choice.policy is not None else None)
+    rt = assemble(cfg, mocap, fc, gripper, WallClock(), choice, sinks=sinks, kick=wd.kick)
+    try:
+        return await _serve(rt, wd)
+    finally:
+        for s in sinks:
+            with contextlib.suppress(Exception):
+                s.close()
+
+
+async def _serve(rt: Runtime, wd: Any) -> int:
+    cfg = rt.cfg
     await rt.start()
+    server = None
     if cfg.ground.enabled:
         from swooper_rt.ground.wiring import attach_ground_link
 
-        await attach_ground_link(rt)
+        server = await attach_ground_link(rt)
+    try:
+        return await _fly(rt, wd)
+    finally:
+        if server is not None:
+            with contextlib.suppress(Exception):
+                await server.close()
+
+
+async def _fly(rt: Runtime, wd: Any) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):

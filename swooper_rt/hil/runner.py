@@ -76,8 +76,11 @@ class _Watch:
     end_t: float = math.inf
     log: list[str] = field(default_factory=list)
     max_mission_s: float = 60.0
+    t_start: float | None = None
 
     def __call__(self, r: TickResult) -> bool:
+        if self.t_start is None:
+            self.t_start = r.t
         self.max_level = max(self.max_level, int(r.level))
         for e in r.events:
             self.log.append(f"{r.t:7.3f} {e}")
@@ -89,7 +92,7 @@ class _Watch:
             self.end_t = min(self.end_t, r.t + 1.0)
         if self.flew and r.phase in (Phase.DISARMED, Phase.IDLE) and not r.armed:
             self.end_t = min(self.end_t, r.t + 0.6)
-        return r.t >= self.end_t or r.t >= self.max_mission_s
+        return r.t >= self.end_t or r.t - self.t_start >= self.max_mission_s
 
     def _object_at_terminal(self) -> bool:
         assert self.rt is not None
@@ -150,13 +153,15 @@ def build_hil_runtime(
 
 
 def _realtime_physics(twin: Twin, clock: WallClock, hz: float) -> Callable[[], Any]:
+    """Steps the twin to the wall clock (the twin was rebased to the clock at start)."""
+
     async def run() -> None:
-        t0 = clock.now()
+        t0 = twin.start_time
         k = 0
         while True:
             k += 1
             await clock.sleep_until(t0 + k / hz)
-            twin.step_to(clock.now() - t0)
+            twin.step_to(clock.now())
 
     return run
 
@@ -180,6 +185,8 @@ def run_mission(
         setup(rt, twin)
 
     async def main() -> None:
+        if realtime:
+            twin.rebase(rt.clock.now())
         await rt.start()
         clock = rt.clock
         runner = asyncio.create_task(clock.run()) if isinstance(clock, SimClock) else None
@@ -223,7 +230,7 @@ def score(
     reason = (
         "ok" if success else _failure_reason(grasp is not None, carried, landed, crashed, final)
     )
-    m_time = last.t if last is not None else 0.0
+    m_time = last.t - (watch.t_start or 0.0) if last is not None else 0.0
     return MissionResult(
         success=success,
         grasped=grasp is not None,

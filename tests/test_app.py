@@ -1,0 +1,58 @@
+"""Composition root: pilot choice and the daemon's telemetry sinks."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swooper_rt.app import build_hardware_drivers, choose_pilot, daemon_sinks
+from swooper_rt.config import load_config
+from swooper_rt.control.contract import ActionScaling
+from swooper_rt.control.policy import save_policy
+from swooper_rt.drivers.base import DriverError
+
+
+def test_bad_policy_refuses_to_arm(tmp_path: Path, config_dir: Path) -> None:
+    cfg = load_config(config_dir / "hil.yaml")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a policy")
+    choice = choose_pilot(cfg, "policy", str(bad))
+    assert choice.pilot is None and not choice.policy_ok
+    assert "bad.npz" in choice.error
+
+
+def test_good_policy_and_classical(tmp_path: Path, config_dir: Path) -> None:
+    cfg = load_config(config_dir / "hil.yaml")
+    rng = np.random.default_rng(0)
+    ws = [rng.standard_normal(s) for s in ((64, 17), (64, 64), (5, 64))]
+    bs = [np.zeros(64), np.zeros(64), np.zeros(5)]
+    p = save_policy(tmp_path / "p.npz", ws, bs, ActionScaling(thrust_scale=5.0), {"tool": "t"})
+    choice = choose_pilot(cfg, "policy", str(p))
+    assert choice.policy_ok and choice.pilot is not None and choice.pilot.name == "policy"
+    assert choice.scaling.thrust_scale == 5.0
+    classical = choose_pilot(cfg, "classical")
+    assert classical.pilot is not None and classical.pilot.name == "classical"
+
+
+def test_hardware_run_refuses_twin_drivers(config_dir: Path) -> None:
+    with pytest.raises(DriverError, match="--hil"):
+        build_hardware_drivers(load_config(config_dir / "hil.yaml"))
+
+
+def test_daemon_sinks_from_config(tmp_path: Path, config_dir: Path) -> None:
+    cfg = load_config(config_dir / "hil.yaml")
+    assert daemon_sinks(cfg, None) == []
+    cfg = dataclasses.replace(
+        cfg, telemetry=dataclasses.replace(cfg.telemetry, log_dir=str(tmp_path / "logs"))
+    )
+    sinks = daemon_sinks(cfg, None)
+    try:
+        assert len(sinks) == 1
+        runs = list((tmp_path / "logs").iterdir())
+        assert len(runs) == 1 and (runs[0] / "meta.json").exists()
+    finally:
+        for s in sinks:
+            s.close()
