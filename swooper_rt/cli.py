@@ -173,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
     from swooper_rt.evaluation.cli import add_eval_parser
 
     add_eval_parser(sub)
+    from swooper_rt.training.cli import add_train_parser
+
+    add_train_parser(sub)
     return p
 
 

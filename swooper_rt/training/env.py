@@ -70,6 +70,8 @@ class SwoopVecEnv(VecEnv):
     """N drones of one task (see module doc). Infos of finished episodes carry
     ``episode`` (r, l), ``is_success``, ``crash``, ``grasped`` and ``grasp_speed``."""
 
+    render_mode: str | None = None
+
     def __init__(
         self,
         cfg: TrainingConfig,
@@ -345,9 +347,13 @@ class SwoopVecEnv(VecEnv):
         yaw = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
         opening = self.geo.max_opening * (self.width + 1.0) / 2.0
         closing = self.width < prev_width
-        grasped, hit = grasp_and_hits(
+        grasped, hit, push = grasp_and_hits(
             self.geo, rel, self.obj_yaw - yaw, self.obj_half, opening, closing
         )
+        push = np.where(free, push, 0.0)
+        self.obj_pos = self.obj_pos + b.r[:, :, 1] * push[:, None]
+        self.obj_pos[:, 2] = np.where(free, self.obj_init[:, 2], self.obj_pos[:, 2])
+        rel[:, 1] += push
         new = free & grasped
         if new.any():
             self.attached |= new

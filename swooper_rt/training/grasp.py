@@ -9,8 +9,10 @@ Grasp rule (the twin's two-sided-contact rule, geometrically): while the
 fingers close and the object is not held, the fingers touch both sides of
 the object once the opening has shrunk to the object's width across them;
 it is a grasp if at that moment the object's centre lies between the inner
-faces and the fingers overlap it along x and z. A finger, the body or a skid
-intersecting the object otherwise knocks it over.
+faces and the fingers overlap it along x and z. A closing finger that meets
+an object whose centre is between the faces pushes it towards the middle
+(as the twin's finger slides the light object on its table). A finger, the
+body or a skid intersecting the object otherwise knocks it over.
 """
 
 from __future__ import annotations
@@ -90,17 +92,22 @@ def grasp_and_hits(
     half: tuple[float, float, float],
     opening: np.ndarray,
     closing: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(grasped, knocked) (N,) bool for objects at ``rel`` (N, 3), body frame m, with
-    relative yaw ``rel_yaw`` (N,), finger ``opening`` (N,) m, ``closing`` (N,) bool."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(grasped, knocked, push_y) for objects at ``rel`` (N, 3), body frame m, with
+    relative yaw ``rel_yaw`` (N,), finger ``opening`` (N,) m, ``closing`` (N,) bool;
+    ``push_y`` (N,) is the body-y displacement (m) a closing finger gives the object."""
     ex, ey, ez = object_extent_in_body(half, rel_yaw)
     x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
     along_x = _overlap(x, ex, -geo.finger_half_x, geo.finger_half_x)
     along_z = _overlap(z, ez, geo.finger_bottom, geo.finger_top)
     inner = opening / 2.0
     between = np.abs(y) < inner
+    squeezing = closing & between & along_x & along_z
+    excess = np.abs(y) + ey - inner
+    push_y = np.where(squeezing & (excess > 0.0), -np.sign(y) * np.maximum(excess, 0.0), 0.0)
+    y = y + push_y
     reaches = opening <= 2.0 * ey + CONTACT_MARGIN_M
-    grasped = closing & between & reaches & along_x & along_z
+    grasped = squeezing & reaches & (np.abs(y) < inner + CONTACT_MARGIN_M)
     t = geo.finger_thickness
     in_left = (y + ey > inner) & (y - ey < inner + t)
     in_right = (y - ey < -inner) & (y + ey > -inner - t)
@@ -109,7 +116,7 @@ def grasp_and_hits(
     body_hit = _box_hit(rel, ex, ey, ez, (0.0, 0.0, 0.0), geo.body_half)
     skid_hit = _box_hit(rel, ex, ey, ez, (0.0, geo.skid_y, geo.skid_z), geo.skid_half)
     skid_hit |= _box_hit(rel, ex, ey, ez, (0.0, -geo.skid_y, geo.skid_z), geo.skid_half)
-    return grasped, finger_hit | body_hit | skid_hit
+    return grasped, finger_hit | body_hit | skid_hit, push_y
 
 
 def object_half_extents(obj: ObjectSpec) -> tuple[float, float, float]:

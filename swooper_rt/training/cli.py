@@ -1,0 +1,51 @@
+"""``swooper-rt train``: two-stage PPO training of the Swooper policy (docs/training.md)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import shlex
+import sys
+from typing import Any
+
+
+def add_train_parser(sub: Any) -> argparse.ArgumentParser:
+    """Register the ``train`` subcommand on an argparse subparsers object."""
+    t = sub.add_parser("train", help="train the policy (PPO, Learning-to-fly + Learning-to-grasp)")
+    t.add_argument("--stage", choices=["1", "2", "both", "scratch"], default="both")
+    t.add_argument(
+        "--config",
+        dest="train_config",
+        default=None,
+        help="training config (default config/training/swooper.yaml)",
+    )
+    t.add_argument("--out", required=True, help="output folder (models, curves, policy.npz)")
+    t.add_argument("--steps", type=int, default=None, help="override each stage's step budget")
+    t.add_argument("--seed", type=int, default=None, help="override the config's seed")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+    return t
+
+
+def cmd_train(args: argparse.Namespace, argv: list[str] | None = None) -> int:
+    from swooper_rt.training.config import load_training_config
+    from swooper_rt.training.train import train
+
+    cfg = load_training_config(args.train_config)
+    if args.seed is not None:
+        cfg = dataclasses.replace(cfg, seed=args.seed)
+    words = argv if argv is not None else sys.argv[1:]
+    command = " ".join(shlex.quote(w) for w in ["swooper-rt", *words])
+    summary = train(cfg, args.stage, args.out, not args.no_progress, args.steps, command)
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry of ``tools/train_policy.py``: the ``train`` subcommand's arguments."""
+    ap = argparse.ArgumentParser(prog="train_policy.py")
+    sub = ap.add_subparsers(dest="command", required=True)
+    add_train_parser(sub)
+    words = ["train", *(argv if argv is not None else sys.argv[1:])]
+    return cmd_train(ap.parse_args(words), words)

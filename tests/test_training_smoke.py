@@ -1,0 +1,98 @@
+"""Tiny end-to-end runs: the VecEnv under SB3, a few thousand PPO steps of both stages,
+curves, checkpoints and the exported policy file (no quality assertion)."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.vec_env import VecNormalize
+
+from swooper_rt.control.contract import clip_action
+from swooper_rt.control.policy import load_policy
+from swooper_rt.training.cli import main as train_main
+from swooper_rt.training.config import PpoConfig, load_training_config
+from swooper_rt.training.env import SwoopVecEnv
+
+TINY = PpoConfig(total_steps=2048, n_steps=64, batch_size=512, n_epochs=2)
+
+
+def tiny_config(tmp_path, **kw):
+    cfg = load_training_config()
+    cfg = dataclasses.replace(
+        cfg, n_envs=16, stage1=TINY, stage2=TINY, scratch=TINY, checkpoint_every_steps=1024, **kw
+    )
+    return cfg
+
+
+@pytest.mark.parametrize("task", ["fly", "grasp"])
+def test_env_steps_resets_and_reports_episodes(task: str, tmp_path) -> None:
+    cfg = tiny_config(tmp_path)
+    env = SwoopVecEnv(cfg, task, n_envs=8, seed=0)
+    obs = env.reset()
+    assert obs.shape == (8, 17) and obs.dtype == np.float32
+    rng = np.random.default_rng(0)
+    finished = []
+    for _ in range(200):
+        obs, r, done, infos = env.step_actions(rng.uniform(-1, 1, (8, 5)))
+        assert np.all(np.isfinite(obs)) and np.all(np.isfinite(r))
+        finished += [i for i, d in zip(infos, done, strict=True) if d]
+    assert finished, "random actions should end episodes (crash or timeout)"
+    for info in finished:
+        assert {"episode", "is_success", "crash", "terminal_observation"} <= set(info)
+    # fresh episodes start in a hover near the hover pose with the open gripper
+    assert np.all(np.abs(env.body.p[:, 2] - env.hover[2]) < 3.0)
+
+
+def test_nan_actions_do_not_crash_the_env(tmp_path) -> None:
+    env = SwoopVecEnv(tiny_config(tmp_path), "fly", n_envs=4, seed=1)
+    env.reset()
+    obs, r, _, _ = env.step_actions(np.full((4, 5), np.nan))
+    assert np.all(np.isfinite(obs)) and np.all(np.isfinite(r))
+
+
+def test_two_stage_smoke_run_writes_curves_checkpoints_and_policy(tmp_path, monkeypatch) -> None:
+    cfg_path = tmp_path / "tiny.yaml"
+    cfg_path.write_text(
+        "n_envs: 16\ncheckpoint_every_steps: 1024\n"
+        "stage1: {total_steps: 2048, n_steps: 64, batch_size: 512, n_epochs: 2}\n"
+        "stage2: {total_steps: 2048, n_steps: 64, batch_size: 512, n_epochs: 2}\n"
+    )
+    out = tmp_path / "run"
+    assert train_main(["--stage", "both", "--config", str(cfg_path), "--out", str(out),
+                       "--no-progress", "--seed", "5"]) == 0  # fmt: skip
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    assert {r["stage"] for r in rows} == {"1", "2"}
+    assert (out / "curves.png").stat().st_size > 1000
+    assert list((out / "stage1" / "checkpoints").glob("model_*.zip"))
+    pol = load_policy(out / "policy.npz")
+    prov = pol.manifest["provenance"]
+    assert prov["seed"] == 5 and prov["steps"] >= 4096 and prov["stage"] == "both"
+    assert "swooper-rt train" in prov["command"] and prov["config"]["n_envs"] == 16
+    assert json.loads((out / "summary.json").read_text())["steps"] == prov["steps"]
+
+
+def test_export_round_trip_matches_model_predict(tmp_path) -> None:
+    from stable_baselines3 import PPO
+
+    from swooper_rt.training.train import _load_stage, run_stage
+
+    cfg = tiny_config(tmp_path)
+    model, vn, _, _ = run_stage(cfg, "1", "fly", TINY, tmp_path / "s1", progress=False)
+    from swooper_rt.training.export import export_model
+
+    path = export_model(model, tmp_path / "p.npz", vn.venv.scaling, vn, {"test": True})
+    pol = load_policy(path)
+    obs = np.random.default_rng(2).normal(0.0, 1.0, (32, 17))
+    ref, _ = model.predict(vn.normalize_obs(obs.astype(np.float32)), deterministic=True)
+    got = np.array([clip_action(pol(o)) for o in obs])
+    np.testing.assert_allclose(got, ref, atol=1e-5)
+    m2, vn2 = _load_stage(tmp_path / "s1")
+    assert isinstance(m2, PPO) and isinstance(vn2, VecNormalize)
+    np.testing.assert_allclose(vn2.obs_rms.mean, vn.obs_rms.mean)
