@@ -184,6 +184,8 @@ class MissionConfig:
     takeoff_speed_mps: float = rng(0.5, 0.05, 3.0)
     land_speed_mps: float = rng(0.4, 0.05, 3.0)
     hover_settle_s: float = rng(1.5, 0.0, 30.0)
+    hover_timeout_s: float = rng(10.0, 1.0, 600.0)
+    """Autopilot (HIL): land when no grasp could start this long after reaching hover."""
     activation_max_pos_err_m: float = rng(0.15, 0.01, 2.0)
     activation_max_speed_mps: float = rng(0.2, 0.01, 2.0)
     grasp_offset_m: Vec3 = rng([0.0, 0.0, 0.16], -1.0, 1.0)

@@ -77,10 +77,14 @@ def test_full_sequence_with_commands() -> None:
     assert m.phase == Phase.TERMINAL and m.lift_done
     m.step(6.0 + CFG.terminal_hold_s, est(terminal), carried, -1.0)
     assert m.phase == Phase.LAND
-    m.step(7.5, est(terminal), carried, 1.0)  # over the landing point: descent starts
-    out = m.step(8.0, est(terminal), carried, 1.0)
+    # the object is released over the terminal point: fly home level, then descend
+    out = m.step(7.5, est(terminal), carried, 1.0)
+    np.testing.assert_allclose(out.position, [0.0, 0.0, terminal[2]])
+    over_home = est([0.0, 0.0, terminal[2]])
+    m.step(9.0, over_home, carried, 1.0)  # over the landing point: descent starts
+    out = m.step(9.5, over_home, carried, 1.0)
     assert out.velocity[2] < 0 and out.position[2] < terminal[2]
-    m.step(12.0, est([terminal[0], terminal[1], 0.02]), carried, 1.0)
+    m.step(14.0, est([0.0, 0.0, 0.02]), carried, 1.0)
     assert m.phase == Phase.DISARMED
 
 
@@ -200,3 +204,18 @@ def test_touchdown_on_a_raised_surface() -> None:
         t += 0.1
     assert m.phase == Phase.DISARMED
     assert t > 3.2 + (1.0 - 0.6) / CFG.land_speed_mps  # not before the setpoint passed it
+
+
+def test_autopilot_lands_when_no_object_can_be_tracked() -> None:
+    m = Mission(CFG, auto=True)
+    lost = obj([0, 0, 0], valid=False)
+    m.step(0.0, est([0, 0, 0]), lost, 1)
+    m.step(0.6, est([0, 0, 0]), lost, 1)
+    m.step(3.0, est([0, 0, 1]), lost, 1)
+    assert m.phase == Phase.HOVER
+    t = 3.1
+    while m.phase == Phase.HOVER and t < 3.0 + CFG.hover_timeout_s + 1:
+        m.step(t, est([0, 0, 1]), lost, 1)
+        t += 0.1
+    assert m.phase == Phase.LAND and "hover timeout" in m.reason
+    assert t > 3.0 + CFG.hover_timeout_s

@@ -17,6 +17,7 @@ result to the drivers and the telemetry.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,7 +32,13 @@ from swooper_rt.control.contract import (
     decode_action,
     encode_action,
 )
-from swooper_rt.control.fallback import FallbackController, Setpoint
+from swooper_rt.control.fallback import (
+    FallbackController,
+    Setpoint,
+    attitude_error,
+    desired_rotation,
+    limit_tilt,
+)
 from swooper_rt.control.mission import (
     FLYING_PHASES,
     CommandReply,
@@ -45,6 +52,11 @@ from swooper_rt.control.pilots import Pilot, PilotInput
 from swooper_rt.control.rc import RcEncoder
 from swooper_rt.control.safety import Level, SafetyState, Supervisor, arming_check
 from swooper_rt.estimation.estimator import Estimator
+from swooper_rt.estimation.rotations import (
+    quat_integrate_body_rates,
+    quat_to_euler_zyx,
+    quat_to_rotmat,
+)
 from swooper_rt.samples import (
     CtbrCommand,
     FcStatus,
@@ -53,6 +65,13 @@ from swooper_rt.samples import (
     PoseSample,
     StateEstimate,
 )
+
+BIAS_ALPHA = 0.002
+"""Per-IMU-sample weight of the accelerometer-bias average (~5 s at 100-150 Hz)."""
+FRESH_FOR_INERTIAL_S = 0.05
+"""Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
+IMPACT_MPS2 = 6.0
+"""Upward world acceleration beyond this in blind descent is taken as touchdown (m/s^2)."""
 
 
 @dataclass(slots=True)
@@ -123,6 +142,12 @@ class FlightCore:
         self._blind_t: float | None = None
         self._blind_start = 0.0
         self._blind_duration = 0.0
+        self._blind_rest = 0.0
+        self._bias_z = 0.0
+        self._ins_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._ins_v = np.zeros(3)
+        self._ins_t = 0.0
+        self._impact = False
         self._last_accel_z = GRAVITY
         self._events: list[str] = []
         self.nonfinite_actions = 0
@@ -167,6 +192,7 @@ class FlightCore:
         self._ingest(mocap, imu)
         est = self.estimator.estimate(t)
         obj = self.estimator.object_estimate(t)
+        self._track_inertial(imu, est)
         if imu:
             self._last_accel_z = float(imu[-1].accel[2])
 
@@ -194,8 +220,10 @@ class FlightCore:
 
         obs = build_observation(est, out.position, out.yaw, self.prev_action)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
-        if self.supervisor.level >= Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
-            cmd, action, pilot_name = self._blind_descent(t, est, out)
+        if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
+            cmd, action, pilot_name = self._blind_descent(t, est)
+        else:
+            self._blind_t = None
         armed = out.armed and self.supervisor.level < Level.DISARM
         if out.phase not in FLYING_PHASES:
             cmd = CtbrCommand(0.0, np.zeros(3), out.gripper)  # on the ground: motors at idle
@@ -217,8 +245,6 @@ class FlightCore:
         self.last_command = cmd
         self._last_armed = armed
         self._last_channels = channels
-        if out.phase not in FLYING_PHASES:
-            self._blind_t = None
         return TickResult(
             t=t,
             channels=channels,
@@ -304,37 +330,80 @@ class FlightCore:
         action = encode_action(cmd, self.scaling)
         return np.full(ACT_DIM, np.nan), action, decode_action(action, self.scaling), "fallback"
 
-    def _blind_descent(
-        self, t: float, est: StateEstimate, out: MissionOutput
-    ) -> tuple[CtbrCommand, np.ndarray, str]:
-        """Level descent without mocap: rates toward level from the last attitude, vertical
-        speed dead-reckoned from the IMU's specific force, thrust from the OTE hover estimate."""
+    def _track_inertial(self, imu: list[ImuSample], est: StateEstimate) -> None:
+        """Keep an attitude and velocity that survive a mocap loss.
+
+        While mocap is fresh they follow the estimate (and the accelerometer's vertical
+        bias is learned as the long-run mean of world-z specific force minus g, since
+        true vertical acceleration averages to ~0 in tracked flight). Without mocap
+        they are propagated with every gyro and accelerometer sample.
+        """
+        fresh = est.valid and est.mocap_age <= FRESH_FOR_INERTIAL_S
+        if fresh:
+            self._ins_q = np.asarray(est.quaternion, dtype=float).copy()
+            self._ins_v = np.asarray(est.velocity, dtype=float).copy()
+            self._ins_t = est.t
+            r = quat_to_rotmat(self._ins_q)
+            airborne = float(est.position[2] - self.mission.home[2]) > 0.2
+            for s in imu:
+                a_z = float(r[2] @ s.accel) - GRAVITY
+                if airborne and abs(a_z) < 5.0:
+                    self._bias_z += (a_z - self._bias_z) * BIAS_ALPHA
+            return
+        self._impact = False
+        for s in imu:
+            if s.t <= self._ins_t:
+                continue
+            dt = min(s.t - self._ins_t, 0.05)
+            self._ins_t = s.t
+            self._ins_q = quat_integrate_body_rates(self._ins_q, s.gyro, dt)
+            a = quat_to_rotmat(self._ins_q) @ s.accel
+            a[2] -= GRAVITY + self._bias_z
+            self._ins_v += a * dt
+            if a[2] > IMPACT_MPS2:
+                self._impact = True
+
+    def _blind_descent(self, t: float, est: StateEstimate) -> tuple[CtbrCommand, np.ndarray, str]:
+        """Level descent without mocap (BLIND_DESCENT), on the inertial attitude and
+        velocity of :meth:`_track_inertial`: horizontal speed braked to zero, vertical
+        speed held at ``-blind_descent_mps``, tilt limited to 15 deg. Touchdown (an
+        impact spike, or resting: asking for more thrust without moving) disarms; so
+        does the time the last known height needs (capped)."""
         scfg = self.cfg.safety
         if self._blind_t is None:
-            self._blind_t = t
-            self._blind_vz = float(est.velocity[2]) if np.isfinite(est.velocity[2]) else 0.0
-            self._blind_start = t
+            self._blind_t = self._blind_start = t
+            self._blind_rest = 0.0
             height = float(est.position[2] - self.mission.home[2])
             height = height if np.isfinite(height) else scfg.blind_descent_max_s
             self._blind_duration = min(
-                max(height, 0.0) / scfg.blind_descent_mps + 1.5, scfg.blind_descent_max_s
+                max(height, 0.0) / scfg.blind_descent_mps + 3.0, scfg.blind_descent_max_s
             )
-        dt = max(0.0, min(t - self._blind_t, 0.1))
         self._blind_t = t
-        self._blind_vz += (self._last_accel_z - GRAVITY) * dt
-        thrust = GRAVITY + 1.5 * (-scfg.blind_descent_mps - self._blind_vz)
-        thrust = float(np.clip(thrust, 0.6 * GRAVITY, 1.2 * GRAVITY))
-        att = (
-            self.fc_status.attitude
-            if self.fc_status and self.fc_status.attitude is not None
-            else None
+        v = self._ins_v
+        acc = np.array(
+            [
+                -1.0 * v[0],
+                -1.0 * v[1],
+                GRAVITY + 2.0 * (-scfg.blind_descent_mps - v[2]),
+            ]
         )
-        roll, pitch = (float(att[0]), float(att[1])) if att is not None else (0.0, 0.0)
-        rates = np.array([-4.0 * roll, -4.0 * pitch, 0.0])
+        acc[:2] = np.clip(acc[:2], -2.0, 2.0)
+        acc[2] = float(np.clip(acc[2], 0.75 * GRAVITY, 1.1 * GRAVITY))
+        acc = limit_tilt(acc, math.radians(15.0))
+        r = quat_to_rotmat(self._ins_q)
+        thrust = float(acc @ r[:, 2])
+        _, _, yaw = quat_to_euler_zyx(self._ins_q)
+        e_r = attitude_error(r, desired_rotation(acc / np.linalg.norm(acc), yaw))
+        rates = np.clip(-6.0 * e_r, -3.0, 3.0)
         rates = np.where(np.isfinite(rates), rates, 0.0)
-        if t - self._blind_start > self._blind_duration:
-            self.mission.kill(t, "blind descent over")
-            self.supervisor.kill(t, "blind descent over")
+        resting = acc[2] >= 1.05 * GRAVITY and abs(float(v[2])) < 0.1
+        self._blind_rest = self._blind_rest + 1.0 / self.cfg.control.rate_hz if resting else 0.0
+        touchdown = (self._impact and t - self._blind_start > 0.3) or self._blind_rest > 0.5
+        if touchdown or t - self._blind_start > self._blind_duration:
+            why = "touchdown" if touchdown else "time limit"
+            self.mission.kill(t, f"blind descent over ({why})")
+            self.supervisor.kill(t, f"blind descent over ({why})")
+            self._events.append(f"blind descent over ({why})")
         cmd = CtbrCommand(thrust, rates, self.last_command.gripper)
         return cmd, encode_action(cmd, self.scaling), "blind"
 

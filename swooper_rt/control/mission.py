@@ -395,7 +395,10 @@ class Mission:
                 self.abort(t, est, "lift timeout")
         elif p == Phase.TERMINAL:
             if t - self.t_phase >= cfg.terminal_hold_s:
-                self._start_land(t, est, "terminal hold done")
+                # the object was released over the terminal point: land clear of it, at home
+                self._start_land(t, est, "terminal hold done, landing at home", self.home[:2])
+        elif p == Phase.HOVER and self.auto and t - self.t_phase > cfg.hover_timeout_s:
+            self._start_land(t, est, "hover timeout: no grasp started", self.home[:2])
         elif p == Phase.ABORT:
             if t - self.t_phase >= 2.0:
                 self._start_land(t, est, "abort: hover done, landing at home", self.home[:2])

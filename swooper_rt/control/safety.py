@@ -1,7 +1,8 @@
 """Safety supervisor: arming preconditions, in-flight checks and the escalation ladder (pure).
 
-Ladder (levels only go up while flying; they reset when the drone is disarmed
-on the ground)::
+Ladder (levels only go up while flying, with one exception: BLIND_DESCENT steps
+down to LAND when mocap comes back, a controlled landing being safer than a
+dead-reckoned one; levels reset when the drone is disarmed on the ground)::
 
     NOMINAL        pilot (policy / classical) may fly
     HOLD           latched fallback hover at the current position, then land
@@ -144,6 +145,15 @@ class Supervisor:
             state.level = self.level
             return state
 
+        if (
+            self.level == Level.BLIND_DESCENT
+            and est.valid
+            and est.mocap_age <= ecfg.mocap_timeout_s
+        ):
+            # the one step down the ladder: mocap is back, so land with it instead of blind
+            state.transitions.append("safety BLIND_DESCENT -> LAND: mocap back")
+            self.level = Level.LAND
+            self.t_level = t
         if est.mocap_age > cfg.mocap_lost_s:
             reasons.append(f"mocap lost ({est.mocap_age:.2f} s)")
             self._raise(state, Level.BLIND_DESCENT, t, reasons[-1])

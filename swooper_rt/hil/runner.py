@@ -91,7 +91,7 @@ class _Watch:
         if self.twin.crashed:
             self.end_t = min(self.end_t, r.t + 1.0)
         if self.flew and r.phase in (Phase.DISARMED, Phase.IDLE) and not r.armed:
-            self.end_t = min(self.end_t, r.t + 0.6)
+            self.end_t = min(self.end_t, r.t + 1.5)  # let the twin see it come to rest
         return r.t >= self.end_t or r.t - self.t_start >= self.max_mission_s
 
     def _object_at_terminal(self) -> bool:
@@ -212,9 +212,13 @@ def score(
     events = twin.events
     grasp = next((e for e in events if e.kind == "grasp"), None)
     crashed = any(e.kind == "crash" for e in events)
-    landed = any(e.kind == "landed" for e in events) or (
-        not twin.truth().armed and twin.truth().position[2] < 0.1
+    truth = twin.truth()
+    at_rest = (
+        not truth.armed
+        and float(np.linalg.norm(truth.velocity)) < 0.05
+        and truth.position[2] < twin.airframe.skid_depth_m + 0.05
     )
+    landed = any(e.kind == "landed" for e in events) or at_rest
     last = rt.loop.last
     final = last.phase.value if last is not None else "IDLE"
     grasp_speed = grasp_err = None
