@@ -116,3 +116,13 @@ def test_overrun_burst_counts() -> None:
 def test_not_flying_ignores_flight_limits() -> None:
     sup = Supervisor(CFG, ECFG, 1 / 30)
     assert sup.assess(0.0, est(pos=(9, 9, 9), mocap_age=9), False).level == Level.NOMINAL
+
+
+def test_mocap_back_steps_blind_descent_down_to_land() -> None:
+    sup = Supervisor(CFG, ECFG, 1 / 30)
+    assert sup.assess(0.0, est(mocap_age=0.5), True).level == Level.BLIND_DESCENT
+    s = sup.assess(0.1, est(mocap_age=0.01), True)
+    assert s.level == Level.LAND
+    assert "mocap back" in s.transitions[0]
+    # and never further down than LAND
+    assert sup.assess(0.2, est(), True).level == Level.LAND
