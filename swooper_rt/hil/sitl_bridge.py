@@ -351,7 +351,9 @@ def run_sitl_mission(
         mission_t = round(last.t - t_start, 6) if last is not None and t_start < math.inf else 0.0
         timing = {**result.timing, **{f"link_{k}": v for k, v in rt.fc.stats.items()}}
         timing["sitl_motor_packets"] = session.bridge.motor_packets if session.bridge else 0
-        return dataclasses.replace(result, mission_time_s=mission_t, timing=timing)
+        return dataclasses.replace(
+            result, mission_time_s=mission_t, timing=timing, landed=bool(result.landed)
+        )
 
     def make_watch(rt: Runtime, session: SitlSession) -> None:
         assert session.twin is not None

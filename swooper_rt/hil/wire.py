@@ -59,6 +59,7 @@ from swooper_rt.config import (
 from swooper_rt.drivers.betaflight import BetaflightLink
 from swooper_rt.drivers.gripper import ServoGripper, width_for_pulse
 from swooper_rt.drivers.mocap import ZmqMocap, encode_pose
+from swooper_rt.hil.airframe import Airframe, load_airframe
 from swooper_rt.hil.events import Event
 from swooper_rt.hil.fc_server import MspFcServer, SerialTask
 from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
@@ -275,6 +276,7 @@ class TwinProxy:
     """
 
     conn: multiprocessing.connection.Connection
+    airframe: Airframe | None = None
     latest: Truth | None = None
     crashed: bool = False
     events: list[Event] = field(default_factory=list)
@@ -422,7 +424,7 @@ def run_wire_mission(
     wall0 = time.perf_counter()
     twin_cfg = hil_config(cfg, controller)
     proc, conn, endpoints = start_twin_process(twin_cfg, scenario, seed)
-    proxy = TwinProxy(conn)
+    proxy = TwinProxy(conn, load_airframe(twin_cfg.resolve(twin_cfg.hil.airframe)))
     try:
         wcfg = wire_config(cfg, endpoints, controller)
         choice = choose_pilot(wcfg, wcfg.control.controller, policy_file)
@@ -461,7 +463,9 @@ def run_wire_mission(
         last = rt.loop.last
         mission_t = round(last.t - t_start, 6) if last is not None else 0.0
         timing = {**result.timing, **{f"link_{k}": v for k, v in rt.fc.stats.items()}}
-        return dataclasses.replace(result, mission_time_s=mission_t, timing=timing)
+        return dataclasses.replace(
+            result, mission_time_s=mission_t, timing=timing, landed=bool(result.landed)
+        )
     finally:
         proxy.finish(1.0)
         conn.close()
