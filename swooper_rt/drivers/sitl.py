@@ -335,13 +335,17 @@ def motors_in_betaflight_order(packet: Sequence[float]) -> tuple[float, float, f
 class SitlBridge:
     """UDP side of the SITL: streams :class:`SimState` at ``rate_hz`` (thread), collects motors.
 
-    The firmware's scheduler follows the state packets' timestamps, so state
-    must keep flowing while it runs (the bridge sends wall-clock time).
+    The firmware's clock runs at ``simRate`` = (timestamp step) / (receive
+    interval) of the last two state packets, so scheduling jitter on the
+    receive side makes it jump; at high packet rates the jumps trip the RX
+    timeout (RXLOSS flapping, measured: 0 flaps in 8 s at 50-100 Hz, 1 at
+    200 Hz, 3 at 500 Hz, 7-8 at 1-2 kHz on a loaded 2-core host). Hence the
+    100 Hz default. The bridge sends wall-clock time.
     ``motors`` is the latest motor output (Betaflight motor order M1..M4, 0..1) and
     ``motor_packets`` the count received. Set ``state`` at any time.
     """
 
-    def __init__(self, rate_hz: float = 500.0, host: str = "127.0.0.1") -> None:
+    def __init__(self, rate_hz: float = 100.0, host: str = "127.0.0.1") -> None:
         self.rate_hz = rate_hz
         self.host = host
         self.state = SimState()
@@ -442,7 +446,7 @@ class SitlRig:
     ``bridge`` exists once entered (it binds UDP 9002 only after the host lock is held).
     """
 
-    def __init__(self, state_dir: str | Path | None = None, rate_hz: float = 500.0) -> None:
+    def __init__(self, state_dir: str | Path | None = None, rate_hz: float = 100.0) -> None:
         self.process = SitlProcess(state_dir)
         self.rate_hz = rate_hz
         self._bridge: SitlBridge | None = None
