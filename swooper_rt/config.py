@@ -184,6 +184,8 @@ class MissionConfig:
     takeoff_speed_mps: float = rng(0.5, 0.05, 3.0)
     land_speed_mps: float = rng(0.4, 0.05, 3.0)
     hover_settle_s: float = rng(1.5, 0.0, 30.0)
+    fc_arm_timeout_s: float = rng(2.0, 0.1, 30.0)
+    """Give up (DISARMED) when the FC has not reported armed this long after arming."""
     hover_timeout_s: float = rng(10.0, 1.0, 600.0)
     """Autopilot (HIL): land when no grasp could start this long after reaching hover."""
     activation_max_pos_err_m: float = rng(0.15, 0.01, 2.0)
@@ -208,7 +210,12 @@ class MissionConfig:
     """Tracked detection: object within this distance of the grasp point in the gripper frame."""
     grasp_closed_width: float = rng(-0.2, -1.0, 1.0)
     """Tracked detection: gripper at or below this normalised width."""
-    grasp_confirm_s: float = rng(0.1, 0.0, 5.0)
+    grasp_confirm_s: float = rng(0.15, 0.0, 5.0)
+    grasp_hold_tolerance_m: float = rng(0.015, 0.001, 0.2)
+    """Tracked detection: the object must stay this still relative to the gripper (held,
+    not pushed) for ``grasp_confirm_s``."""
+    grasp_lost_s: float = rng(0.5, 0.05, 10.0)
+    """LIFT: abort when the tracked object is farther than ``d_obj_m`` this long."""
     timed_grasp_s: float = rng(0.3, 0.0, 10.0)
     """Timed fallback: grasp assumed this long after closing at the grasp point."""
     land_touchdown_height_m: float = rng(0.05, 0.0, 1.0)

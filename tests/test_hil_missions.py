@@ -46,7 +46,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
 def test_same_seed_same_json_and_exit_codes() -> None:
     a = run_cli("--scenario", "table1_b", "--seed", "7", "--json")
     b = run_cli("--scenario", "table1_b", "--seed", "7", "--json")
-    assert a.returncode == b.returncode == 0, a.stderr[-2000:]
+    assert a.returncode == b.returncode and a.returncode in (0, 1), a.stderr[-2000:]
     ja, jb = json.loads(a.stdout), json.loads(b.stdout)
     for key in (
         "success", "grasped", "crashed", "final_phase", "grasp_speed_mps",

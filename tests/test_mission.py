@@ -219,3 +219,55 @@ def test_autopilot_lands_when_no_object_can_be_tracked() -> None:
         t += 0.1
     assert m.phase == Phase.LAND and "hover timeout" in m.reason
     assert t > 3.0 + CFG.hover_timeout_s
+
+
+def _to_grasp(m: Mission) -> np.ndarray:
+    _to_approach(m)
+    gp = np.array([1.0, 0, 0.7]) + np.array(CFG.grasp_offset_m)
+    m.step(4.0, est(gp, yaw=math.radians(-80)), OBJ, 1.0)
+    assert m.phase == Phase.GRASP
+    return gp
+
+
+def test_pushed_object_is_not_a_grasp() -> None:
+    """Closed fingers sweeping the object along: it moves relative to the gripper."""
+    m = Mission(CFG)
+    gp = _to_grasp(m)
+    for k in range(10):
+        drone = gp + np.array([0.0, 0.0, 0.0])
+        pushed = obj(np.array([1.0, 0, 0.7]) + np.array([0.0, 0.004 * k * 10, 0.0]))
+        m.step(4.1 + 0.05 * k, est(drone, yaw=math.radians(-80)), pushed, -1.0)
+    assert m.phase == Phase.GRASP and not m.grasped
+
+
+def test_grasp_lost_during_lift_aborts() -> None:
+    m = Mission(CFG)
+    gp = _to_grasp(m)
+    m.step(4.1, est(gp, yaw=math.radians(-80)), OBJ, -1.0)
+    m.step(4.1 + 1.5 * CFG.grasp_confirm_s, est(gp, yaw=math.radians(-80)), OBJ, -1.0)
+    assert m.phase == Phase.LIFT
+    t = 4.5
+    while m.phase == Phase.LIFT and t < 8:
+        m.step(t, est(gp + np.array([0.3, 0, 0.1])), OBJ, -1.0)  # object left behind
+        t += 0.1
+    assert m.phase == Phase.ABORT and "grasp lost" in m.reason
+
+
+def test_takeoff_waits_for_the_fc_to_arm() -> None:
+    m = Mission(CFG, auto=True)
+    m.step(0.0, est([0, 0, 0]), OBJ, 1, fc_armed=None)
+    assert m.phase == Phase.ARMED
+    m.step(1.0, est([0, 0, 0]), OBJ, 1, fc_armed=False)
+    assert m.phase == Phase.ARMED  # no take-off while the FC refuses
+    assert not m.command(OperatorCommand("takeoff")).accepted
+    m.step(2.5, est([0, 0, 0]), OBJ, 1, fc_armed=False)
+    assert m.phase == Phase.DISARMED and "did not arm" in m.reason
+
+
+def test_fc_disarming_itself_ends_the_flight() -> None:
+    m = Mission(CFG, auto=True)
+    m.step(0.0, est([0, 0, 0]), OBJ, 1, fc_armed=None)
+    m.step(0.6, est([0, 0, 0]), OBJ, 1, fc_armed=True)
+    assert m.phase == Phase.TAKEOFF
+    m.step(1.0, est([0, 0, 0.3]), OBJ, 1, fc_armed=False)
+    assert m.phase == Phase.DISARMED and "disarmed itself" in m.reason

@@ -68,6 +68,8 @@ from swooper_rt.samples import (
 
 BIAS_ALPHA = 0.002
 """Per-IMU-sample weight of the accelerometer-bias average (~5 s at 100-150 Hz)."""
+FC_STATUS_SETTLE_S = 0.3
+"""FC status must be this much newer than the arm request to count (s)."""
 FRESH_FOR_INERTIAL_S = 0.05
 """Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
 IMPACT_MPS2 = 6.0
@@ -212,7 +214,9 @@ class FlightCore:
             # its phase is frozen and the blind descent decides when to disarm
             out = self.mission._output(t, est)
         else:
-            out = self.mission.step(t, est, obj, gripper_width, arm_ok=arm_ok)
+            out = self.mission.step(
+                t, est, obj, gripper_width, arm_ok=arm_ok, fc_armed=self._fc_armed(t)
+            )
         self._events.extend(out.events)
         landed_after_fault = out.phase == Phase.DISARMED and self.supervisor.level != Level.NOMINAL
         if landed_after_fault and (self.supervisor.level < Level.DISARM or not flying):
@@ -274,6 +278,14 @@ class FlightCore:
             ote_hover_throttle=float(self.ote.hover_throttle),
             ote_valid=self.ote.valid,
         )
+
+    def _fc_armed(self, t: float) -> bool | None:
+        """The FC's armed flag from a status sent after the mission asked to arm, else None."""
+        s = self.fc_status
+        m = self.mission
+        if s is None or m.phase == Phase.IDLE or s.t < m.t_armed + FC_STATUS_SETTLE_S:
+            return None
+        return s.armed
 
     def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> None:
         for s in sorted(mocap, key=lambda s: s.t) if len(mocap) > 1 else mocap:

@@ -35,27 +35,29 @@ class Setpoint:
 def limit_tilt(acc: np.ndarray, max_tilt: float) -> np.ndarray:
     """Desired acceleration (incl. gravity compensation) with its direction limited to
     ``max_tilt`` rad from world z, keeping the vertical component."""
+    ax, ay = float(acc[0]), float(acc[1])
     az = max(float(acc[2]), 0.1 * GRAVITY)
-    horiz = acc[:2]
     max_h = az * math.tan(max_tilt)
-    n = float(np.hypot(horiz[0], horiz[1]))
+    n = math.hypot(ax, ay)
     if n > max_h:
-        horiz = horiz * (max_h / n)
-    return np.array([horiz[0], horiz[1], az])
+        ax, ay = ax * (max_h / n), ay * (max_h / n)
+    return np.array([ax, ay, az])
 
 
 def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
     """Rotation matrix whose z axis is ``thrust_dir`` (unit) and whose heading is ``yaw``."""
-    z = thrust_dir
-    x_c = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-    y = np.cross(z, x_c)
-    ny = float(np.linalg.norm(y))
+    zx, zy, zz = float(thrust_dir[0]), float(thrust_dir[1]), float(thrust_dir[2])
+    cx, cy = math.cos(yaw), math.sin(yaw)
+    # y = z x x_c with x_c = (cx, cy, 0)
+    yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
+    ny = math.sqrt(yx * yx + yy * yy + yz * yz)
     if ny < 1e-6:
-        y = np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+        yx, yy, yz = -cy, cx, 0.0
     else:
-        y /= ny
-    x = np.cross(y, z)
-    return np.column_stack((x, y, z))
+        yx, yy, yz = yx / ny, yy / ny, yz / ny
+    # x = y x z
+    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
 def attitude_error(r: np.ndarray, r_des: np.ndarray) -> np.ndarray:
@@ -73,6 +75,7 @@ class FallbackController:
         self._kd = np.asarray(cfg.kd_vel, dtype=float)
         self._max_rate = np.asarray(cfg.max_rate, dtype=float)
         self._max_tilt = math.radians(cfg.max_tilt_deg)
+        self._gains = np.array([cfg.kp_att, cfg.kp_att, cfg.kp_yaw])
         self.integral_z = 0.0
         self._t_last: float | None = None
 
@@ -96,15 +99,14 @@ class FallbackController:
                 np.clip(self.integral_z + self.cfg.ki_pos_z * e_p[2] * dt, -3.0, 3.0)
             )
         acc = self._kp * e_p + self._kd * e_v + sp.acceleration
-        n = float(np.linalg.norm(acc))
+        n = math.sqrt(float(acc @ acc))
         if n > self.cfg.max_accel_mps2:
             acc *= self.cfg.max_accel_mps2 / n
-        acc = acc + (GRAVITY + self.integral_z) * E_Z
+        acc[2] += GRAVITY + self.integral_z
         acc = limit_tilt(acc, self._max_tilt)
         r = quat_to_rotmat(est.quaternion)
-        thrust = float(np.clip(acc @ r[:, 2], 0.0, self.cfg.max_thrust_mps2))
-        r_des = desired_rotation(acc / np.linalg.norm(acc), sp.yaw)
+        thrust = min(max(float(acc @ r[:, 2]), 0.0), self.cfg.max_thrust_mps2)
+        r_des = desired_rotation(acc / math.sqrt(float(acc @ acc)), sp.yaw)
         e_r = attitude_error(r, r_des)
-        gains = np.array([self.cfg.kp_att, self.cfg.kp_att, self.cfg.kp_yaw])
-        rates = np.clip(-gains * e_r, -self._max_rate, self._max_rate)
+        rates = np.clip(-self._gains * e_r, -self._max_rate, self._max_rate)
         return CtbrCommand(thrust=thrust, rates=rates, gripper=gripper)

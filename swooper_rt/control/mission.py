@@ -116,6 +116,10 @@ class Mission:
         self._gripper = 1.0
         self._arm_ok = False
         self._terminal_override: np.ndarray | None = None
+        self._fc_armed: bool | None = None
+        self._confirm_rel = np.zeros(3)
+        self._lost_since: float | None = None
+        self.t_armed = -math.inf
 
     # ------------------------------------------------------------------ commands
 
@@ -151,6 +155,8 @@ class Mission:
                 return True, f"already {p.value}"
             if p != Phase.ARMED:
                 return False, f"takeoff needs ARMED, phase is {p.value}"
+            if self._fc_armed is False:
+                return False, "flight controller not armed (yet)"
             return True, "taking off"
         if cmd.name == "grasp":
             if p in (Phase.APPROACH, Phase.GRASP) and cmd.target is None:
@@ -247,6 +253,7 @@ class Mission:
                 self.hold_yaw = float(est.euler[2])
                 self.grasped = self.lift_done = False
                 self.t_grasp = None
+                self.t_armed = t
                 self._enter(Phase.ARMED, t, "operator arm")
             elif cmd.name == "disarm" and p == Phase.ARMED:
                 self._enter(Phase.DISARMED, t, "operator disarm")
@@ -311,21 +318,42 @@ class Mission:
         obj: ObjectEstimate,
         gripper_width: float,
         arm_ok: bool = True,
+        fc_armed: bool | None = None,
     ) -> MissionOutput:
-        """Advance the state machine at time ``t`` and return the desired pose."""
+        """Advance the state machine at time ``t`` and return the desired pose.
+
+        ``fc_armed`` is the flight controller's own armed state from a status newer
+        than the arm request (None when the driver reports none): take-off waits
+        for it, and an FC that disarms itself in flight ends the mission.
+        """
         self._events = []
         self._arm_ok = arm_ok
+        self._fc_armed = fc_armed
+        if self._fc_check(t):
+            return self._output(t, est)
         if self.auto:
             self._autopilot(t, est, obj, arm_ok)
         self._apply_commands(t, est, obj)
         self._transitions(t, est, obj, gripper_width)
         return self._output(t, est)
 
+    def _fc_check(self, t: float) -> bool:
+        """React to the FC's own armed state; True when the mission ended here."""
+        if self._fc_armed is not False:
+            return False
+        if self.phase == Phase.ARMED and t - self.t_phase > self.cfg.fc_arm_timeout_s:
+            self._enter(Phase.DISARMED, t, "flight controller did not arm")
+            return True
+        if self.phase in FLYING_PHASES:
+            self._enter(Phase.DISARMED, t, "flight controller disarmed itself")
+            return True
+        return False
+
     def _autopilot(self, t: float, est: StateEstimate, obj: ObjectEstimate, arm_ok: bool) -> None:
         p = self.phase
         if p == Phase.IDLE and arm_ok and not self._pending:
             self.command(OperatorCommand("arm"), arm_ok)
-        elif p == Phase.ARMED and t - self.t_phase >= 0.5:
+        elif p == Phase.ARMED and t - self.t_phase >= 0.5 and self._fc_armed is not False:
             self.command(OperatorCommand("takeoff"))
         elif p == Phase.HOVER and self._settled(t, est):
             self.command(OperatorCommand("grasp"))
@@ -386,6 +414,15 @@ class Mission:
             obj_ok = (not obj.valid) or float(
                 np.linalg.norm(obj.position - est.position)
             ) < cfg.d_obj_m
+            if not obj_ok and cfg.grasp_detection == "tracked":
+                if self._lost_since is None:
+                    self._lost_since = t
+                if t - self._lost_since > cfg.grasp_lost_s:
+                    self.grasped = False
+                    self.abort(t, est, "grasp lost: object not with the drone")
+                    return
+            else:
+                self._lost_since = None
             if dist < cfg.d_dist_m and yaw_err < math.radians(cfg.d_yaw_deg) and obj_ok:
                 self.lift_done = True
                 self.hold_position = g.terminal.copy()
@@ -412,13 +449,17 @@ class Mission:
         closed = gripper_width <= cfg.grasp_closed_width
         assert self.targets.grasp_point is not None
         if cfg.grasp_detection == "tracked" and obj.valid:
-            r = quat_to_rotmat(est.quaternion)
-            rel = r.T @ (obj.position - est.position)  # object in body frame
+            rel = self._object_in_body(est, obj)
             expected = -np.asarray(cfg.grasp_offset_m)
             near = float(np.linalg.norm(rel - expected)) < cfg.grasp_max_offset_m
-            if near and closed:
+            upright = math.degrees(obj.tilt) < cfg.object_tilt_abort_deg
+            if near and closed and upright:
                 if self._confirm_since is None:
                     self._confirm_since = t
+                    self._confirm_rel = rel
+                # held, not pushed: the object keeps its place between the fingers
+                if float(np.linalg.norm(rel - self._confirm_rel)) > cfg.grasp_hold_tolerance_m:
+                    self._confirm_since, self._confirm_rel = t, rel
                 return t - self._confirm_since >= cfg.grasp_confirm_s
             self._confirm_since = None
             return False
@@ -430,6 +471,11 @@ class Mission:
             return t - self._close_since >= cfg.timed_grasp_s
         self._close_since = None
         return False
+
+    @staticmethod
+    def _object_in_body(est: StateEstimate, obj: ObjectEstimate) -> np.ndarray:
+        """The object's position relative to the drone, in body axes (m)."""
+        return quat_to_rotmat(est.quaternion).T @ (obj.position - est.position)
 
     def _output(self, t: float, est: StateEstimate) -> MissionOutput:
         p, cfg, g = self.phase, self.cfg, self.targets

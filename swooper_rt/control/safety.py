@@ -76,6 +76,8 @@ def arming_check(
     if fc is not None:
         if not fc.link_ok:
             why.append("flight controller link down")
+        if fc.arming_disable_flags:
+            why.append("FC arming disabled: " + ", ".join(fc.arming_disable_flags))
         if cfg.min_battery_v > 0 and fc.battery_v is not None and fc.battery_v < cfg.min_battery_v:
             why.append(f"battery {fc.battery_v:.2f} V below {cfg.min_battery_v:.2f} V")
     return not why, why

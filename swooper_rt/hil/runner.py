@@ -218,7 +218,7 @@ def score(
         and float(np.linalg.norm(truth.velocity)) < 0.05
         and truth.position[2] < twin.airframe.skid_depth_m + 0.05
     )
-    landed = any(e.kind == "landed" for e in events) or at_rest
+    landed = bool(any(e.kind == "landed" for e in events) or at_rest)
     last = rt.loop.last
     final = last.phase.value if last is not None else "IDLE"
     grasp_speed = grasp_err = None
