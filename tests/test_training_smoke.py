@@ -67,7 +67,8 @@ def test_two_stage_smoke_run_writes_curves_checkpoints_and_policy(tmp_path, monk
     out = tmp_path / "run"
     assert train_main(["--stage", "both", "--config", str(cfg_path), "--out", str(out),
                        "--no-progress", "--seed", "5"]) == 0  # fmt: skip
-    rows = list(csv.DictReader(open(out / "curves.csv")))
+    with open(out / "curves.csv") as fh:
+        rows = list(csv.DictReader(fh))
     assert {r["stage"] for r in rows} == {"1", "2"}
     assert (out / "curves.png").stat().st_size > 1000
     assert list((out / "stage1" / "checkpoints").glob("model_*.zip"))

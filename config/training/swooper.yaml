@@ -8,6 +8,7 @@ config: hil.yaml
 normalize_obs: true
 normalize_reward: true
 checkpoint_every_steps: 2000000
+action: {thrust_offset: 9.80665, thrust_scale: 9.80665, rate_scale: [3.0, 3.0, 2.0]}
 reward: {l1: 1.0, l2: 0.1, l3: 0.1, l4: 0.4, l5: 10.0, l6: 4.0, l7: 5.0, crash: -10.0,
          alive_bonus: 2.0,         fly_terms_in_grasp: true}
 randomization:
@@ -33,9 +34,9 @@ grasp:
   object_min_m: [0.6, -0.8, -0.45]
   object_max_m: [1.3, 0.8, -0.1]
   object_yaw_deg: 60
-stage1: {total_steps: 12000000, learning_rate: 0.0003, n_steps: 128, batch_size: 4096,
+stage1: {total_steps: 12000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
-stage2: {total_steps: 8000000, learning_rate: 0.0001, n_steps: 128, batch_size: 4096,
+stage2: {total_steps: 8000000, learning_rate: 0.0001, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
-scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 4096,
+scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
           n_epochs: 5, log_std_init: -0.5}

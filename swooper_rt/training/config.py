@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
+from swooper_rt.control.contract import ActionScaling
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,16 @@ class PpoConfig:
 
 
 @dataclass(frozen=True)
+class ActionScalingConfig:
+    """The policy file's :class:`~swooper_rt.control.contract.ActionScaling` (SI)."""
+
+    thrust_offset: float = rng(9.80665, 0.0, 50.0)
+    thrust_scale: float = rng(9.80665, 0.1, 50.0)
+    rate_scale: Vec3 = rng([3.0, 3.0, 2.0], 0.1, 30.0)
+    """Body rates (rad/s, FLU) at action +-1."""
+
+
+@dataclass(frozen=True)
 class TrainingConfig:
     seed: int = rng(1, 0, 2**31 - 1)
     n_envs: int = rng(128, 1, 100000)
@@ -122,6 +133,7 @@ class TrainingConfig:
     normalize_obs: bool = True
     normalize_reward: bool = True
     checkpoint_every_steps: int = rng(1_000_000, 1000, 10**10)
+    action: ActionScalingConfig = field(default_factory=ActionScalingConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
@@ -131,6 +143,11 @@ class TrainingConfig:
     stage2: PpoConfig = field(default_factory=PpoConfig)
     scratch: PpoConfig = field(default_factory=PpoConfig)
     source: str = field(default="", metadata={"internal": True})
+
+
+def action_scaling(cfg: TrainingConfig) -> ActionScaling:
+    a = cfg.action
+    return ActionScaling(a.thrust_offset, a.thrust_scale, tuple(a.rate_scale))  # type: ignore[arg-type]
 
 
 def load_training_config(path: str | Path | None = None) -> TrainingConfig:

@@ -38,7 +38,7 @@ from swooper_rt.control.contract import (
 from swooper_rt.hil.airframe import Airframe, load_airframe
 from swooper_rt.hil.objects import load_object
 from swooper_rt.training.batchfc import BatchFc, RcTables
-from swooper_rt.training.config import TrainingConfig
+from swooper_rt.training.config import TrainingConfig, action_scaling
 from swooper_rt.training.curriculum import YawCurriculum
 from swooper_rt.training.dynamics import (
     RigidBodies,
@@ -88,7 +88,7 @@ class SwoopVecEnv(VecEnv):
         self.task = task
         self.rt = runtime_config(cfg)
         self.airframe = airframe_of(self.rt)
-        self.scaling = scaling or ActionScaling()
+        self.scaling = scaling or action_scaling(cfg)
         self.rng = np.random.default_rng(cfg.seed if seed is None else seed)
         self.substeps = max(1, round(cfg.physics_hz / cfg.control_hz))
         self.dt = 1.0 / cfg.physics_hz
