@@ -98,7 +98,9 @@ def test_restart_policy_cannot_loop_forever(unit):
     service, section = unit["Service"], unit["Unit"]
     assert service["Restart"] == ["on-failure"]
     assert int(section["StartLimitBurst"][0]) <= 5
-    assert service["ExecStartPre"][0].endswith("check --config /etc/swooper-rt/drone.yaml")
+    assert service["ExecStartPre"][0].endswith(
+        "check --deployment --config /etc/swooper-rt/drone.yaml"
+    )
 
 
 def test_dedicated_user_realtime_and_sandbox(unit):
