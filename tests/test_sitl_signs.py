@@ -28,7 +28,7 @@ from swooper_rt.control.rc import RcEncoder
 from swooper_rt.drivers import msp
 from swooper_rt.drivers.betaflight import BetaflightLink
 from swooper_rt.drivers.msp import Cmd
-from swooper_rt.drivers.sitl import SimState, SitlRig, find_sitl_binary
+from swooper_rt.drivers.sitl import MspClient, SimState, SitlRig, find_sitl_binary
 from swooper_rt.samples import Inbox
 
 pytestmark = [
@@ -130,7 +130,8 @@ async def pilot(rig: SitlRig) -> AsyncIterator[Pilot]:
     p = Pilot(rig, link, RcEncoder(RateProfileConfig(), cfg))
     await asyncio.sleep(0.2)
     yield p
-    await p.disarm()
+    if link.connected:
+        await p.disarm()
     await link.close()
     await task
 
@@ -185,3 +186,26 @@ async def test_commanded_rate_met_by_gyro_needs_no_torque(pilot: Pilot, axis: in
     assert open_growth > 0.02, (open_early, open_late)
     assert abs(m_late[axis] - m_early[axis]) < 0.3 * open_growth, (m_early, m_late)
     assert abs(m_late[axis]) < 0.6 * abs(open_late[axis]), (m_late, open_late)
+
+
+async def test_rc_frames_stopping_means_fc_failsafe(pilot: Pilot, rig: SitlRig) -> None:
+    """Receiver 'msp': when SET_RAW_RC stops, the FC itself goes RXLOSS -> failsafe -> disarm."""
+    await pilot.arm()
+    pilot.link.set_rc(pilot.encoder.encode(THROTTLE, np.zeros(3), armed=True))
+    await asyncio.sleep(0.3)
+    assert pilot.armed()
+    await pilot.link.close()
+    t_stop = time.monotonic()
+    seen: set[str] = set()
+    with MspClient(rig.url) as c:
+        while True:
+            st = msp.decode_status(c.request(Cmd.STATUS_EX).payload)
+            seen.update(st.arming_disable_names)
+            if not st.box_active(pilot.link.arm_box_index or 0):
+                break
+            assert time.monotonic() - t_stop < 5.0, "still armed 5 s after RC stopped"
+            time.sleep(0.05)
+    elapsed = time.monotonic() - t_stop
+    print(f"disarmed {elapsed:.2f} s after the last RC frame; flags seen {sorted(seen)}")
+    assert "RXLOSS" in seen
+    assert elapsed > 0.15

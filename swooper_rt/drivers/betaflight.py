@@ -176,6 +176,11 @@ class BetaflightLink:
         self._protocol = self._transport.get_protocol()  # type: ignore[assignment]
         self._closed = False
 
+    @property
+    def connected(self) -> bool:
+        """Whether the port is open (False after :meth:`close` or when the device went away)."""
+        return self._transport is not None
+
     def _on_frame(self, frame: MspFrame) -> None:
         pending = self._pending
         if pending is not None and frame.cmd == pending[0] and frame.direction != "<":
