@@ -366,3 +366,19 @@ async def test_set_rc_validates_and_clamps(fake: FakeFc) -> None:
     assert await link.send_rc()
     assert await link.read_rc() == (885, 2115, 1500, 1500)
     await link.close()
+
+
+async def test_device_gone_ends_run_with_link_lost(fake: FakeFc) -> None:
+    link = BetaflightLink(_cfg(fake.path))
+    await link.start()
+    link.set_rc([1500] * 8)
+    inbox = Inbox()
+    task = asyncio.create_task(link.run(inbox, WallClock()))
+    await asyncio.sleep(0.1)
+    fake.close()
+    await asyncio.wait_for(task, 2.0)
+    assert inbox.fc_status is not None and not inbox.fc_status.link_ok
+    assert not link.connected
+    with pytest.raises(DriverError):
+        await link.request(Cmd.API_VERSION)
+    await link.close()
