@@ -141,6 +141,11 @@ def build_parser() -> argparse.ArgumentParser:
     hil.add_argument("--policy", help="policy file (.npz) for --controller policy")
     hil.add_argument("--realtime", action="store_true", help="run at wall-clock speed")
     hil.add_argument("--gui", action="store_true", help="pybullet GUI")
+    hil.add_argument(
+        "--ground",
+        action="store_true",
+        help="realtime, autopilot off: fly it with swooper-ctl over the ground link",
+    )
     hil.add_argument("--json", action="store_true", help="print one JSON object with the result")
     hil.add_argument("--wire", action="store_true", help="wire-level HIL: twin in its own process")
     hil.add_argument("--fc", choices=("twin", "sitl"), default="twin", help="simulated FC or SITL")

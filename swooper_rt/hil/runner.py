@@ -128,6 +128,7 @@ def build_hil_runtime(
     realtime: bool = False,
     gui: bool = False,
     sinks: Sequence[Sink] = (),
+    auto: bool = True,
 ) -> tuple[Runtime, Twin]:
     cfg = hil_config(cfg, controller)
     twin = Twin(cfg, scenario, seed, gui=gui)
@@ -140,7 +141,7 @@ def build_hil_runtime(
         TwinGripper(twin, cfg),
         clock,
         choice,
-        auto=True,
+        auto=auto,
         sinks=sinks,
         measure_overruns=realtime,
     )
@@ -176,10 +177,20 @@ def run_mission(
     gui: bool = False,
     sinks: Sequence[Sink] = (),
     setup: Callable[[Runtime, Twin], None] | None = None,
+    ground: bool = False,
 ) -> MissionResult:
-    """Fly one mission; returns its scored result."""
+    """Fly one mission; returns its scored result.
+
+    With ``ground`` (realtime only) the ground link is served (``cfg.ground``, forced
+    on) and the autopilot is off: the operator flies the mission with ``swooper-ctl``.
+    """
     wall0 = time.perf_counter()
-    rt, twin = build_hil_runtime(cfg, scenario, seed, controller, policy_file, realtime, gui, sinks)
+    if ground:
+        realtime = True
+        cfg = dataclasses.replace(cfg, ground=dataclasses.replace(cfg.ground, enabled=True))
+    rt, twin = build_hil_runtime(
+        cfg, scenario, seed, controller, policy_file, realtime, gui, sinks, auto=not ground
+    )
     watch = _Watch(twin, rt, max_mission_s=rt.cfg.hil.max_mission_s)
     if setup is not None:
         setup(rt, twin)
@@ -188,6 +199,16 @@ def run_mission(
         if realtime:
             twin.rebase(rt.clock.now())
         await rt.start()
+        if ground:
+            from swooper_rt.ground.wiring import attach_ground_link
+
+            server = await attach_ground_link(rt)
+            print(
+                f"ground link: commands {server.command_endpoint}, "
+                f"status {server.status_endpoint} (swooper-ctl --endpoint ...)",
+                file=sys.stderr,
+                flush=True,
+            )
         clock = rt.clock
         runner = asyncio.create_task(clock.run()) if isinstance(clock, SimClock) else None
         try:
@@ -307,7 +328,7 @@ def hil_main(args: argparse.Namespace) -> int:
         try:
             result = run_mission(
                 cfg, scenario, args.seed, args.controller, args.policy, args.realtime, args.gui,
-                sinks=[s for s in sinks if callable(s)],
+                sinks=[s for s in sinks if callable(s)], ground=getattr(args, "ground", False),
             )  # fmt: skip
         finally:
             for s in sinks:
