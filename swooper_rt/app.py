@@ -76,7 +76,9 @@ def build_hardware_drivers(cfg: Config) -> tuple[MocapSource, FlightController, 
     from swooper_rt.drivers.gripper import ServoGripper
     from swooper_rt.drivers.mocap import ZmqMocap
 
-    return ZmqMocap(d.mocap), BetaflightLink(d.fc), ServoGripper(d.gripper)
+    # the link refuses to start when the FC's rate profile differs from the config's:
+    # the inverse rate curves would otherwise command the wrong body rates
+    return ZmqMocap(d.mocap), BetaflightLink(d.fc, cfg.rates), ServoGripper(d.gripper)
 
 
 @dataclass
