@@ -288,10 +288,28 @@ class FlightCore:
         return s.armed
 
     def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> None:
-        for s in sorted(mocap, key=lambda s: s.t) if len(mocap) > 1 else mocap:
-            self.estimator.add_mocap(s)
-        for s in imu:
-            self.estimator.add_imu(s)
+        """Feed the tick's samples to the estimator merged in time order (each mocap update
+        is predicted with the IMU sample current at its time). Of the object's poses only
+        the newest is used: the object estimate is the last pose, held."""
+        obj_name = self.estimator.object_body
+        newest_obj: PoseSample | None = None
+        merged: list[tuple[float, int, PoseSample | ImuSample]] = []
+        for s in mocap:
+            if s.body == obj_name:
+                if newest_obj is None or _later(s, newest_obj):
+                    newest_obj = s
+            else:
+                merged.append((_time_key(s.t), 0, s))
+        merged.extend((_time_key(s.t), 1, s) for s in imu)
+        merged.sort(key=lambda e: (e[0], e[1]))
+        add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
+        for _, kind, s in merged:
+            if kind:
+                add_imu(s)  # type: ignore[arg-type]
+            else:
+                add_mocap(s)  # type: ignore[arg-type]
+        if newest_obj is not None:
+            add_mocap(newest_obj)
 
     def _apply_safety(self, t: float, est: StateEstimate, safety: SafetyState) -> None:
         self._events.extend(safety.transitions)
@@ -430,3 +448,16 @@ class FlightCore:
             return self.encoder.encode(throttle, np.zeros(3), True)
         except Exception:
             return list(self._last_channels)
+
+
+def _time_key(t: object) -> float:
+    """Sort key of a sample time; malformed times sort last (the estimator rejects them)."""
+    try:
+        f = float(t)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return math.inf
+    return f if math.isfinite(f) else math.inf
+
+
+def _later(a: PoseSample, b: PoseSample) -> bool:
+    return _time_key(a.t) >= _time_key(b.t) and _time_key(a.t) != math.inf
