@@ -139,8 +139,6 @@ class FlightCore:
         self.last_command = CtbrCommand(0.0, np.zeros(3), 1.0)
         self.fc_status: FcStatus | None = None
         self._pilot_active = False
-        self._last_pilot_phase: Phase | None = None
-        self._blind_vz = 0.0
         self._blind_t: float | None = None
         self._blind_start = 0.0
         self._blind_duration = 0.0
@@ -150,7 +148,6 @@ class FlightCore:
         self._ins_v = np.zeros(3)
         self._ins_t = 0.0
         self._impact = False
-        self._last_accel_z = GRAVITY
         self._events: list[str] = []
         self.nonfinite_actions = 0
         self.step_errors = 0
@@ -159,8 +156,9 @@ class FlightCore:
 
     # ------------------------------------------------------------------ commands
 
-    def arm_check(self, t: float) -> tuple[bool, list[str]]:
-        est = self.estimator.estimate(t)
+    def arm_check(self, t: float, est: StateEstimate | None = None) -> tuple[bool, list[str]]:
+        """Arming preconditions now (see :func:`~swooper_rt.control.safety.arming_check`)."""
+        est = est if est is not None else self.estimator.estimate(t)
         return arming_check(
             est,
             self.cfg.safety,
@@ -195,18 +193,9 @@ class FlightCore:
         est = self.estimator.estimate(t)
         obj = self.estimator.object_estimate(t)
         self._track_inertial(imu, est)
-        if imu:
-            self._last_accel_z = float(imu[-1].accel[2])
 
         flying = self.mission.phase in FLYING_PHASES
-        arm_ok, _ = arming_check(
-            est,
-            self.cfg.safety,
-            self.cfg.estimation,
-            self.policy_ok or self.pilot is None or self.pilot.name != "policy",
-            self.estimator.rate_ok(t),
-            self.fc_status,
-        )
+        arm_ok, _ = self.arm_check(t, est)
         safety = self.supervisor.assess(t, est, flying, overrun=overrun, fc=self.fc_status)
         self._apply_safety(t, est, safety)
         if self.supervisor.level >= Level.BLIND_DESCENT and self.mission.phase in FLYING_PHASES:
