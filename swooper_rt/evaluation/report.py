@@ -20,8 +20,8 @@ CSV_COLUMNS = (
     "object_yaw_deg", "success", "grasped", "crashed", "uncontrolled_crash", "end_state",
     "final_phase", "grasp_speed_mps", "grasp_position_error_m", "carried_to_terminal", "landed",
     "max_safety_level", "reason", "mission_time_s", "wall_time_s", "fault", "expected",
-    "fault_started", "as_expected", "mass_factor", "thrust_gain_factor", "command_latency_s", "mocap_noise_m",
-    "mocap_latency_s",
+    "fault_started", "as_expected", "mass_factor", "thrust_gain_factor", "command_latency_s",
+    "mocap_noise_m", "mocap_latency_s",
 )  # fmt: skip
 
 
