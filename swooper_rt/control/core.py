@@ -332,7 +332,9 @@ class FlightCore:
                 action = clip_action(raw)
                 return raw, action, decode_action(action, self.scaling), self.pilot.name
             self.nonfinite_actions += 1
-            self.supervisor.assess(t, est, True, action_finite=False)
+            self._events.extend(
+                self.supervisor.assess(t, est, True, action_finite=False).transitions
+            )
             self.mission.abort(t, est, "non-finite pilot action")
             self._events.append("pilot action non-finite: fallback latched")
             out = self.mission._output(t, est)

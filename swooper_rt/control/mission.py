@@ -26,6 +26,9 @@ from swooper_rt.control.contract import choose_grasp_yaw
 from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 
+SPEED_SMOOTHING_S = 0.3
+"""Time constant of the speed average used by the hand-over envelope (s)."""
+
 
 class Phase(Enum):
     IDLE = "IDLE"
@@ -116,6 +119,8 @@ class Mission:
         self._gripper = 1.0
         self._arm_ok = False
         self._terminal_override: np.ndarray | None = None
+        self._speed_ema = 0.0
+        self._speed_t: float | None = None
         self._fc_armed: bool | None = None
         self._confirm_rel = np.zeros(3)
         self._lost_since: float | None = None
@@ -359,8 +364,14 @@ class Mission:
             self.command(OperatorCommand("grasp"))
 
     def _settled(self, t: float, est: StateEstimate) -> bool:
+        """In the hand-over envelope for ``hover_settle_s``: position error and a smoothed
+        speed (EMA, 0.3 s) within bounds, so estimate noise alone cannot keep it out."""
         err = float(np.linalg.norm(est.position - self.hold_position))
-        speed = float(np.linalg.norm(est.velocity))
+        dt = 0.0 if self._speed_t is None else min(max(t - self._speed_t, 0.0), 0.5)
+        self._speed_t = t
+        alpha = 1.0 - math.exp(-dt / SPEED_SMOOTHING_S) if dt > 0 else 1.0
+        self._speed_ema += alpha * (float(np.linalg.norm(est.velocity)) - self._speed_ema)
+        speed = self._speed_ema
         inside = (
             err < self.cfg.activation_max_pos_err_m and speed < self.cfg.activation_max_speed_mps
         )

@@ -91,6 +91,8 @@ class ClassicalPilot:
         close_lead_s: float = 0.10,
         overshoot_m: float = 0.25,
         brake_m: float = 0.5,
+        settle_m: float = 0.02,
+        settle_max_s: float = 1.5,
         pregrasp_speed_mps: float = 1.0,
         carry_speed_mps: float = 1.0,
     ) -> None:
@@ -101,6 +103,8 @@ class ClassicalPilot:
         self.close_lead = close_lead_s
         self.overshoot = overshoot_m
         self.brake = brake_m
+        self.settle_m = settle_m
+        self.settle_max_s = settle_max_s
         self.pre_speed = pregrasp_speed_mps
         self.carry_speed = carry_speed_mps
         self._plan: dict | None = None
@@ -113,11 +117,11 @@ class ClassicalPilot:
         self._lift_plan = None
         self._closing = False
 
-    def _make_plan(self, t: float, est: StateEstimate, grasp: np.ndarray) -> dict:
+    def _make_plan(self, t: float, est: StateEstimate, grasp: np.ndarray, yaw: float) -> dict:
+        """Pre-grasp point ``lead_m`` behind the grasp point along the grasp heading: the
+        fingers close across the drone's y axis, so the swoop must run along its x axis."""
         start = est.position.copy()
-        horiz = grasp[:2] - start[:2]
-        n = float(np.hypot(*horiz))
-        direction = np.array([*(horiz / n), 0.0]) if n > 1e-3 else np.array([1.0, 0.0, 0.0])
+        direction = np.array([math.cos(yaw), math.sin(yaw), 0.0])
         pre = grasp - self.lead * direction
         pre[2] = grasp[2]
         d_pre = float(np.linalg.norm(pre - start))
@@ -129,7 +133,15 @@ class ClassicalPilot:
             "t_pre": t_pre, "t_acc": t_acc,
         }  # fmt: skip
 
-    def _approach_setpoint(self, t: float, plan: dict, yaw: float) -> tuple[Setpoint, float]:
+    def _approach_setpoint(
+        self, t: float, plan: dict, yaw: float, est: StateEstimate
+    ) -> tuple[Setpoint, bool]:
+        """Setpoint of the approach plan at ``t``, and whether the swoop has begun.
+
+        Between the pre-grasp move and the swoop the drone holds the pre-grasp point
+        until it is on the line (within ``settle_m`` and slower than 0.15 m/s) or
+        ``settle_max_s`` passed: a swoop started off the line passes beside the object.
+        """
         tau = t - plan["t0"]
         if tau < plan["t_pre"]:
             s, ds, dds = min_jerk(tau / plan["t_pre"])
@@ -140,8 +152,15 @@ class ClassicalPilot:
                 seg * ds / plan["t_pre"],
                 seg * dds / plan["t_pre"] ** 2,
             )
-            return sp, 1.0
-        tau2 = tau - plan["t_pre"]
+            return sp, False
+        if plan.get("t_swoop") is None:
+            err = float(np.linalg.norm(est.position - plan["pre"]))
+            slow = float(np.linalg.norm(est.velocity)) < 0.15
+            if (err < self.settle_m and slow) or tau - plan["t_pre"] > self.settle_max_s:
+                plan["t_swoop"] = t
+            else:
+                return Setpoint(plan["pre"].copy(), yaw), False
+        tau2 = t - plan["t_swoop"]
         acc = self.speed / plan["t_acc"]
         t_brake = self.overshoot / self.speed
         decel = self.speed**2 / (2.0 * self.brake)
@@ -157,7 +176,7 @@ class ClassicalPilot:
             vel = self.speed - decel * tb
             a = -decel if tb < t_stop else 0.0
         pos = plan["pre"] + dist * plan["dir"]
-        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), 1.0
+        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), True
 
     def _gripper_for_arrival(self, est: StateEstimate, grasp: np.ndarray, planned: float) -> float:
         """Close once the drone's predicted arrival at the grasp point (from its actual
@@ -178,9 +197,8 @@ class ClassicalPilot:
         m, est, t = inp.mission, inp.est, inp.t
         if m.phase in (Phase.APPROACH, Phase.GRASP):
             if self._plan is None:
-                self._plan = self._make_plan(t, est, m.position.copy())
-            sp, _ = self._approach_setpoint(t, self._plan, m.yaw)
-            in_swoop = t - self._plan["t0"] >= self._plan["t_pre"]
+                self._plan = self._make_plan(t, est, m.position.copy(), m.yaw)
+            sp, in_swoop = self._approach_setpoint(t, self._plan, m.yaw, est)
             gripper = self._gripper_for_arrival(est, m.position, -1.0 if in_swoop else 1.0)
         else:  # LIFT: carry to the terminal point, holding the object
             if self._lift_plan is None:
