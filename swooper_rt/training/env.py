@@ -52,6 +52,7 @@ from swooper_rt.training.phases import ABORT, GRASP, LIFT, TERMINAL, BatchMissio
 from swooper_rt.training.rewards import fly_reward, gripper_reward, phase_reward
 
 Task = Literal["fly", "grasp"]
+ABORT_REASONS = ("", "approach timeout", "grasp timeout", "lift timeout")
 CMD_SLOTS = 4
 """RC frames in flight at once (latency up to ~3 policy periods)."""
 
@@ -426,6 +427,8 @@ class SwoopVecEnv(VecEnv):
             info["grasped"] = bool(self.attached[i])
             info["grasp_speed"] = float(self.grasp_speed[i])
             info["episode"] = {"r": float(self.ep_return[i]), "l": int(self.steps[i])}
+            info["knocked"] = bool(self.knocked[i])
+            info["abort_reason"] = ABORT_REASONS[int(self.mission.abort_reason[i])]
             if self.task == "fly":
                 self.curriculum.record(bool(tracked[i]) and not crashed[i])
         if len(finished):

@@ -22,8 +22,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from swooper_rt.control.contract import ActionScaling
-from swooper_rt.training.config import PpoConfig, TrainingConfig
+from swooper_rt.training.config import PpoConfig, TrainingConfig, action_scaling
 from swooper_rt.training.env import SwoopVecEnv
 from swooper_rt.training.export import export_model, git_commit
 
@@ -238,6 +237,8 @@ def run_stage(
     out.mkdir(parents=True, exist_ok=True)
     model.save(out / "model.zip")
     env.save(str(out / "vecnormalize.pkl"))
+    info = {"steps": step_offset + model.num_timesteps, "wall_time_s": round(wall, 1)}
+    (out / "stage.json").write_text(json.dumps(info))
     return model, env, cb.rows, wall
 
 
@@ -245,6 +246,10 @@ def config_dict(cfg: TrainingConfig) -> dict[str, Any]:
     d = dataclasses.asdict(cfg)
     d.pop("source", None)
     return d
+
+
+STAGE_DIRS = {"1": "stage1", "2": "stage2", "scratch": "scratch"}
+STAGES_OF = {"1": ("1",), "2": ("1", "2"), "both": ("1", "2"), "scratch": ("scratch",)}
 
 
 def train(
@@ -255,53 +260,72 @@ def train(
     steps_override: int | None = None,
     command: str = "",
 ) -> dict[str, Any]:
-    """Run ``stage`` ("1", "2", "both" or "scratch") into ``out``; returns a summary dict."""
+    """Run ``stage`` ("1", "2", "both" or "scratch") into ``out``; returns a summary dict.
+    ``--stage 2`` continues from ``out/stage1`` (written by an earlier ``--stage 1``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = []
-    walls: dict[str, float] = {}
     model = vn = None
-    steps = 0
     if stage in ("1", "both"):
-        model, vn, r, walls["1"] = run_stage(
+        model, vn, _, _ = run_stage(
             cfg, "1", "fly", cfg.stage1, out / "stage1", None, 0, progress, steps_override
         )
-        rows += r
-        steps += model.num_timesteps
     if stage in ("2", "both"):
         if model is None:
             model, vn = _load_stage(out / "stage1")
-        model, vn, r, walls["2"] = run_stage(
-            cfg, "2", "grasp", cfg.stage2, out / "stage2", (model, vn), steps, progress,
-            steps_override,
+        model, vn, _, _ = run_stage(
+            cfg, "2", "grasp", cfg.stage2, out / "stage2", (model, vn), model.num_timesteps,
+            progress, steps_override,
         )  # fmt: skip
-        rows += r
-        steps += model.num_timesteps
     if stage == "scratch":
-        model, vn, r, walls["scratch"] = run_stage(
+        model, vn, _, _ = run_stage(
             cfg, "scratch", "grasp", cfg.scratch, out / "scratch", None, 0, progress,
             steps_override,
         )  # fmt: skip
-        rows += r
-        steps += model.num_timesteps
     assert model is not None and vn is not None
+    return finish(cfg, stage, out, model, vn, command)
+
+
+def stage_info(folder: Path) -> dict[str, Any]:
+    """Steps and wall time of a finished stage (its ``stage.json``, else its curve)."""
+    f = folder / "stage.json"
+    if f.is_file():
+        return json.loads(f.read_text())
+    rows = read_curve(folder / "curve.csv")
+    if not rows:
+        return {"steps": 0, "wall_time_s": 0.0}
+    return {"steps": int(float(rows[-1]["steps"])), "wall_time_s": float(rows[-1]["wall_s"])}
+
+
+def finish(
+    cfg: TrainingConfig, stage: Stage, out: Path, model: Any, vn: Any, command: str
+) -> dict[str, Any]:
+    """Curves of every stage of this policy (CSV + PNG), the exported policy, summary.json."""
+    stages = STAGES_OF[stage]
+    rows: list[dict[str, Any]] = []
+    walls: dict[str, float] = {}
+    for name in stages:
+        folder = out / STAGE_DIRS[name]
+        rows += read_curve(folder / "curve.csv")
+        walls[name] = round(float(stage_info(folder)["wall_time_s"]), 1)
+    steps = int(float(rows[-1]["steps"])) if rows else int(model.num_timesteps)
     write_curve(out / "curves.csv", rows)
     if rows:
         plot_curves(rows, out / "curves.png", f"swooper-rt train --stage {stage}")
-    env = vn.venv
     provenance = {
         "tool": "swooper-rt train",
         "command": command,
         "commit": git_commit(),
         "seed": cfg.seed,
         "stage": stage,
-        "steps": int(steps),
-        "wall_time_s": {k: round(v, 1) for k, v in walls.items()},
+        "steps": steps,
+        "wall_time_s": walls,
+        "wall_time_total_s": round(sum(walls.values()), 1),
         "config": config_dict(cfg),
         "config_file": Path(cfg.source).name if cfg.source else "",
         "final_curve_row": rows[-1] if rows else {},
     }
-    policy = export_model(model, out / "policy.npz", env.scaling, vn, provenance, cfg.control_hz)
+    scaling = action_scaling(cfg)
+    policy = export_model(model, out / "policy.npz", scaling, vn, provenance, cfg.control_hz)
     summary = {"policy": str(policy), "steps": steps, "wall_time_s": walls, "last": rows[-1:]}
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
@@ -316,7 +340,3 @@ def _load_stage(folder: Path) -> tuple[Any, Any]:
     with open(folder / "vecnormalize.pkl", "rb") as fh:
         vn = pickle.load(fh)  # our own file, written by run_stage
     return model, vn
-
-
-def default_scaling() -> ActionScaling:
-    return ActionScaling()
