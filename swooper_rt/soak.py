@@ -6,7 +6,12 @@ loop measures every tick period (seconds between tick starts on the runtime
 clock) and compute time; the process RSS is sampled during and after each
 mission. Targets: no tick period more than ``miss_threshold_s`` (5 ms) above the
 nominal 1/rate, and RSS growth below ``rss_target_mb_per_h`` (5 MB/hour) fitted
-after the first mission (the warm-up: imports, pybullet, caches).
+to the RSS after each mission (twin closed, garbage collected: the same state every
+time), from the end of the first mission on (the warm-up: imports, pybullet, caches).
+RSS during missions (twin loaded) is recorded too, but mixing both would fit the
+sampling pattern rather than a leak. Each mission also records the 1-minute load
+average, the process CPU time and its involuntary context switches, so that a late
+tick can be told apart from a starved process.
 
 The report is rewritten (atomically) after every mission, so a run that is
 stopped early leaves a readable partial report.
@@ -62,6 +67,8 @@ class RssSample:
     rss_mb: float
     mission: int
     """Index of the mission running (or just finished) when sampled."""
+    when: str = "during"
+    """``start`` (before the first mission), ``during`` a mission, or at its ``end``."""
 
 
 @dataclass
@@ -120,14 +127,27 @@ class MissionRecord:
     step_errors: int
     rss_mb_end: float
     error: str | None = None
+    rss_mb_peak: float | None = None
+    """Largest RSS sampled during the mission (twin loaded)."""
+    loadavg_1m: float | None = None
+    """System 1-minute load average at the end of the mission."""
+    cpu_s: float | None = None
+    """CPU time (user + system) this process used during the mission."""
+    ctx_involuntary: int | None = None
+    """Involuntary context switches of this process during the mission (psutil)."""
 
 
-def rss_slope_mb_per_h(samples: Sequence[RssSample], after_s: float) -> float | None:
-    """Least-squares slope of RSS over wall time for samples taken after ``after_s`` (MB/h).
-
-    None when fewer than 3 samples or less than 60 s of them remain.
+def rss_slope_mb_per_h(
+    samples: Sequence[RssSample], after_s: float, when: str = "end"
+) -> float | None:
+    """Least-squares slope of RSS over wall time (MB/h) of the ``when`` samples taken at or
+    after ``after_s``. None when fewer than 3 samples or less than 60 s of them remain.
     """
-    pts = [(s.t_s, s.rss_mb) for s in samples if s.t_s >= after_s and math.isfinite(s.rss_mb)]
+    pts = [
+        (s.t_s, s.rss_mb)
+        for s in samples
+        if s.t_s >= after_s and s.when == when and math.isfinite(s.rss_mb)
+    ]
     if len(pts) < 3:
         return None
     t = np.array([p[0] for p in pts])
@@ -157,11 +177,10 @@ class SoakReport:
         errs = [m.max_late_ms for m in ms if m.max_late_ms is not None]
         perr = [m.max_period_error_ms for m in ms if m.max_period_error_ms is not None]
         cp99 = [m.compute_us_p99 for m in ms if m.compute_us_p99 is not None]
-        slope = (
-            rss_slope_mb_per_h(self.rss, self.warmup_end_s)
-            if self.warmup_end_s is not None
-            else None
-        )
+        after = self.warmup_end_s
+        slope = rss_slope_mb_per_h(self.rss, after) if after is not None else None
+        slope_during = rss_slope_mb_per_h(self.rss, after, "during") if after is not None else None
+        ends = [s.rss_mb for s in self.rss if s.when == "end"]
         misses = sum(m.deadline_misses for m in ms)
         errors = sum(1 for m in ms if m.error is not None)
         step_errors = sum(m.step_errors for m in ms)
@@ -182,6 +201,12 @@ class SoakReport:
             "rss_mb_last": rss_vals[-1] if rss_vals else None,
             "rss_mb_max": max(rss_vals) if rss_vals else None,
             "rss_slope_mb_per_h": slope,
+            "rss_during_slope_mb_per_h": slope_during,
+            "rss_mb_end_first": ends[0] if ends else None,
+            "rss_mb_end_last": ends[-1] if ends else None,
+            "loadavg_1m_max": max(
+                (m.loadavg_1m for m in ms if m.loadavg_1m is not None), default=None
+            ),
             "deadline_ok": deadline_ok,
             "rss_ok": rss_ok,
             "errors_ok": errors == 0 and step_errors == 0,
@@ -262,10 +287,10 @@ def run_soak(
     report = SoakReport(minutes_requested=minutes, started_unix=time.time(), machine=machine_info())
     index = 0
 
-    def sample(mission: int) -> None:
-        report.rss.append(RssSample(round(time.monotonic() - wall0, 3), rss_mb(), mission))
+    def sample(mission: int, when: str = "during") -> None:
+        report.rss.append(RssSample(round(time.monotonic() - wall0, 3), rss_mb(), mission, when))
 
-    sample(-1)
+    sample(-1, "start")
     while time.monotonic() - wall0 < minutes * 60.0:
         if max_missions is not None and index >= max_missions:
             break
@@ -275,8 +300,10 @@ def run_soak(
             mission_fn, cfg, scenario, seed, controller, policy_file, period, index, sample
         )
         gc.collect()
-        sample(index)
+        sample(index, "end")
         rec.rss_mb_end = report.rss[-1].rss_mb
+        during = [s.rss_mb for s in report.rss if s.mission == index and s.when == "during"]
+        rec.rss_mb_peak = max(during, default=None)
         report.missions.append(rec)
         if index == 0:
             report.warmup_end_s = report.rss[-1].t_s
@@ -306,6 +333,7 @@ def _fly_one(
 ) -> MissionRecord:
     sink = TickTimingSink(period, on_rss=lambda: sample(index))
     t0 = time.monotonic()
+    cpu0, ctx0 = time.process_time(), _involuntary_switches()
     error: str | None = None
     result = None
     try:
@@ -335,7 +363,30 @@ def _fly_one(
         step_errors=int(timing.get("step_errors", 0)),
         rss_mb_end=math.nan,
         error=error,
+        loadavg_1m=_loadavg_1m(),
+        cpu_s=round(time.process_time() - cpu0, 3),
+        ctx_involuntary=_delta(ctx0, _involuntary_switches()),
     )
+
+
+def _loadavg_1m() -> float | None:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
+def _involuntary_switches() -> int | None:
+    try:
+        import psutil
+
+        return int(psutil.Process().num_ctx_switches().involuntary)
+    except (ImportError, AttributeError):
+        return None
+
+
+def _delta(a: int | None, b: int | None) -> int | None:
+    return b - a if a is not None and b is not None else None
 
 
 def _fmt(x: float | None, spec: str) -> str:
@@ -348,12 +399,16 @@ def mission_row(m: MissionRecord) -> str:
         f"{m.index:4d} {m.scenario:<10} {m.seed:5d} {'ok' if m.success else 'FAIL':<4} "
         f"{m.wall_s:7.1f} {m.ticks:6d} {m.deadline_misses:5d} "
         f"{_fmt(m.max_late_ms, '7.2f')} {_fmt(m.period_jitter_ms_p99, '7.2f')} "
-        f"{_fmt(m.compute_us_p99, '8.0f')} {_fmt(m.rss_mb_end, '8.1f')}"
+        f"{_fmt(m.compute_us_p99, '8.0f')} {_fmt(m.rss_mb_end, '8.1f')} "
+        f"{_fmt(m.rss_mb_peak, '7.1f')} {_fmt(m.loadavg_1m, '5.2f')} {_fmt(m.cpu_s, '6.2f')}"
         + (f"  ERROR {m.error.splitlines()[0]}" if m.error else "")
     )
 
 
-TABLE_HEADER = "   # scenario    seed res   wall_s  ticks  miss late_ms jit_p99  cmp_p99us   rss_mb"
+TABLE_HEADER = (
+    "   # scenario    seed res   wall_s  ticks  miss late_ms jit_p99 cmp_p99us  rss_end"
+    "    peak  load  cpu_s"
+)
 
 
 def report_text(report: SoakReport) -> str:
@@ -368,11 +423,43 @@ def report_text(report: SoakReport) -> str:
         f"  max late {_fmt(t['max_late_ms'], '.2f')} ms"
         f"  max |period error| {_fmt(t['max_period_error_ms'], '.2f')} ms"
         f"  -> {'ok' if t['deadline_ok'] else 'MISSED'}",
-        f"RSS {_fmt(t['rss_mb_first'], '.1f')} -> {_fmt(t['rss_mb_last'], '.1f')} MB"
-        f" (max {_fmt(t['rss_mb_max'], '.1f')}), growth after warm-up "
-        f"{_fmt(t['rss_slope_mb_per_h'], '.2f')} MB/h (target < {report.rss_target_mb_per_h:g})"
+        f"RSS after missions {_fmt(t['rss_mb_end_first'], '.1f')} -> "
+        f"{_fmt(t['rss_mb_end_last'], '.1f')} MB (max during {_fmt(t['rss_mb_max'], '.1f')}),"
+        f" growth after warm-up {_fmt(t['rss_slope_mb_per_h'], '.2f')} MB/h"
+        f" (during missions {_fmt(t['rss_during_slope_mb_per_h'], '.2f')};"
+        f" target < {report.rss_target_mb_per_h:g})"
         f"  -> {'ok' if t['rss_ok'] else 'MISSED or too short to fit'}",
+        f"load average (1 min) up to {_fmt(t['loadavg_1m_max'], '.2f')}"
+        f" on {report.machine.get('cpus', '?')} CPUs",
         f"errors: {t['errors']} missions raised, {t['step_errors']} step errors",
         f"verdict: {t['verdict']}",
     ]
     return "\n".join(lines)
+
+
+def report_from_json(d: dict[str, Any]) -> SoakReport:
+    """A report read back from its JSON (also a partial one, or one written before the
+    ``when`` field existed: then the last sample of each mission is its end sample)."""
+    fields = set(MissionRecord.__dataclass_fields__)
+    missions = [MissionRecord(**{k: v for k, v in m.items() if k in fields}) for m in d["missions"]]
+    for m in missions:
+        m.rss_mb_end = math.nan if m.rss_mb_end is None else m.rss_mb_end
+    raw = d.get("rss", [])
+    last_of = {s["mission"]: i for i, s in enumerate(raw)}
+    rss = []
+    for i, s in enumerate(raw):
+        when = s.get("when") or (
+            "start" if s["mission"] < 0 else "end" if last_of[s["mission"]] == i else "during"
+        )
+        mb = math.nan if s["rss_mb"] is None else s["rss_mb"]
+        rss.append(RssSample(s["t_s"], mb, s["mission"], when))
+    return SoakReport(
+        minutes_requested=d["minutes_requested"],
+        started_unix=d["started_unix"],
+        elapsed_s=d.get("elapsed_s", 0.0),
+        complete=d.get("complete", False),
+        missions=missions,
+        rss=rss,
+        warmup_end_s=d.get("warmup_end_s"),
+        machine=d.get("machine", {}),
+    )

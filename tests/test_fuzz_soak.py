@@ -56,10 +56,13 @@ def test_sink_reports_compute_p99_and_max() -> None:
 
 
 def test_rss_slope_is_fitted_in_mb_per_hour_after_the_warm_up() -> None:
-    samples = [RssSample(0.0, 40.0, -1), RssSample(10.0, 90.0, 0)]  # warm-up jump
-    samples += [RssSample(10.0 + 60.0 * k, 90.0 + 2.0 * k / 60.0, k) for k in range(1, 30)]
+    samples = [RssSample(0.0, 40.0, -1, "start"), RssSample(10.0, 90.0, 0, "end")]  # warm-up
+    for k in range(1, 30):
+        samples.append(RssSample(5.0 + 60.0 * k, 120.0 + k, k, "during"))  # twin loaded
+        samples.append(RssSample(10.0 + 60.0 * k, 90.0 + 2.0 * k / 60.0, k, "end"))
     assert rss_slope_mb_per_h(samples, after_s=10.0) == pytest.approx(2.0, rel=1e-6)
-    assert rss_slope_mb_per_h(samples[:3], after_s=10.0) is None
+    assert rss_slope_mb_per_h(samples, after_s=10.0, when="during") == pytest.approx(60.0)
+    assert rss_slope_mb_per_h(samples[:5], after_s=10.0) is None
 
 
 def test_vmrss_is_read_from_proc_status_text() -> None:
@@ -182,3 +185,38 @@ def test_tool_refuses_an_unknown_scenario_set_with_exit_2(tmp_path: Path) -> Non
     )  # fmt: skip
     assert r.returncode == 2
     assert "no_such_set" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_tool_re_reads_a_partial_report_written_by_an_older_soak(tmp_path: Path) -> None:
+    old = {
+        "minutes_requested": 60, "started_unix": 0.0, "elapsed_s": 200.0, "complete": False,
+        "warmup_end_s": 15.0, "machine": {"cpus": 2},
+        "missions": [
+            {"index": k, "scenario": "table1_a", "seed": k, "success": True, "reason": "ok",
+             "wall_s": 15.0, "mission_s": 14.0, "ticks": 420, "deadline_misses": k,
+             "max_period_error_ms": 6.0, "max_late_ms": 6.0, "period_jitter_ms_p99": 2.0,
+             "compute_us_p99": 900.0, "compute_us_max": 2000.0, "loop_missed_deadlines": 0,
+             "step_errors": 0, "rss_mb_end": 66.0 + k, "error": None}
+            for k in range(6)
+        ],
+        "rss": [{"t_s": 0.0, "rss_mb": 40.0, "mission": -1}]
+        + [
+            s
+            for k in range(6)
+            for s in (
+                {"t_s": 15.0 * k + 10.0, "rss_mb": 90.0, "mission": k},
+                {"t_s": 15.0 * k + 15.0, "rss_mb": 66.0 + k, "mission": k},
+            )
+        ],
+    }  # fmt: skip
+    f = tmp_path / "old.json"
+    f.write_text(json.dumps(old))
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "soak.py"), "--report", str(f), "--json"],
+        env={**os.environ, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 1, r.stderr
+    t = json.loads(r.stdout)["totals"]
+    assert t["missions"] == 6 and t["deadline_misses"] == 15
+    assert t["rss_mb_end_first"] == 66.0 and t["rss_mb_end_last"] == 71.0
+    assert t["rss_slope_mb_per_h"] == pytest.approx(1.0 / 15.0 * 3600.0)

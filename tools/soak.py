@@ -2,6 +2,7 @@
 """Soak: realtime HIL missions back to back (docs/soak.md).
 
 python tools/soak.py --minutes 60 [--json] [--out FILE] [--scenarios table1] [--seed 0]
+python tools/soak.py --report FILE     table and verdict of a saved (also partial) report
 
 Prints one table row per mission as it ends, then the verdict against the targets
 (no tick period more than 5 ms late, RSS growth < 5 MB/hour after the first
@@ -23,12 +24,19 @@ if str(ROOT) not in sys.path:
 
 from swooper_rt.config import ConfigError, default_config_path, find_config, load_config  # noqa: E402
 from swooper_rt.evaluation.sets import load_scenario_set  # noqa: E402
-from swooper_rt.soak import TABLE_HEADER, mission_row, report_text, run_soak  # noqa: E402
+from swooper_rt.soak import (  # noqa: E402
+    TABLE_HEADER,
+    mission_row,
+    report_from_json,
+    report_text,
+    run_soak,
+)
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--minutes", type=float, required=True, help="soak duration (min)")
+    p.add_argument("--minutes", type=float, help="soak duration (min)")
+    p.add_argument("--report", type=Path, help="print the table and verdict of a saved report")
     p.add_argument("--json", action="store_true", help="print the report as one JSON object")
     p.add_argument("--out", type=Path, help="report JSON, rewritten after every mission")
     p.add_argument("--config", help="config file (default config/hil.yaml)")
@@ -38,6 +46,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--policy", help="policy file for --controller policy")
     p.add_argument("--max-missions", type=int, help="stop after this many missions")
     args = p.parse_args(argv)
+    if args.report is not None:
+        report = report_from_json(json.loads(args.report.read_text()))
+        print(report_text(report) if not args.json else json.dumps(report.to_json()))
+        return 0 if report.totals()["verdict"] == "PASS" else 1
+    if args.minutes is None:
+        p.error("--minutes is required (or --report FILE)")
     try:
         cfg = load_config(find_config(args.config) if args.config else default_config_path(True))
         scenarios = load_scenario_set(args.scenarios)
