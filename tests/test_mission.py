@@ -271,3 +271,19 @@ def test_fc_disarming_itself_ends_the_flight() -> None:
     assert m.phase == Phase.TAKEOFF
     m.step(1.0, est([0, 0, 0.3]), OBJ, 1, fc_armed=False)
     assert m.phase == Phase.DISARMED and "disarmed itself" in m.reason
+
+
+def test_abort_low_climbs_before_flying_home() -> None:
+    m = Mission(CFG)
+    _to_approach(m)
+    low = est([0.9, 0.0, 0.75])  # near the table
+    m.step(3.2, low, obj([1, 0, 0.7], tilt=math.radians(80)), 1)
+    assert m.phase == Phase.ABORT
+    m.step(5.5, low, OBJ, 1)
+    assert m.phase == Phase.LAND
+    out = m.step(5.6, low, OBJ, 1)
+    np.testing.assert_allclose(out.position, [0.9, 0.0, CFG.hover_height_m])  # straight up
+    high = est([0.9, 0.0, CFG.hover_height_m])
+    m.step(6.5, high, OBJ, 1)
+    out = m.step(6.6, high, OBJ, 1)
+    np.testing.assert_allclose(out.position, [0.0, 0.0, CFG.hover_height_m])  # then home

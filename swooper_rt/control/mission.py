@@ -114,6 +114,7 @@ class Mission:
         self._close_since: float | None = None
         self._events: list[str] = []
         self._land_from = np.zeros(3)
+        self._climb_xy: np.ndarray | None = None
         self._descent_t0: float | None = None
         self._still_since: float | None = None
         self._gripper = 1.0
@@ -214,8 +215,14 @@ class Mission:
     ) -> None:
         """Land: first fly level to ``xy`` (default: straight down), then descend."""
         self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
-        if xy is not None:
+        self._climb_xy: np.ndarray | None = None
+        if xy is not None and float(np.linalg.norm(est.position[:2] - xy)) > 0.15:
+            # travel to the landing point at hover height at least: low, it would sweep
+            # through whatever is near (the table, the object)
             self._land_from[:2] = xy
+            safe_z = self.cfg.ground_height_m + self.cfg.hover_height_m
+            self._land_from[2] = max(float(est.position[2]), safe_z)
+            self._climb_xy = est.position[:2].copy()
         self._descent_t0: float | None = None
         self._still_since: float | None = None
         self.hold_yaw = float(est.euler[2])
@@ -233,6 +240,8 @@ class Mission:
         """Start the descent over the landing point; detect touchdown (on any surface)."""
         cfg = self.cfg
         if self._descent_t0 is None:
+            if self._climb_xy is not None and est.position[2] >= self._land_from[2] - 0.1:
+                self._climb_xy = None  # high enough: now travel
             if float(np.linalg.norm(est.position[:2] - self._land_from[:2])) < 0.15:
                 self._descent_t0 = t
             return
@@ -510,7 +519,8 @@ class Mission:
             )
         elif p == Phase.LAND:
             z = self._land_z(t)
-            pos = np.array([self._land_from[0], self._land_from[1], z])
+            xy = self._climb_xy if self._climb_xy is not None else self._land_from[:2]
+            pos = np.array([xy[0], xy[1], z])
             descending = self._descent_t0 is not None and z > self.home[2] - 0.2
             vel = np.array([0.0, 0.0, -cfg.land_speed_mps if descending else 0.0])
             out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
