@@ -59,7 +59,6 @@ def test_external_motors_count_and_drop_bad_packets() -> None:
 
 
 @needs_sitl
-@pytest.mark.xfail(reason="SITL take-off tilts over: docs/hil.md, firmware in the loop, status")
 def test_sitl_smoke_takeoff_hover_five_seconds_within_10_cm_land() -> None:
     cfg = load_config(CONFIG_DIR / "hil.yaml")
     scenario = load_scenario(find_scenario("default"))
@@ -82,11 +81,18 @@ def test_sitl_smoke_takeoff_hover_five_seconds_within_10_cm_land() -> None:
         while rt.loop.last.phase != Phase.DISARMED:
             assert not session.twin.crashed
             await asyncio.sleep(0.05)
+        t_end = rt.clock.now() + 2.0
+        while session.twin.truth().armed and rt.clock.now() < t_end:
+            await asyncio.sleep(0.05)
 
     def finish(rt, session, t_start):
-        return session.twin.truth(), [e.kind for e in session.twin.events]
+        session.twin.finish(10.0)
+        return session.twin.truth(), [e.kind for e in session.twin.events], session.twin.stats
 
-    truth, events = fly_sitl(cfg, scenario, 0, "classical", None, lambda r: False, finish, script)
+    truth, events, stats = fly_sitl(
+        cfg, scenario, 0, "classical", None, lambda r: False, finish, script
+    )
     assert "takeoff" in events and "crash" not in events
-    assert len(errors) > 100 and max(errors) < 0.1
-    assert not truth.armed and truth.position[2] < 0.1
+    assert len(errors) > 100 and max(errors) < 0.1, (max(errors), stats)
+    assert not truth.armed, "the firmware still drives the motors after the landing"
+    assert truth.position[2] < airframe().skid_depth_m + 0.05 and abs(truth.velocity[2]) < 0.05
