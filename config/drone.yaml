@@ -60,6 +60,11 @@ safety:
 ote:
   hover_throttle: 0.30
 
+fallback:
+  kp_pos: [4.0, 4.0, 10.0]   # z stiffer than xy: the swoop must hold the grasp height
+  kd_vel: [3.0, 3.0, 5.0]
+  ki_pos_z: 3.0
+
 ground:
   enabled: true
   command_bind: tcp://0.0.0.0:5570

@@ -15,6 +15,8 @@ drivers:
     pin_factory: mock
 safety:
   min_battery_v: 0.0
+ote:
+  hover_throttle: 0.32   # the twin airframe's (hil/airframe.py hover throttle)
 ground:
   enabled: false
   command_bind: tcp://127.0.0.1:5570
