@@ -7,17 +7,24 @@ scenario: table1_a
 trials: 20
 faults:
   # mocap dropouts (whole mocap system): 0.1 s is below mocap_timeout_s + mocap_lost_s, so the
-  # mission goes on; 0.5 s and permanent exceed safety.mocap_lost_s (0.3 s): blind descent.
+  # mission goes on; 0.5 s and permanent exceed safety.mocap_lost_s (0.3 s): blind descent,
+  # which hands over to a controlled landing when mocap comes back (0.5 s). A fault after the
+  # object was carried (TERMINAL, LAND) still counts as finished when the drone comes down safely.
   - kind: mocap_dropout
     durations_s: [0.1]
     phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
     delay_s: 0.2
     expected: [finished]
   - kind: mocap_dropout
-    durations_s: [0.5, null]
+    durations_s: [0.5]
     phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
     delay_s: 0.2
-    expected: [descended]
+    expected: [landed, descended, finished]
+  - kind: mocap_dropout
+    durations_s: [null]
+    phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
+    delay_s: 0.2
+    expected: [descended, finished]
   - name: imu_stall_0.5s_APPROACH
     kind: imu_stall
     phase: APPROACH
