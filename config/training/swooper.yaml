@@ -36,7 +36,7 @@ grasp:
   object_yaw_deg: 60
 stage1: {total_steps: 12000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
-stage2: {total_steps: 12000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
+stage2: {total_steps: 6000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
 scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
           n_epochs: 5, log_std_init: -0.5}
