@@ -6,12 +6,14 @@ loop measures every tick period (seconds between tick starts on the runtime
 clock) and compute time; the process RSS is sampled during and after each
 mission. Targets: no tick period more than ``miss_threshold_s`` (5 ms) above the
 nominal 1/rate, and RSS growth below ``rss_target_mb_per_h`` (5 MB/hour) fitted
-to the RSS after each mission (twin closed, garbage collected: the same state every
-time), from the end of the first mission on (the warm-up: imports, pybullet, caches).
-RSS during missions (twin loaded) is recorded too, but mixing both would fit the
-sampling pattern rather than a leak. Each mission also records the 1-minute load
-average, the process CPU time and its involuntary context switches, so that a late
-tick can be told apart from a starved process.
+to the RSS sampled during missions (every 300 ticks, twin loaded: the same state
+every time), from the end of the first mission on (the warm-up: imports, pybullet,
+caches). The RSS after each mission (twin closed, garbage collected) is recorded and
+fitted too, but it is bimodal: glibc returns the twin's ~25 MB to the system after
+some missions and keeps it after others, so its fit measures allocator steps, not a
+leak; mixing both kinds of sample would fit the sampling pattern. Each mission also
+records the 1-minute load average, the process CPU time and its involuntary context
+switches, so that a late tick can be told apart from a starved process.
 
 The report is rewritten (atomically) after every mission, so a run that is
 stopped early leaves a readable partial report.
@@ -178,8 +180,8 @@ class SoakReport:
         perr = [m.max_period_error_ms for m in ms if m.max_period_error_ms is not None]
         cp99 = [m.compute_us_p99 for m in ms if m.compute_us_p99 is not None]
         after = self.warmup_end_s
-        slope = rss_slope_mb_per_h(self.rss, after) if after is not None else None
-        slope_during = rss_slope_mb_per_h(self.rss, after, "during") if after is not None else None
+        slope = rss_slope_mb_per_h(self.rss, after, "during") if after is not None else None
+        slope_end = rss_slope_mb_per_h(self.rss, after, "end") if after is not None else None
         ends = [s.rss_mb for s in self.rss if s.when == "end"]
         misses = sum(m.deadline_misses for m in ms)
         errors = sum(1 for m in ms if m.error is not None)
@@ -201,7 +203,7 @@ class SoakReport:
             "rss_mb_last": rss_vals[-1] if rss_vals else None,
             "rss_mb_max": max(rss_vals) if rss_vals else None,
             "rss_slope_mb_per_h": slope,
-            "rss_during_slope_mb_per_h": slope_during,
+            "rss_end_slope_mb_per_h": slope_end,
             "rss_mb_end_first": ends[0] if ends else None,
             "rss_mb_end_last": ends[-1] if ends else None,
             "loadavg_1m_max": max(
@@ -425,8 +427,8 @@ def report_text(report: SoakReport) -> str:
         f"  -> {'ok' if t['deadline_ok'] else 'MISSED'}",
         f"RSS after missions {_fmt(t['rss_mb_end_first'], '.1f')} -> "
         f"{_fmt(t['rss_mb_end_last'], '.1f')} MB (max during {_fmt(t['rss_mb_max'], '.1f')}),"
-        f" growth after warm-up {_fmt(t['rss_slope_mb_per_h'], '.2f')} MB/h"
-        f" (during missions {_fmt(t['rss_during_slope_mb_per_h'], '.2f')};"
+        f" growth after warm-up {_fmt(t['rss_slope_mb_per_h'], '.2f')} MB/h during missions"
+        f" (after missions {_fmt(t['rss_end_slope_mb_per_h'], '.2f')}, allocator steps;"
         f" target < {report.rss_target_mb_per_h:g})"
         f"  -> {'ok' if t['rss_ok'] else 'MISSED or too short to fit'}",
         f"load average (1 min) up to {_fmt(t['loadavg_1m_max'], '.2f')}"

@@ -19,6 +19,7 @@ from swooper_rt.config import load_config
 from swooper_rt.hil.scenario import load_scenarios
 from swooper_rt.soak import (
     RssSample,
+    SoakReport,
     TickTimingSink,
     _vmrss_mb,
     report_text,
@@ -62,6 +63,10 @@ def test_rss_slope_is_fitted_in_mb_per_hour_after_the_warm_up() -> None:
         samples.append(RssSample(10.0 + 60.0 * k, 90.0 + 2.0 * k / 60.0, k, "end"))
     assert rss_slope_mb_per_h(samples, after_s=10.0) == pytest.approx(2.0, rel=1e-6)
     assert rss_slope_mb_per_h(samples, after_s=10.0, when="during") == pytest.approx(60.0)
+    report = SoakReport(60, 0.0, rss=samples, warmup_end_s=10.0)
+    assert report.totals()["rss_slope_mb_per_h"] == pytest.approx(60.0)
+    assert report.totals()["rss_end_slope_mb_per_h"] == pytest.approx(2.0, rel=1e-6)
+    assert report.totals()["rss_ok"] is False
     assert rss_slope_mb_per_h(samples[:5], after_s=10.0) is None
 
 
@@ -219,4 +224,5 @@ def test_tool_re_reads_a_partial_report_written_by_an_older_soak(tmp_path: Path)
     t = json.loads(r.stdout)["totals"]
     assert t["missions"] == 6 and t["deadline_misses"] == 15
     assert t["rss_mb_end_first"] == 66.0 and t["rss_mb_end_last"] == 71.0
-    assert t["rss_slope_mb_per_h"] == pytest.approx(1.0 / 15.0 * 3600.0)
+    assert t["rss_end_slope_mb_per_h"] == pytest.approx(1.0 / 15.0 * 3600.0)
+    assert t["rss_slope_mb_per_h"] == pytest.approx(0.0, abs=1e-9)
