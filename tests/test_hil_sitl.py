@@ -8,16 +8,35 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
 
 import numpy as np
 import pytest
 
 from swooper_rt.config import load_config
 from swooper_rt.control.mission import Phase
-from swooper_rt.drivers.sitl import find_sitl_binary
+from swooper_rt.drivers.sitl import (
+    MOTOR_FORMAT,
+    MOTOR_PORT,
+    STATE_FORMAT,
+    STATE_PORT,
+    HostLock,
+    find_sitl_binary,
+)
 from swooper_rt.hil.airframe import load_airframe
+from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import find_scenario, load_scenario
-from swooper_rt.hil.sitl_bridge import ExternalMotorFc, fly_sitl
+from swooper_rt.hil.sitl_bridge import SITL_PIDS, ExternalMotorFc, fly_sitl, pid_payload
+from swooper_rt.hil.sitl_physics import (
+    SitlPhysics,
+    raise_process_priority,
+    state_timestamp,
+)
 from tests.conftest import CONFIG_DIR
 
 pytestmark = [pytest.mark.hil, pytest.mark.sitl]
@@ -56,6 +75,127 @@ def test_external_motors_count_and_drop_bad_packets() -> None:
     assert fc.commands_rejected == 2 and fc.commands == (0.0, 0.0, 0.0, 0.0) and not fc.armed
     fc.set_commands([1.5, -1.0, 0.3, 0.3])
     assert fc.commands == (1.0, 0.0, 0.3, 0.3)
+
+
+SITL_SIM_RATE_WINDOW_S = 0.02
+"""sitl.c re-estimates simRate only for packets whose timestamp advanced by less than this."""
+
+
+def test_state_timestamps_never_enter_the_sim_rate_window() -> None:
+    n = np.array([0, 1, 2, 1000, 10**6, 10**7, 10**7 + 1])
+    t = np.array([state_timestamp(int(k)) for k in n])
+    steps = np.diff(t) / np.diff(n)
+    assert np.all(np.diff(t) > 0.0)
+    assert np.all(steps > SITL_SIM_RATE_WINDOW_S)
+    assert state_timestamp(10**7 + 1) - state_timestamp(10**7) > SITL_SIM_RATE_WINDOW_S
+
+
+def test_pid_payload_sets_three_axes_and_keeps_the_others() -> None:
+    current = bytes(range(1, 16))  # roll, pitch, yaw, level, mag: P, I, D each
+    out = pid_payload(current, SITL_PIDS)
+    assert list(out[:9]) == [g for axis in SITL_PIDS for g in axis]
+    assert out[9:] == current[9:] and len(out) == len(current)
+    with pytest.raises(ValueError, match="three bytes"):
+        pid_payload(current, [(45, 300, 0)])
+    with pytest.raises(ValueError, match="no axis"):
+        pid_payload(current[:6], SITL_PIDS)
+
+
+def test_raise_process_priority_reports_what_the_kernel_granted() -> None:
+    child = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        granted = raise_process_priority(child.pid)
+        policy = os.sched_getscheduler(child.pid)
+        nice = os.getpriority(os.PRIO_PROCESS, child.pid)
+        assert granted in ("fifo", "nice", "none")
+        assert (policy == os.SCHED_FIFO) == (granted == "fifo")
+        if granted == "nice":
+            assert nice < 0
+    finally:
+        child.kill()
+        child.wait()
+    assert raise_process_priority(child.pid) == "none"
+
+
+class FakeFirmware:
+    """The SITL's UDP side on loopback: records state packets, answers with motor packets."""
+
+    def __init__(self) -> None:
+        self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.rx.bind(("127.0.0.1", STATE_PORT))
+        self.rx.settimeout(0.05)
+        self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.packets: list[tuple[float, ...]] = []
+        self.motors = (0.0, 0.0, 0.0, 0.0)  # packet order as sitl.c sends: M2, M3, M4, M1
+        self.raw: bytes | None = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data = self.rx.recv(512)
+            except TimeoutError:
+                continue
+            self.packets.append(STATE_FORMAT.unpack(data))
+            out = self.raw if self.raw is not None else MOTOR_FORMAT.pack(*self.motors)
+            self.tx.sendto(out, ("127.0.0.1", MOTOR_PORT))
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(2.0)
+        self.rx.close()
+        self.tx.close()
+
+
+def run_for(physics: SitlPhysics, seconds: float) -> None:
+    t = threading.Thread(target=physics.run, args=(1e9, False), daemon=True)
+    t.start()
+    time.sleep(seconds)
+    physics.stop()
+    t.join(5.0)
+
+
+def test_physics_process_loop_exchanges_state_and_motors_over_loopback() -> None:
+    """The loop without firmware: packet layout, pinned clock, motor order, bad packets."""
+    lock = HostLock()
+    lock.acquire(300.0)
+    fw = FakeFirmware()
+    cfg = hil_config(load_config(CONFIG_DIR / "hil.yaml"), None)
+    physics = SitlPhysics(cfg, load_scenario(find_scenario("default")), 0)
+    try:
+        fw.thread.start()
+        fw.motors = (0.2, 0.3, 0.4, 0.1)
+        run_for(physics, 0.3)
+        assert physics.motors.commands == pytest.approx((0.1, 0.2, 0.3, 0.4), abs=1e-6)
+        assert len(fw.packets) > 50 and physics.motor_packets > 50
+        t = np.array([p[0] for p in fw.packets])
+        assert np.allclose(np.diff(t), 0.025)
+        resting = np.array(fw.packets[-1])
+        assert resting[1:4] == pytest.approx([0.0, 0.0, 0.0], abs=0.05)  # gyro, rad/s
+        assert resting[6] == pytest.approx(-9.80665, abs=0.3)  # negated FLU specific force
+        assert resting[7:11] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=0.01)
+        assert resting[16] == pytest.approx(physics.twin.truth().position[2], abs=0.01)
+
+        fw.motors = (0.9, 0.9, 0.9, 0.9)
+        run_for(physics, 0.5)
+        assert any(e.kind == "takeoff" for e in physics.twin.events)
+        assert physics.twin.truth().velocity[2] > 0.5
+
+        fw.raw = b"short"
+        n_bad = physics.bad_motor_packets
+        run_for(physics, 0.1)
+        fw.raw = MOTOR_FORMAT.pack(math.nan, 0.5, 0.5, 0.5)
+        run_for(physics, 0.1)
+        assert physics.bad_motor_packets > n_bad
+        assert physics.motors.commands_rejected > 0
+        assert physics.motors.commands == pytest.approx((0.9, 0.9, 0.9, 0.9), abs=1e-6)
+        stats = physics.stats()
+        assert stats["state_packets"] >= len(fw.packets) and stats["priority"] == "none"
+    finally:
+        fw.close()
+        physics.close()
+        lock.release()
 
 
 @needs_sitl

@@ -38,7 +38,13 @@ from swooper_rt.drivers import msp
 from swooper_rt.drivers.betaflight import BetaflightLink
 from swooper_rt.drivers.mocap import ZmqMocap
 from swooper_rt.drivers.msp import Cmd
-from swooper_rt.drivers.sitl import MspClient, SitlError, SitlProcess, configure_for_swooper
+from swooper_rt.drivers.sitl import (
+    MspClient,
+    SitlError,
+    SitlProcess,
+    cli_apply,
+    configure_for_swooper,
+)
 from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
 from swooper_rt.hil.scenario import Scenario
@@ -67,6 +73,10 @@ FC_READY_HOLD_S = 2.0
 SHUTDOWN_TIMEOUT_S = 10.0
 
 
+SITL_CLI = ("set pwr_on_arm_grace = 0",)
+"""CLI settings applied (saved, firmware restarted) after the MSP provisioning. The 5 s
+power-on arming grace (BOOTGRACE) is only a bench-safety delay; on this host it sometimes
+stayed set for more than 30 s after boot, blocking every run (cause not found)."""
 MSP_PID = 112
 MSP_SET_PID = 202
 SITL_PIDS: tuple[tuple[int, int, int], ...] = ((45, 80, 30), (47, 84, 34), (45, 30, 0))
@@ -163,6 +173,12 @@ class SitlSession:
             )
             self.twin = TwinProxy(conn, load_airframe(twin_cfg.resolve(twin_cfg.hil.airframe)))
             self.rate_fields = provision_sitl(self.process.url)
+            if SITL_CLI:
+                cli_apply(self.process.url, SITL_CLI)
+                self.process.restart(timeout_s=self.cfg.hil.wire_ready_timeout_s)
+                assert self.process.proc is not None
+                if self.realtime_priority:
+                    self.priority = raise_process_priority(self.process.proc.pid)
         except BaseException:
             self.close()
             raise
@@ -238,7 +254,7 @@ async def wait_fc_ready(rt: Runtime, timeout_s: float = FC_READY_TIMEOUT_S) -> N
             since = None
         if now > deadline:
             flags = link.last_status.arming_disable_names if link.last_status else "no status"
-            raise TimeoutError(f"SITL stays blocked from arming: {flags}")
+            raise TimeoutError(f"SITL stays blocked from arming: {flags}; link {link.stats}")
         await rt.clock.sleep(0.05)
 
 

@@ -306,14 +306,16 @@ class SitlPhysics:
             self._stop = True
 
     def run(self, max_s: float, realtime_priority: bool = True) -> None:
-        """Step, exchange and publish in real time until stopped or ``max_s`` (s) passed."""
+        """Step, exchange and publish in real time until stopped or the twin's time reaches
+        ``max_s`` (s); a second call continues from the twin's time."""
+        self._stop = False
         if realtime_priority:
             self.priority = raise_priority()
         dt = 1.0 / self.cfg.hil.physics_hz
         p_report = 1.0 / TRUTH_RATE_HZ
-        t0 = time.monotonic()
-        self.twin.rebase(0.0)
-        k, n_report, prev = 0, 0, 0.0
+        t0 = time.monotonic() - self.twin.physics_time
+        prev = self.twin.physics_time
+        k, n_report = int(prev / dt), int(prev * TRUTH_RATE_HZ)
         while not self._stop:
             now = time.monotonic() - t0
             if now > max_s:
