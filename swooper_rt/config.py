@@ -183,6 +183,8 @@ class MissionConfig:
     hover_height_m: float = rng(1.0, 0.2, 5.0)
     takeoff_speed_mps: float = rng(0.5, 0.05, 3.0)
     land_speed_mps: float = rng(0.4, 0.05, 3.0)
+    travel_speed_mps: float = rng(0.6, 0.1, 3.0)
+    """Level travel speed of return flights (to the landing point)."""
     hover_settle_s: float = rng(1.5, 0.0, 30.0)
     fc_arm_timeout_s: float = rng(2.0, 0.1, 30.0)
     """Give up (DISARMED) when the FC has not reported armed this long after arming."""
@@ -243,7 +245,7 @@ class SafetyConfig:
     mocap_lost_s: float = rng(0.3, 0.01, 10.0)
     """Mocap silent this long in flight -> blind level descent."""
     blind_descent_mps: float = rng(0.3, 0.05, 2.0)
-    blind_descent_max_s: float = rng(8.0, 0.5, 60.0)
+    blind_descent_max_s: float = rng(15.0, 0.5, 120.0)
     overrun_burst: int = rng(5, 1, 1000)
     """Overruns within one second that count as a fault."""
 

@@ -28,6 +28,23 @@ def obj(pos, yaw=0.0, tilt=0.0, valid=True) -> ObjectEstimate:
 
 
 CFG = MissionConfig()
+
+
+def _assert_travels_home(out, frm: np.ndarray, z: float) -> None:
+    """Level travel toward home (0, 0): a carrot at most 0.2 m ahead, at height ``z``,
+    with a feed-forward velocity pointing home at the travel speed."""
+    assert out.position[2] == pytest.approx(z)
+    if np.linalg.norm(frm[:2]) <= 0.2:  # within a carrot of home: home itself, no feed-forward
+        np.testing.assert_allclose(out.position[:2], [0.0, 0.0])
+        np.testing.assert_allclose(out.velocity[:2], [0.0, 0.0])
+        return
+    home_dir = -frm[:2] / np.linalg.norm(frm[:2])
+    step = out.position[:2] - frm[:2]
+    assert 0.0 < float(np.linalg.norm(step)) <= 0.2 + 1e-9
+    np.testing.assert_allclose(step / np.linalg.norm(step), home_dir, atol=1e-9)
+    np.testing.assert_allclose(out.velocity[:2], CFG.travel_speed_mps * home_dir, atol=1e-9)
+
+
 OBJ = obj([1.0, 0.0, 0.7], yaw=math.radians(100))
 
 
@@ -79,7 +96,7 @@ def test_full_sequence_with_commands() -> None:
     assert m.phase == Phase.LAND
     # the object is released over the terminal point: fly home level, then descend
     out = m.step(7.5, est(terminal), carried, 1.0)
-    np.testing.assert_allclose(out.position, [0.0, 0.0, terminal[2]])
+    _assert_travels_home(out, terminal, terminal[2])
     over_home = est([0.0, 0.0, terminal[2]])
     m.step(9.0, over_home, carried, 1.0)  # over the landing point: descent starts
     out = m.step(9.5, over_home, carried, 1.0)
@@ -144,7 +161,7 @@ def test_aborts() -> None:
     m.step(5.5, est([0.2, 0, 1]), OBJ, 1)
     assert m.phase == Phase.LAND
     out = m.step(5.6, est([0.2, 0, 1]), OBJ, 1)
-    np.testing.assert_allclose(out.position, [0, 0, 1])  # back over home first, level
+    _assert_travels_home(out, np.array([0.2, 0.0, 1.0]), 1.0)  # back over home first, level
     m2 = Mission(CFG)
     _to_approach(m2)
     m2.step(3.1 + CFG.approach_timeout_s + 0.1, est([0.3, 0, 1]), OBJ, 1)
@@ -286,4 +303,4 @@ def test_abort_low_climbs_before_flying_home() -> None:
     high = est([0.9, 0.0, CFG.hover_height_m])
     m.step(6.5, high, OBJ, 1)
     out = m.step(6.6, high, OBJ, 1)
-    np.testing.assert_allclose(out.position, [0.0, 0.0, CFG.hover_height_m])  # then home
+    _assert_travels_home(out, np.array([0.9, 0.0, 1.0]), CFG.hover_height_m)  # then home

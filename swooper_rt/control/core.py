@@ -66,6 +66,8 @@ from swooper_rt.samples import (
     StateEstimate,
 )
 
+BIAS_ALPHA_REST = 0.02
+"""Per-IMU-sample weight of the accelerometer-bias average at rest on the ground."""
 BIAS_ALPHA = 0.002
 """Per-IMU-sample weight of the accelerometer-bias average (~5 s at 100-150 Hz)."""
 FC_STATUS_SETTLE_S = 0.3
@@ -143,6 +145,8 @@ class FlightCore:
         self._blind_start = 0.0
         self._blind_duration = 0.0
         self._blind_rest = 0.0
+        self._blind_iz = 0.0
+        self._blind_h = 0.0
         self._bias_z = 0.0
         self._ins_q = np.array([1.0, 0.0, 0.0, 0.0])
         self._ins_v = np.zeros(3)
@@ -365,11 +369,17 @@ class FlightCore:
             self._ins_v = np.asarray(est.velocity, dtype=float).copy()
             self._ins_t = est.t
             r = quat_to_rotmat(self._ins_q)
+            # at rest on the ground the vertical specific force is exactly g: calibrate fast
+            # there; in tracked flight refine slowly (true vertical accel averages ~0)
+            grounded = self.mission.phase not in FLYING_PHASES
+            still = float(np.linalg.norm(est.velocity)) < 0.05
+            alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
             airborne = float(est.position[2] - self.mission.home[2]) > 0.2
-            for s in imu:
-                a_z = float(r[2] @ s.accel) - GRAVITY
-                if airborne and abs(a_z) < 5.0:
-                    self._bias_z += (a_z - self._bias_z) * BIAS_ALPHA
+            if (grounded and still) or airborne:
+                for s in imu:
+                    a_z = float(r[2] @ s.accel) - GRAVITY
+                    if abs(a_z) < 5.0:
+                        self._bias_z += (a_z - self._bias_z) * alpha
             return
         self._impact = False
         for s in imu:
@@ -387,29 +397,28 @@ class FlightCore:
     def _blind_descent(self, t: float, est: StateEstimate) -> tuple[CtbrCommand, np.ndarray, str]:
         """Level descent without mocap (BLIND_DESCENT), on the inertial attitude and
         velocity of :meth:`_track_inertial`: horizontal speed braked to zero, vertical
-        speed held at ``-blind_descent_mps``, tilt limited to 15 deg. Touchdown (an
-        impact spike, or resting: asking for more thrust without moving) disarms; so
-        does the time the last known height needs (capped)."""
+        speed held at ``-blind_descent_mps`` by a PI loop (the integral absorbs a thrust
+        model still wrong by tens of percent, e.g. OTE not yet converged at take-off),
+        tilt limited to 15 deg. Touchdown (an impact spike, or resting: not moving
+        vertically for 1 s while commanded down) disarms; so does the time limit once
+        the dead-reckoned height is near the ground, and ``blind_descent_max_s`` always."""
         scfg = self.cfg.safety
+        dt = 1.0 / self.cfg.control.rate_hz
         if self._blind_t is None:
             self._blind_t = self._blind_start = t
             self._blind_rest = 0.0
+            self._blind_iz = 0.0
             height = float(est.position[2] - self.mission.home[2])
-            height = height if np.isfinite(height) else scfg.blind_descent_max_s
-            self._blind_duration = min(
-                max(height, 0.0) / scfg.blind_descent_mps + 3.0, scfg.blind_descent_max_s
-            )
+            self._blind_h = height if np.isfinite(height) else 2.0
+            self._blind_duration = max(self._blind_h, 0.0) / scfg.blind_descent_mps + 3.0
         self._blind_t = t
         v = self._ins_v
-        acc = np.array(
-            [
-                -1.0 * v[0],
-                -1.0 * v[1],
-                GRAVITY + 2.0 * (-scfg.blind_descent_mps - v[2]),
-            ]
-        )
+        self._blind_h += float(v[2]) * dt
+        v_err = -scfg.blind_descent_mps - float(v[2])
+        self._blind_iz = float(np.clip(self._blind_iz + 1.5 * v_err * dt, -4.0, 4.0))
+        acc = np.array([-1.0 * v[0], -1.0 * v[1], GRAVITY + 2.0 * v_err + self._blind_iz])
         acc[:2] = np.clip(acc[:2], -2.0, 2.0)
-        acc[2] = float(np.clip(acc[2], 0.75 * GRAVITY, 1.1 * GRAVITY))
+        acc[2] = float(np.clip(acc[2], 0.4 * GRAVITY, 1.2 * GRAVITY))
         acc = limit_tilt(acc, math.radians(15.0))
         r = quat_to_rotmat(self._ins_q)
         thrust = float(acc @ r[:, 2])
@@ -417,10 +426,14 @@ class FlightCore:
         e_r = attitude_error(r, desired_rotation(acc / np.linalg.norm(acc), yaw))
         rates = np.clip(-6.0 * e_r, -3.0, 3.0)
         rates = np.where(np.isfinite(rates), rates, 0.0)
-        resting = acc[2] >= 1.05 * GRAVITY and abs(float(v[2])) < 0.1
-        self._blind_rest = self._blind_rest + 1.0 / self.cfg.control.rate_hz if resting else 0.0
-        touchdown = (self._impact and t - self._blind_start > 0.3) or self._blind_rest > 0.5
-        if touchdown or t - self._blind_start > self._blind_duration:
+        resting = abs(float(v[2])) < 0.08 and t - self._blind_start > 1.0
+        self._blind_rest = self._blind_rest + dt if resting else 0.0
+        touchdown = (self._impact and t - self._blind_start > 0.3) or self._blind_rest > 1.0
+        elapsed = t - self._blind_start
+        timed_out = (elapsed > self._blind_duration and self._blind_h < 0.3) or (
+            elapsed > scfg.blind_descent_max_s
+        )
+        if touchdown or timed_out:
             why = "touchdown" if touchdown else "time limit"
             self.mission.kill(t, f"blind descent over ({why})")
             self.supervisor.kill(t, f"blind descent over ({why})")

@@ -26,6 +26,8 @@ from swooper_rt.control.contract import choose_grasp_yaw
 from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 
+CARROT_M = 0.2
+"""How far ahead of the drone the travel setpoint runs on return flights (m)."""
 SPEED_SMOOTHING_S = 0.3
 """Time constant of the speed average used by the hand-over envelope (s)."""
 
@@ -492,6 +494,16 @@ class Mission:
         self._close_since = None
         return False
 
+    def _carrot(self, est: StateEstimate, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A setpoint at most ``CARROT_M`` ahead of the drone toward ``goal_xy`` with a
+        feed-forward of ``travel_speed_mps``: return flights stay slow and predictable."""
+        d = goal_xy - est.position[:2]
+        n = float(np.hypot(d[0], d[1]))
+        if n <= CARROT_M:
+            return goal_xy.copy(), np.zeros(2)
+        u = d / n
+        return est.position[:2] + CARROT_M * u, self.cfg.travel_speed_mps * u
+
     @staticmethod
     def _object_in_body(est: StateEstimate, obj: ObjectEstimate) -> np.ndarray:
         """The object's position relative to the drone, in body axes (m)."""
@@ -519,10 +531,14 @@ class Mission:
             )
         elif p == Phase.LAND:
             z = self._land_z(t)
-            xy = self._climb_xy if self._climb_xy is not None else self._land_from[:2]
+            vel = np.zeros(3)
+            if self._climb_xy is not None:
+                xy = self._climb_xy
+            else:
+                xy, vel[:2] = self._carrot(est, self._land_from[:2])
             pos = np.array([xy[0], xy[1], z])
             descending = self._descent_t0 is not None and z > self.home[2] - 0.2
-            vel = np.array([0.0, 0.0, -cfg.land_speed_mps if descending else 0.0])
+            vel[2] = -cfg.land_speed_mps if descending else 0.0
             out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
         elif p in PILOT_PHASES:
             assert g.grasp_point is not None and g.terminal is not None
