@@ -458,6 +458,10 @@ def convert(value: Any, tp: Any, file: str, path: str, meta: dict | None = None)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ConfigError(file, path, f"expected a number, got {_describe(value)}")
+        try:
+            value = float(value)
+        except OverflowError:
+            raise ConfigError(file, path, f"number out of range: {str(value)[:30]}...") from None
         if not math.isfinite(value):
             raise ConfigError(file, path, f"expected a finite number, got {value}")
         _check_range(value, meta, file, path)
@@ -508,6 +512,8 @@ def _read_yaml(path: Path, display: str) -> dict:
         text = path.read_text()
     except FileNotFoundError:
         raise ConfigError(display, "", "file not found") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(display, "", f"not UTF-8 text (byte {exc.start})") from None
     except OSError as exc:
         raise ConfigError(display, "", f"cannot read: {exc.strerror}") from None
     try:

@@ -193,7 +193,7 @@ class FlightCore:
         self._events = []
         if fc_status is not None:
             self.fc_status = fc_status
-        self._ingest(mocap, imu)
+        imu = self._ingest(mocap, imu)
         est = self.estimator.estimate(t)
         obj = self.estimator.object_estimate(t)
         self._track_inertial(imu, est)
@@ -280,29 +280,24 @@ class FlightCore:
             return None
         return s.armed
 
-    def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> None:
+    def _ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> list[ImuSample]:
         """Feed the tick's samples to the estimator merged in time order (each mocap update
-        is predicted with the IMU sample current at its time). Of the object's poses only
-        the newest is used: the object estimate is the last pose, held."""
-        obj_name = self.estimator.object_body
-        newest_obj: PoseSample | None = None
-        merged: list[tuple[float, int, PoseSample | ImuSample]] = []
-        for s in mocap:
-            if s.body == obj_name:
-                if newest_obj is None or _later(s, newest_obj):
-                    newest_obj = s
-            else:
-                merged.append((_time_key(s.t), 0, s))
+        is predicted with the IMU sample current at its time); returns the IMU samples the
+        estimator accepted, the only ones OTE and the inertial tracker may use."""
+        merged: list[tuple[float, int, PoseSample | ImuSample]] = [
+            (_time_key(s.t), 0, s) for s in mocap
+        ]
         merged.extend((_time_key(s.t), 1, s) for s in imu)
         merged.sort(key=lambda e: (e[0], e[1]))
         add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
+        accepted: list[ImuSample] = []
         for _, kind, s in merged:
             if kind:
-                add_imu(s)  # type: ignore[arg-type]
+                if add_imu(s):  # type: ignore[arg-type]
+                    accepted.append(s)  # type: ignore[arg-type]
             else:
                 add_mocap(s)  # type: ignore[arg-type]
-        if newest_obj is not None:
-            add_mocap(newest_obj)
+        return accepted
 
     def _apply_safety(self, t: float, est: StateEstimate, safety: SafetyState) -> None:
         self._events.extend(safety.transitions)
@@ -462,6 +457,3 @@ def _time_key(t: object) -> float:
         return math.inf
     return f if math.isfinite(f) else math.inf
 
-
-def _later(a: PoseSample, b: PoseSample) -> bool:
-    return _time_key(a.t) >= _time_key(b.t) and _time_key(a.t) != math.inf

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import tokenize
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -157,8 +158,24 @@ def load_policy(path: str | Path) -> Policy:
             arrays = {k: np.array(npz[k]) for k in npz.files}
     except FileNotFoundError:
         raise PolicyError(path, "file not found") from None
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+    except (
+        OSError, ValueError, TypeError, zipfile.BadZipFile, EOFError, SyntaxError,
+        tokenize.TokenError,
+    ) as exc:  # fmt: skip
         raise PolicyError(path, f"not a readable .npz policy file ({exc})") from None
+    try:
+        return _verify(path, arrays)
+    except PolicyError:
+        raise
+    except (TypeError, ValueError, AttributeError, KeyError, OverflowError) as exc:
+        why = f"{type(exc).__name__}: {exc}"
+        raise PolicyError(path, f"malformed manifest or arrays ({why})") from None
+
+
+def _verify(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
+    for name, a in arrays.items():
+        if name != "manifest" and a.dtype.kind != "f":
+            raise PolicyError(path, f"array {name!r} has dtype {a.dtype}, expected floats")
     _require("manifest" in arrays, path, "no manifest in the file")
     try:
         manifest = json.loads(str(arrays.pop("manifest")))
@@ -172,6 +189,8 @@ def load_policy(path: str | Path) -> Policy:
         f"unknown format_version {manifest.get('format_version')!r}"
         f" (runtime reads {FORMAT_VERSION})",
     )
+    for key in ("obs_layout", "action_layout"):
+        _require(isinstance(manifest.get(key), list), path, f"{key} must be a list of names")
     _require(
         tuple(manifest.get("obs_layout", ())) == OBS_LAYOUT,
         path,
@@ -223,6 +242,7 @@ def load_policy(path: str | Path) -> Policy:
     )
 
     norm = manifest.get("obs_normalization") or {"enabled": False}
+    _require(isinstance(norm, dict), path, "obs_normalization must be an object")
     mean = var = None
     if norm.get("enabled"):
         mean, var = arrays.get("obs_mean"), arrays.get("obs_var")

@@ -46,7 +46,7 @@ def as_floats(values: object, n: int) -> list[float] | None:
         out = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[attr-defined]
     except TypeError:
         return None
-    if len(out) != n:
+    if not isinstance(out, list) or len(out) != n:
         return None
     try:
         return [float(x) for x in out]
