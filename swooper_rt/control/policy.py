@@ -153,6 +153,8 @@ def _require(cond: bool, path: str | Path, message: str) -> None:
 def load_policy(path: str | Path) -> Policy:
     """Load a policy file and verify it completely (see module docstring)."""
     path = Path(path)
+    if path.is_file() and not zipfile.is_zipfile(path):
+        raise PolicyError(path, "not a readable .npz policy file (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as npz:
             arrays = {k: np.array(npz[k]) for k in npz.files}

@@ -315,6 +315,12 @@ def hil_main(args: argparse.Namespace) -> int:
     """Entry of ``swooper-rt --hil``: exit 0 success, 1 failed mission, 2 bad input."""
     cfg = load_config(find_config(args.config) if args.config else default_config_path(True))
     scenario = load_scenario(find_scenario(args.scenario))
+    controller = args.controller or cfg.control.controller
+    if controller == "policy" or args.policy:
+        choice = choose_pilot(cfg, controller, args.policy)
+        if choice.error:  # a policy that would refuse to arm: say so, fly nothing
+            print(f"swooper-rt: policy refused: {choice.error}", file=sys.stderr)
+            return 2
     if getattr(args, "wire", False):
         from swooper_rt.hil.wire import run_wire_mission
 
