@@ -140,3 +140,12 @@ def test_check_deployment_validates_ground_keys(tmp_path: Path, config_dir: Path
     deploy = run_cli("check", "--deployment", "--config", str(p))
     assert deploy.returncode == 2
     assert "d.yaml: ground." in deploy.stderr
+
+
+def test_check_passes_on_shipped_drone_config_and_bundled_policy(config_dir: Path) -> None:
+    r = run_cli("check", "--config", str(config_dir / "drone.yaml"))
+    assert r.returncode == 0, r.stderr
+    from swooper_rt.control.policy import bundled_policy_path, load_policy
+
+    pol = load_policy(bundled_policy_path())  # the shipped policy loads and self-tests
+    assert pol.manifest["provenance"]
