@@ -23,7 +23,8 @@ randomization:
   gyro_noise_radps: 0.01
   mocap_delay_s: [0.0, 0.02]
   ote_gain_error_frac: 0.05
-curriculum: {start_deg: 0, step_deg: 15, max_deg: 90, window: 512, threshold: 0.7}
+curriculum: {start_deg: 0, step_deg: 15, max_deg: 90, window: 512, threshold: 0.5,
+             track_s: 1.0, track_fraction: 0.5}
 fly:
   episode_s: 5.0
   target_min_m: [-0.6, -1.0, -0.6]
@@ -34,9 +35,13 @@ grasp:
   object_min_m: [0.6, -0.8, -0.45]
   object_max_m: [1.3, 0.8, -0.1]
   object_yaw_deg: 60
-stage1: {total_steps: 12000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
+  near_start_frac: 0.3
+  near_start_m: [0.1, 0.4]
+  near_start_up_m: 0.05
+  near_start_yaw_deg: 10
+stage1: {total_steps: 9000000, learning_rate: 0.001, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
-stage2: {total_steps: 6000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
+stage2: {total_steps: 4000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
 scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
           n_epochs: 5, log_std_init: -0.5}

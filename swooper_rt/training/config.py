@@ -65,7 +65,11 @@ class CurriculumConfig:
     window: int = rng(256, 1, 100000)
     """Episodes per evaluation window."""
     threshold: float = rng(0.7, 0.0, 1.0)
-    """Fraction of episodes ending within d_dist of the target that widens the range."""
+    """Fraction of tracked episodes in a window that widens the range."""
+    track_s: float = rng(1.0, 0.0, 60.0)
+    """An episode is tracked when it spent ``track_fraction`` of its last ``track_s`` within
+    d_dist of the target (0: the final instant only) and did not crash."""
+    track_fraction: float = rng(0.5, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -91,6 +95,15 @@ class GraspTaskConfig:
     table_size_m: tuple[float, float] = rng([0.4, 0.4], 0.05, 5.0)
     start_pos_noise_m: float = rng(0.08, 0.0, 1.0)
     start_speed_mps: float = rng(0.1, 0.0, 2.0)
+    near_start_frac: float = rng(0.0, 0.0, 1.0)
+    """Fraction of episodes that start near the grasp point instead of the hand-over hover:
+    behind it along the grasp heading, gripper open, facing the object."""
+    near_start_m: tuple[float, float] = rng([0.1, 0.4], 0.0, 3.0)
+    """Distance range (m) behind the grasp point (along -x of the grasp heading)."""
+    near_start_up_m: float = rng(0.05, 0.0, 1.0)
+    """Height above the grasp point, drawn in [0, near_start_up_m] (m)."""
+    near_start_yaw_deg: float = rng(10.0, 0.0, 180.0)
+    """Heading error from the grasp yaw, drawn uniform +- (deg)."""
 
 
 @dataclass(frozen=True)

@@ -104,6 +104,7 @@ class SwoopVecEnv(VecEnv):
         self.obj_spec = obj
         self.obj_half = object_half_extents(obj)
         self.curriculum = YawCurriculum(cfg.curriculum)
+        self.track_steps = round(cfg.curriculum.track_s / self.period)
         self.hover = np.array([0.0, 0.0, self.rt.mission.hover_height_m])
         self._alloc(n)
         self._pending_actions: np.ndarray | None = None
@@ -136,6 +137,7 @@ class SwoopVecEnv(VecEnv):
         self.table_top = np.zeros(n)
         self.history = np.zeros((n, self.substeps, 12))
         self.max_steps = np.zeros(n, dtype=np.int64)
+        self.near_steps = np.zeros(n, dtype=np.int64)
 
     def _uniform(self, lo: float, hi: float, k: int) -> np.ndarray:
         return self.rng.uniform(lo, hi, k)
@@ -170,6 +172,7 @@ class SwoopVecEnv(VecEnv):
         self.cmd_due[idx] = np.inf
         self.t[idx] = 0.0
         self.steps[idx] = 0
+        self.near_steps[idx] = 0
         self.ep_return[idx] = 0.0
         self.prev_action[idx] = 0.0
         self.prev_action[idx, 4] = 1.0
@@ -194,8 +197,26 @@ class SwoopVecEnv(VecEnv):
             self.obj_pos[idx], self.obj_init[idx], self.obj_yaw[idx] = opos, opos, oyaw
             self.table_top[idx] = opos[:, 2] - self.obj_half[2]
             self.mission.start(idx, 0.0, opos, oyaw, yaw0)
+            self._place_near_grasp_point(idx[self.rng.uniform(0.0, 1.0, k) < g.near_start_frac])
         self._refresh_rot(idx)
         self.history[idx] = self._state_vector(idx)[:, None, :]
+
+    def _place_near_grasp_point(self, idx: np.ndarray) -> None:
+        """Start episodes ``idx`` behind their grasp point, facing it along the grasp yaw
+        (``grasp.near_start_*``), instead of at the hand-over hover."""
+        k = len(idx)
+        if k == 0:
+            return
+        g = self.cfg.grasp
+        heading = self.mission.grasp_yaw[idx]
+        back = self._uniform(*g.near_start_m, k)
+        p = self.mission.grasp_point[idx].copy()
+        p[:, 0] -= back * np.cos(heading)
+        p[:, 1] -= back * np.sin(heading)
+        p[:, 2] += self._uniform(0.0, g.near_start_up_m, k)
+        yaw_err = np.radians(self._uniform(-g.near_start_yaw_deg, g.near_start_yaw_deg, k))
+        self.body.p[idx] = p
+        self.body.q[idx] = yaw_quat_batch(heading + yaw_err)
 
     def _refresh_rot(self, idx: np.ndarray) -> None:
         self.body.r[idx] = rotmat_batch(self.body.q[idx])
@@ -409,11 +430,16 @@ class SwoopVecEnv(VecEnv):
         done = crashed | success | ended | timeout
         if self.task == "fly":
             dist = np.linalg.norm(b.p - self.p_des, axis=1)
+            tracked = dist < self.rt.mission.d_dist_m
+            in_window = self.steps > self.max_steps - self.track_steps
+            self.near_steps += in_window & tracked
             yaw_ok = np.abs(wrap_angle_batch(yaw_true - self.yaw_des)) < math.radians(
                 self.rt.mission.d_yaw_deg
             )
-            tracked = dist < self.rt.mission.d_dist_m
             success = done & ~crashed & tracked & yaw_ok
+            if self.track_steps > 0:
+                need = self.cfg.curriculum.track_fraction * self.track_steps
+                tracked = (self.near_steps >= need) & (self.steps >= self.max_steps)
         self.ep_return += reward
         obs = self._obs(s)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
@@ -430,7 +456,8 @@ class SwoopVecEnv(VecEnv):
             info["knocked"] = bool(self.knocked[i])
             info["abort_reason"] = ABORT_REASONS[int(self.mission.abort_reason[i])]
             if self.task == "fly":
-                self.curriculum.record(bool(tracked[i]) and not crashed[i])
+                info["tracked"] = bool(tracked[i]) and not crashed[i]
+                self.curriculum.record(info["tracked"])
         if len(finished):
             self._reset_idx(finished)
             obs[finished] = self._obs(self._observed_state())[finished]
