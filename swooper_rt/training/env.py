@@ -148,8 +148,9 @@ class SwoopVecEnv(VecEnv):
             return
         cfg, dr, a = self.cfg, self.cfg.randomization, self.airframe
         on = dr.enabled
-        mass = a.mass_kg * (1.0 + (self._uniform(-dr.mass_frac, dr.mass_frac, k) if on else 0.0))
-        gain = 1.0 + (self._uniform(-dr.thrust_gain_frac, dr.thrust_gain_frac, k) if on else 0.0)
+        zero = np.zeros(k)
+        mass = a.mass_kg * (1.0 + (self._uniform(-dr.mass_frac, dr.mass_frac, k) if on else zero))
+        gain = 1.0 + (self._uniform(-dr.thrust_gain_frac, dr.thrust_gain_frac, k) if on else zero)
         lat = self._uniform(*dr.latency_s, k) if on else np.full(k, dr.latency_s[0])
         md = self._uniform(*dr.mocap_delay_s, k) if on else np.zeros(k)
         ote = 1.0 + (self._uniform(-dr.ote_gain_error_frac, dr.ote_gain_error_frac, k) if on else 0)
