@@ -26,6 +26,8 @@ from swooper_rt.control.contract import choose_grasp_yaw
 from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 
+RELEASE_BEFORE_TOUCHDOWN_M = 0.35
+"""Height above home below which a landing drone opens the gripper (m)."""
 CARROT_M = 0.2
 """How far ahead of the drone the travel setpoint runs on return flights (m)."""
 SPEED_SMOOTHING_S = 0.3
@@ -205,8 +207,12 @@ class Mission:
             self._enter(Phase.ABORT, t, reason)
 
     def land_now(self, t: float, est: StateEstimate, reason: str) -> None:
+        """Land from any flying phase (safety LAND). Once the grasp run has begun the
+        drone is next to the table and the object: it lands back at home (climbing to
+        hover height first), never straight down onto them."""
         if self.phase in FLYING_PHASES and self.phase != Phase.LAND:
-            self._start_land(t, est, reason)
+            near_table = self.phase in PILOT_PHASES or self.phase == Phase.TERMINAL
+            self._start_land(t, est, reason, self.home[:2] if near_table else None)
 
     def kill(self, t: float, reason: str) -> None:
         if self.phase != Phase.DISARMED:
@@ -518,6 +524,8 @@ class Mission:
             gripper = 1.0  # release the object at the terminal point
         elif p == Phase.TERMINAL:
             gripper = -1.0
+        elif p == Phase.LAND and est.position[2] - self.home[2] < RELEASE_BEFORE_TOUCHDOWN_M:
+            gripper = 1.0  # a held object hangs below the skids: let it go before touchdown
         if p == Phase.TAKEOFF:
             # climb along a ramp so the fallback does not jump to full thrust
             climb = cfg.takeoff_speed_mps * (t - self.t_phase)
