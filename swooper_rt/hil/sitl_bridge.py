@@ -24,11 +24,13 @@ because arming into them would latch Betaflight's ARM_SWITCH flag.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import dataclasses
 import math
+import os
 import subprocess
 import time
-from collections.abc import Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from swooper_rt.app import Runtime, assemble, choose_pilot
@@ -49,6 +51,7 @@ from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.sitl_physics import (
+    NICE_FALLBACK,
     ExternalMotorFc,
     attach_external_motors,
     raise_process_priority,
@@ -145,6 +148,11 @@ class SitlSession:
     crashed; kept current by the ``pump`` task that :meth:`build` adds).
     ``priority`` says what scheduling the SITL's threads got (``fifo``, ``nice``,
     ``none``); the physics process reports its own in ``twin.stats``.
+
+    Order: the firmware is provisioned over MSP (and restarted for the CLI part)
+    before the physics process streams state, so no state packet reaches a
+    booting firmware: with 1 kHz state arriving during boot, a restarted SITL
+    once never opened its MSP port, and BOOTGRACE sometimes never cleared.
     """
 
     def __init__(
@@ -164,7 +172,12 @@ class SitlSession:
     def __enter__(self) -> SitlSession:
         try:
             twin_cfg = hil_config(self.cfg, None)
-            self.process.start(timeout_s=self.cfg.hil.wire_ready_timeout_s)
+            timeout_s = self.cfg.hil.wire_ready_timeout_s
+            self.process.start(timeout_s=timeout_s)
+            self.rate_fields = provision_sitl(self.process.url)
+            if SITL_CLI:
+                cli_apply(self.process.url, SITL_CLI)
+                self.process.restart(timeout_s=timeout_s)
             assert self.process.proc is not None
             if self.realtime_priority:
                 self.priority = raise_process_priority(self.process.proc.pid)
@@ -172,13 +185,6 @@ class SitlSession:
                 twin_cfg, self.scenario, self.seed, self.realtime_priority
             )
             self.twin = TwinProxy(conn, load_airframe(twin_cfg.resolve(twin_cfg.hil.airframe)))
-            self.rate_fields = provision_sitl(self.process.url)
-            if SITL_CLI:
-                cli_apply(self.process.url, SITL_CLI)
-                self.process.restart(timeout_s=self.cfg.hil.wire_ready_timeout_s)
-                assert self.process.proc is not None
-                if self.realtime_priority:
-                    self.priority = raise_process_priority(self.process.proc.pid)
         except BaseException:
             self.close()
             raise
@@ -232,6 +238,22 @@ class SitlSession:
         self.close()
 
 
+@contextlib.contextmanager
+def daemon_priority(raise_it: bool) -> Iterator[None]:
+    """Run the calling thread (the daemon's event loop) at nice -10 where permitted, then
+    restore its nice value. With the SITL and the physics on SCHED_FIFO, a daemon at normal
+    priority on a saturated host missed its 0.1 s IMU deadline (IMU stale -> HOLD)."""
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    if raise_it:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, min(before, NICE_FALLBACK))
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, before)
+
+
 def fc_ready(link: BetaflightLink) -> bool:
     """The firmware's last status shows no arming-disable flags and the link is up."""
     s = link.last_status
@@ -268,6 +290,7 @@ def fly_sitl(
     finish: Callable[[Runtime, SitlSession, float], T],
     script: Callable[[Runtime, SitlSession], Awaitable[None]] | None = None,
     on_build: Callable[[Runtime, SitlSession], None] | None = None,
+    realtime_priority: bool = True,
 ) -> T:
     """Fly against the SITL and return ``finish(rt, session, t_start)`` (called before the
     session closes).
@@ -275,9 +298,13 @@ def fly_sitl(
     The daemon starts idle, sending disarmed RC; once the firmware may arm
     (:func:`wait_fc_ready`) the autopilot takes over, or ``script`` drives the
     mission by operator commands. ``stop_when`` sees tick results with ``t``
-    counted from that moment (``t_start`` on the clock).
+    counted from that moment (``t_start`` on the clock). ``realtime_priority``: SCHED_FIFO
+    for the SITL and the physics where permitted (see :mod:`swooper_rt.hil.sitl_physics`).
     """
-    with SitlSession(cfg, scenario, seed) as session:
+    with (
+        SitlSession(cfg, scenario, seed, realtime_priority) as session,
+        daemon_priority(realtime_priority),
+    ):
         rt = session.build(controller, policy_file, auto=False)
         if on_build is not None:
             on_build(rt, session)
@@ -313,6 +340,7 @@ def run_sitl_mission(
     seed: int = 0,
     controller: str | None = None,
     policy_file: str | None = None,
+    realtime_priority: bool = True,
 ) -> MissionResult:
     """Fly one realtime mission with Betaflight SITL as the flight controller."""
     wall0 = time.perf_counter()
@@ -345,5 +373,13 @@ def run_sitl_mission(
         watch["w"] = _Watch(session.twin, rt, max_mission_s=cfg.hil.max_mission_s)  # type: ignore[arg-type]
 
     return fly_sitl(
-        cfg, scenario, seed, controller, policy_file, stop_when, finish, on_build=make_watch
+        cfg,
+        scenario,
+        seed,
+        controller,
+        policy_file,
+        stop_when,
+        finish,
+        on_build=make_watch,
+        realtime_priority=realtime_priority,
     )
