@@ -44,7 +44,6 @@ from swooper_rt.drivers.sitl import (
     MspClient,
     SitlError,
     SitlProcess,
-    cli_apply,
     configure_for_swooper,
 )
 from swooper_rt.hil.airframe import load_airframe
@@ -76,10 +75,6 @@ FC_READY_HOLD_S = 2.0
 SHUTDOWN_TIMEOUT_S = 10.0
 
 
-SITL_CLI = ("set pwr_on_arm_grace = 0",)
-"""CLI settings applied (saved, firmware restarted) after the MSP provisioning. The 5 s
-power-on arming grace (BOOTGRACE) is only a bench-safety delay; on this host it sometimes
-stayed set for more than 30 s after boot, blocking every run (cause not found)."""
 MSP_PID = 112
 MSP_SET_PID = 202
 SITL_PIDS: tuple[tuple[int, int, int], ...] = ((45, 80, 30), (47, 84, 34), (45, 30, 0))
@@ -149,10 +144,9 @@ class SitlSession:
     ``priority`` says what scheduling the SITL's threads got (``fifo``, ``nice``,
     ``none``); the physics process reports its own in ``twin.stats``.
 
-    Order: the firmware is provisioned over MSP (and restarted for the CLI part)
-    before the physics process streams state, so no state packet reaches a
-    booting firmware: with 1 kHz state arriving during boot, a restarted SITL
-    once never opened its MSP port, and BOOTGRACE sometimes never cleared.
+    Order: the firmware is provisioned over MSP before the physics process streams
+    state. With 1 kHz state arriving from the end of boot, BOOTGRACE stayed set
+    for over 30 s in about half the runs (see docs/hil.md).
     """
 
     def __init__(
@@ -175,9 +169,6 @@ class SitlSession:
             timeout_s = self.cfg.hil.wire_ready_timeout_s
             self.process.start(timeout_s=timeout_s)
             self.rate_fields = provision_sitl(self.process.url)
-            if SITL_CLI:
-                cli_apply(self.process.url, SITL_CLI)
-                self.process.restart(timeout_s=timeout_s)
             assert self.process.proc is not None
             if self.realtime_priority:
                 self.priority = raise_process_priority(self.process.proc.pid)
