@@ -28,6 +28,9 @@ from swooper_rt.samples import Inbox
 
 log = logging.getLogger("swooper_rt.app")
 
+SHUTDOWN_STEP_S = 2.0
+"""Longest wait (s) for the tasks to stop, and for each driver to close, at shutdown."""
+
 
 @dataclass
 class PilotChoice:
@@ -129,12 +132,19 @@ class Runtime:
         self.loop.stop()
         for t in tasks:
             t.cancel()
+        if tasks:
+            # bounded: a driver stuck on a peer that stopped reading must not hang the stop
+            _, pending = await asyncio.wait(tasks, timeout=SHUTDOWN_STEP_S)
+            for t in pending:
+                log.error("task %s did not stop within %.1f s", t.get_name(), SHUTDOWN_STEP_S)
         for t in tasks:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await t
+            if t.done() and not t.cancelled():
+                t.exception()  # retrieved: no "exception never retrieved" at exit
         for close in (self.mocap.close, self.fc.close):
-            with contextlib.suppress(Exception):
-                await close()
+            try:
+                await asyncio.wait_for(close(), SHUTDOWN_STEP_S)
+            except Exception as exc:
+                log.error("closing %s failed: %r", getattr(close, "__qualname__", close), exc)
         with contextlib.suppress(Exception):
             self.gripper.close()
 

@@ -50,6 +50,35 @@ def test_observation_layout_hand_computed() -> None:
     np.testing.assert_allclose(obs[12:17], prev)
 
 
+def test_observation_policy_frame_hand_computed() -> None:
+    """Frame heading +90 deg: world +x is the frame's -y, world +y its +x."""
+    est = estimate([1.0, 0.0, 1.0], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    obs = build_observation(est, np.array([0.0, 0.0, 1.0]), 1.0, np.zeros(5), math.pi / 2)
+    np.testing.assert_allclose(obs[0:3], [0.0, -1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(obs[6:9], [2.0, 0.0, 0.5], atol=1e-12)
+    assert obs[5] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("turn", [0.3, -2.0, math.pi])
+def test_observation_does_not_depend_on_the_world_heading(turn: float) -> None:
+    """Turning the whole scene about world z (drone, target, frame) leaves the policy's
+    observation unchanged: what it sees is relative to its hand-over heading."""
+    rng = np.random.default_rng(4)
+    p, v, pd = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
+    roll, pitch, yaw, yaw_d, frame = 0.1, -0.2, 0.7, 0.4, 0.2
+    c, s = math.cos(turn), math.sin(turn)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    prev = rng.uniform(-1, 1, 5)
+    a = build_observation(
+        estimate(p, v, [roll, pitch, yaw], [0.1, 0.2, 0.3]), pd, yaw_d, prev, frame
+    )
+    turned = estimate(rz @ p, rz @ v, [roll, pitch, yaw + turn], [0.1, 0.2, 0.3])
+    b = build_observation(turned, rz @ pd, yaw_d + turn, prev, frame + turn)
+    np.testing.assert_allclose(a, b, atol=1e-12)
+    world = build_observation(turned, rz @ pd, yaw_d + turn, prev)
+    assert not np.allclose(a[0:2], world[0:2])
+
+
 def test_wrap_angle_range() -> None:
     assert wrap_angle(math.pi) == pytest.approx(-math.pi)
     assert wrap_angle(-math.pi) == pytest.approx(-math.pi)

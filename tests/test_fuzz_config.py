@@ -137,11 +137,7 @@ def mutate_tree(tree: dict, rnd: random.Random) -> tuple[str, dict, Path_]:
 
 
 def mutate_text(data: bytes, rnd: random.Random) -> tuple[str, bytes]:
-    """A byte- or syntax-level mutation of a file.
-
-    Flipped bytes stay ASCII: a non-UTF-8 file is the known bug of
-    :func:`test_non_utf8_file_is_a_config_error` and would mask everything else.
-    """
+    """A byte- or syntax-level mutation of a file (flipped bytes may make it non-UTF-8)."""
     kind = rnd.choice(["truncate", "flip", "syntax", "duplicate_line", "tab"])
     if kind == "truncate":
         return kind, data[: rnd.randrange(len(data))]
@@ -149,7 +145,7 @@ def mutate_text(data: bytes, rnd: random.Random) -> tuple[str, bytes]:
         b = bytearray(data)
         for _ in range(rnd.randint(1, 3)):
             i = rnd.randrange(len(b))
-            b[i] = rnd.randrange(128)
+            b[i] = rnd.randrange(256)
         return kind, bytes(b)
     lines = data.split(b"\n")
     i = rnd.randrange(len(lines))
@@ -241,11 +237,6 @@ FLOAT_KEYS = {
 }
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=OverflowError,
-    reason="reported: config.convert calls math.isfinite on an int beyond float range",
-)
 @pytest.mark.parametrize("rel", sorted(FLOAT_KEYS))
 def test_integer_beyond_float_range_is_a_config_error(config_copy: Path, rel: str) -> None:
     target = config_copy / rel
@@ -261,11 +252,6 @@ def test_integer_beyond_float_range_is_a_config_error(config_copy: Path, rel: st
         target.write_bytes(original)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=UnicodeDecodeError,
-    reason="reported: config._read_yaml does not catch UnicodeDecodeError",
-)
 @pytest.mark.parametrize("rel", ["hil.yaml", "scenarios/default.yaml", "objects/pouch.yaml"])
 def test_non_utf8_file_is_a_config_error(config_copy: Path, rel: str) -> None:
     target = config_copy / rel

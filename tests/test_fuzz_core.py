@@ -191,11 +191,6 @@ def test_garbage_poses_are_rejected_and_the_mission_is_bit_for_bit_the_clean_one
     assert [r.phase for r in results] == [r.phase for r in clean[1]]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="reported: FlightCore._ingest picks the newest object pose before gating, so a "
-    "malformed one displaces the tick's valid poses",
-)
 def test_garbage_object_poses_leave_the_mission_bit_for_bit_the_clean_one(clean) -> None:
     rt, results, mixer = fly(poses=object_garbage, seed=5)
     assert mixer.injected_poses > 100
@@ -212,12 +207,6 @@ def test_garbage_object_poses_never_escape_and_the_mission_ends_on_the_ground() 
     assert results[-1].phase == Phase.DISARMED and not results[-1].armed
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="reported: FlightCore feeds raw IMU samples (ungated) to the OTE and the "
-    "inertial tracker, so a malformed IMU sample is a step error and a replayed one "
-    "changes the throttle estimate",
-)
 def test_garbage_imu_is_rejected_and_the_mission_is_bit_for_bit_the_clean_one(clean) -> None:
     rt, results, mixer = fly(imus=garbage_imu, seed=3)
     assert mixer.injected_imu > 100

@@ -37,6 +37,8 @@ OUTCOME_PREFIXES = ("drone.accepted", "drone.rejected.", "object.accepted", "obj
 
 # ------------------------------------------------------------------ strategies
 
+ZERO_D_VALUES = [np.array(1.0), np.float64(1.0), np.array(math.nan)]
+
 odd_floats = st.sampled_from([math.nan, math.inf, -math.inf, 1e300, -1e300, 1e308, 0.0, -0.0])
 any_float = st.one_of(st.floats(allow_nan=True, allow_infinity=True), odd_floats)
 scalar_junk = st.one_of(
@@ -63,6 +65,7 @@ def arrays_of(n: int) -> st.SearchStrategy[Any]:
         st.lists(scalar_junk, min_size=n, max_size=n),
         st.lists(st.complex_numbers(max_magnitude=2), min_size=n, max_size=n).map(np.array),
         st.just(np.zeros((n, n))),
+        st.sampled_from(ZERO_D_VALUES),
         st.just(np.array(["1.0"] * n)),
         scalar_junk,
         st.dictionaries(st.text(max_size=2), st.floats(), max_size=n),
@@ -163,14 +166,12 @@ def malformed_imu(draw: st.DrawFn, t_now: float) -> ImuSample:
     return ImuSample(fields["t"], fields["gyro"], fields["accel"])
 
 
-# ------------------------------------------------------------------ known bugs
+# ------------------------------------------------------------------ found bugs
 
 ZERO_D = [np.array(1.0), np.float64(1.0)]
-"""Reported: gates.as_floats calls len() on ``tolist()`` of these (a float): TypeError.
-Left out of the random strategies above so that they do not mask other findings."""
+"""Found by this fuzzer (``len()`` of a 0-d ``tolist()``), fixed in gates.as_floats."""
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason="reported: gates.as_floats on 0-d")
 @pytest.mark.parametrize("value", ZERO_D, ids=["0d-array", "numpy-scalar"])
 @pytest.mark.parametrize("field", ["gyro", "accel", "position", "quaternion"])
 def test_zero_dimensional_vectors_are_malformed(field: str, value: Any) -> None:

@@ -7,9 +7,7 @@ are replayed. Property: ``swooper-rt replay`` returns 0, 1 or 2 and never raises
 comes with a ``swooper-rt replay:`` message. ``SWOOPER_FUZZ_EXAMPLES`` sets the
 mutations per kind (default 12).
 
-The reader has reported bugs (see the xfail tests at the end): the random fuzz tolerates
-exactly those (exception type and the runtime function that raised it) and fails on
-anything else.
+Any exception out of the reader fails the test, naming the runtime function that raised.
 """
 
 from __future__ import annotations
@@ -51,12 +49,6 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
-KNOWN_BUG_SITES = ("read_log", "_concat", "replay_log", "policy_for")
-KNOWN_BUG_KINDS = (TypeError, ValueError, AttributeError, IndexError, KeyError)
-"""Reported: these runtime functions do not check the types and shapes of what they read
-from the log, and raise one of these instead of LogError."""
-
-
 def raised_in(exc: BaseException) -> str:
     """The innermost swooper_rt function on the traceback of ``exc``."""
     frames = [
@@ -67,15 +59,12 @@ def raised_in(exc: BaseException) -> str:
     return frames[-1].name if frames else ""
 
 
-def replay(log: Path, capsys: pytest.CaptureFixture[str], tolerate_known: bool = True) -> int:
-    """Exit code of ``swooper-rt replay LOG`` (-1: a known bug raised)."""
+def replay(log: Path, capsys: pytest.CaptureFixture[str]) -> int:
+    """Exit code of ``swooper-rt replay LOG``; any exception fails the test."""
     try:
         code = cli_main(["replay", str(log)])
     except Exception as exc:
         where = raised_in(exc)
-        if tolerate_known and where in KNOWN_BUG_SITES and isinstance(exc, KNOWN_BUG_KINDS):
-            capsys.readouterr()
-            return -1
         pytest.fail(f"replay raised {type(exc).__name__} in {where}: {exc}")
     err = capsys.readouterr().err
     assert code in (0, 1, 2)
@@ -127,7 +116,6 @@ def test_mutated_meta_json_replays_or_is_refused(flown: Path, tmp_path: Path, ca
         codes.append(replay(log, capsys))
         shutil.rmtree(log)
     assert 2 in codes
-    assert codes.count(-1) < len(codes), "the fuzz reaches more than the known bugs"
 
 
 def rewrite_chunk(path: Path, rnd: random.Random) -> None:
@@ -188,16 +176,14 @@ BAD_META: dict[str, Any] = {
 }
 
 
-@pytest.mark.xfail(strict=True, reason="reported: read_log/policy_for do not type-check meta.json")
 @pytest.mark.parametrize("change", BAD_META.values(), ids=BAD_META.keys())
 def test_ill_typed_meta_entry_is_exit_2(flown: Path, tmp_path: Path, capsys, change) -> None:
     log = fresh_copy(flown, tmp_path, 0)
     meta = json.loads((log / "meta.json").read_text())
     (log / "meta.json").write_text(json.dumps({**meta, **change}))
-    assert replay(log, capsys, tolerate_known=False) == 2
+    assert replay(log, capsys) == 2
 
 
-@pytest.mark.xfail(strict=True, reason="reported: read_log does not check chunk array shapes")
 @pytest.mark.parametrize("kind", ["scalar", "short"])
 def test_chunk_with_inconsistent_arrays_is_skipped_or_exit_2(
     flown: Path, tmp_path: Path, capsys, kind: str
@@ -209,4 +195,4 @@ def test_chunk_with_inconsistent_arrays_is_skipped_or_exit_2(
     name = "pilot" if kind == "short" else "t"
     arrays[name] = arrays[name][:1] if kind == "short" else np.array(1.0)
     np.savez(chunk, **arrays)
-    assert replay(log, capsys, tolerate_known=False) in (0, 1, 2)
+    assert replay(log, capsys) in (0, 1, 2)

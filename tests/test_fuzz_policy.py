@@ -20,7 +20,6 @@ import os
 import random
 import subprocess
 import sys
-import tokenize
 from pathlib import Path
 from typing import Any
 
@@ -62,27 +61,6 @@ def policy_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
     mean, var = rnd.standard_normal(17) * 0.1, rnd.uniform(0.5, 2.0, 17)
     path = tmp_path_factory.mktemp("fuzzpol") / "policy.npz"
     return save_policy(path, ws, bs, ActionScaling(), {"tool": "fuzz"}, obs_mean=mean, obs_var=var)
-
-
-KNOWN_MANIFEST_BUG_KEYS = ("obs_normalization", "obs_layout", "action_layout")
-"""Reported bugs (see the xfail tests below): these keys, ill-typed, raise a bare TypeError,
-ValueError or AttributeError. The random fuzz tolerates exactly these; anything else fails."""
-
-
-def known_manifest_bug(path: tuple, exc: Exception) -> bool:
-    return path[0] in KNOWN_MANIFEST_BUG_KEYS and isinstance(
-        exc, TypeError | ValueError | AttributeError
-    )
-
-
-def known_array_bug(kind: str, a: dict[str, np.ndarray], exc: Exception) -> bool:
-    """Reported: a string or complex array reaches the float checks (TypeError)."""
-    return isinstance(exc, TypeError) and any(v.dtype.kind in "Uc" for v in a.values())
-
-
-def known_header_bug(exc: Exception) -> bool:
-    """Reported: a corrupt .npy header raises numpy's parser errors, not PolicyError."""
-    return isinstance(exc, SyntaxError | tokenize.TokenError)
 
 
 def read_parts(path: Path) -> tuple[dict[str, np.ndarray], dict]:
@@ -190,8 +168,6 @@ def test_flipped_or_truncated_npz_bytes_load_or_are_refused(
         try:
             r = outcome(bad)
         except Exception as exc:
-            if known_header_bug(exc):
-                continue
             pytest.fail(f"byte mutation {k}: {type(exc).__name__}: {exc}")
         if isinstance(r, PolicyError):
             refused += 1
@@ -215,8 +191,6 @@ def test_manifest_mutations_load_or_are_refused_naming_the_key(
         try:
             r = outcome(bad)
         except Exception as exc:
-            if known_manifest_bug(path, exc):
-                continue
             pytest.fail(f"manifest {kind} at {path}: {type(exc).__name__}: {exc}")
         if isinstance(r, PolicyError):
             refused += 1
@@ -242,8 +216,6 @@ def test_array_mutations_are_refused(
         try:
             r = outcome(bad)
         except Exception as exc:
-            if known_array_bug(kind, a, exc):
-                continue
             pytest.fail(
                 f"array {kind} of {name} (digest {recompute_digest}): {type(exc).__name__}: {exc}"
             )
@@ -264,7 +236,6 @@ BAD_MANIFEST_ENTRIES: list[tuple[str, Any]] = [
 ]
 
 
-@pytest.mark.xfail(strict=True, raises=(TypeError, ValueError, AttributeError), reason="reported")
 @pytest.mark.parametrize(("key", "value"), BAD_MANIFEST_ENTRIES)
 def test_ill_typed_manifest_entry_is_a_policy_error(
     policy_file: Path, tmp_path: Path, key: str, value: Any
@@ -276,7 +247,6 @@ def test_ill_typed_manifest_entry_is_a_policy_error(
         load_policy(bad)
 
 
-@pytest.mark.xfail(strict=True, raises=TypeError, reason="reported: no dtype check")
 def test_string_weights_with_matching_digest_are_a_policy_error(
     policy_file: Path, tmp_path: Path
 ) -> None:
@@ -288,7 +258,6 @@ def test_string_weights_with_matching_digest_are_a_policy_error(
         load_policy(bad)
 
 
-@pytest.mark.xfail(strict=True, raises=tokenize.TokenError, reason="reported: header errors")
 def test_corrupt_npy_header_is_a_policy_error(policy_file: Path, tmp_path: Path) -> None:
     data = policy_file.read_bytes()
     bad = tmp_path / "header.npz"
@@ -320,7 +289,6 @@ def test_cli_check_refuses_a_flipped_policy_with_exit_2(policy_file: Path, tmp_p
     assert "flipped.npz" in r.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="reported: --hil ignores a refused policy, flies, exits 1")
 def test_cli_hil_refuses_a_corrupt_policy_with_exit_2(policy_file: Path, tmp_path: Path) -> None:
     bad = tmp_path / "trunc.npz"
     bad.write_bytes(policy_file.read_bytes()[:300])

@@ -248,24 +248,10 @@ def bench_realtime(cfg: Any, seconds: float) -> dict[str, Any]:
     """One realtime HIL mission (cut at ``seconds``): period jitter, CPU, RSS."""
     import dataclasses
 
-    import swooper_rt.hil.runner as hil_runner
-    from swooper_rt.clock import WallClock
     from swooper_rt.hil.runner import run_mission
     from swooper_rt.hil.scenario import find_scenario, load_scenario
 
-    class ZeroedWallClock(WallClock):
-        """The wall clock counted from its first reading (the twin's time base starts at 0)."""
-
-        t0: float | None = None
-
-        def now(self) -> float:
-            t = super().now()
-            if self.t0 is None:
-                self.t0 = t
-            return t - self.t0
-
     cfg = dataclasses.replace(cfg, hil=dataclasses.replace(cfg.hil, max_mission_s=seconds))
-    hil_runner.WallClock = ZeroedWallClock  # type: ignore[misc]
     starts: list[float] = []
     loop_ref: list[Any] = []
 

@@ -91,15 +91,28 @@ def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
 
 
 def build_observation(
-    est: StateEstimate, p_desired: np.ndarray, yaw_desired: float, prev_action: np.ndarray
+    est: StateEstimate,
+    p_desired: np.ndarray,
+    yaw_desired: float,
+    prev_action: np.ndarray,
+    frame_yaw: float = 0.0,
 ) -> np.ndarray:
-    """The 17-value policy observation (layout :data:`OBS_LAYOUT`)."""
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`).
+
+    ``p - p_d`` and ``v`` are given in the *policy frame*: the world frame turned about
+    z by ``frame_yaw`` (rad), the drone's heading when the policy took over (the
+    paper's positions are relative to the drone's pose when the policy starts). Roll,
+    pitch, the yaw error and the body rates do not depend on it. Without it the
+    world-frame errors would not tell the policy which way its body points."""
     obs = np.empty(OBS_DIM)
-    obs[0:3] = est.position - p_desired
+    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+    e = est.position - p_desired
+    v = est.velocity
+    obs[0], obs[1], obs[2] = c * e[0] + s * e[1], -s * e[0] + c * e[1], e[2]
     obs[3] = est.euler[0]
     obs[4] = est.euler[1]
     obs[5] = wrap_angle(float(est.euler[2]) - yaw_desired)
-    obs[6:9] = est.velocity
+    obs[6], obs[7], obs[8] = c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]
     obs[9:12] = est.omega
     obs[12:17] = prev_action
     return obs
@@ -126,19 +139,31 @@ def build_observation_batch(
     p_desired: np.ndarray,
     yaw_desired: np.ndarray,
     prev_action: np.ndarray,
+    frame_yaw: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`build_observation` for N drones at once: (N, 17).
 
     ``position``, ``velocity`` and ``p_desired`` (N, 3) world m and m/s,
     ``euler`` (N, 3) ZYX roll, pitch, yaw rad, ``omega`` (N, 3) body FLU rad/s,
-    ``yaw_desired`` (N,) rad, ``prev_action`` (N, 5) the applied actions.
+    ``yaw_desired`` (N,) rad, ``prev_action`` (N, 5) the applied actions,
+    ``frame_yaw`` (N,) rad the policy frame's heading (None: the world frame).
     """
     n = position.shape[0]
     obs = np.empty((n, OBS_DIM))
-    obs[:, 0:3] = position - p_desired
+    e = position - p_desired
+    if frame_yaw is None:
+        obs[:, 0:3] = e
+        obs[:, 6:9] = velocity
+    else:
+        c, s = np.cos(frame_yaw), np.sin(frame_yaw)
+        obs[:, 0] = c * e[:, 0] + s * e[:, 1]
+        obs[:, 1] = -s * e[:, 0] + c * e[:, 1]
+        obs[:, 2] = e[:, 2]
+        obs[:, 6] = c * velocity[:, 0] + s * velocity[:, 1]
+        obs[:, 7] = -s * velocity[:, 0] + c * velocity[:, 1]
+        obs[:, 8] = velocity[:, 2]
     obs[:, 3:5] = euler[:, 0:2]
     obs[:, 5] = wrap_angle_batch(euler[:, 2] - yaw_desired)
-    obs[:, 6:9] = velocity
     obs[:, 9:12] = omega
     obs[:, 12:17] = prev_action
     return obs

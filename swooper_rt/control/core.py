@@ -141,12 +141,11 @@ class FlightCore:
         self.last_command = CtbrCommand(0.0, np.zeros(3), 1.0)
         self.fc_status: FcStatus | None = None
         self._pilot_active = False
+        self.policy_frame_yaw = 0.0
         self._blind_t: float | None = None
         self._blind_start = 0.0
-        self._blind_duration = 0.0
         self._blind_rest = 0.0
         self._blind_iz = 0.0
-        self._blind_h = 0.0
         self._bias_z = 0.0
         self._ins_q = np.array([1.0, 0.0, 0.0, 0.0])
         self._ins_v = np.zeros(3)
@@ -215,7 +214,9 @@ class FlightCore:
         if landed_after_fault and (self.supervisor.level < Level.DISARM or not flying):
             self.supervisor.reset(t)
 
-        obs = build_observation(est, out.position, out.yaw, self.prev_action)
+        if not self._pilot_active and np.isfinite(est.euler[2]):
+            self.policy_frame_yaw = float(est.euler[2])
+        obs = build_observation(est, out.position, out.yaw, self.prev_action, self.policy_frame_yaw)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
         if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
             cmd, action, pilot_name = self._blind_descent(t, est)
@@ -395,20 +396,16 @@ class FlightCore:
         speed held at ``-blind_descent_mps`` by a PI loop (the integral absorbs a thrust
         model still wrong by tens of percent, e.g. OTE not yet converged at take-off),
         tilt limited to 15 deg. Touchdown (an impact spike, or resting: not moving
-        vertically for 1 s while commanded down) disarms; so does the time limit once
-        the dead-reckoned height is near the ground, and ``blind_descent_max_s`` always."""
+        vertically for 1 s while commanded down) disarms; ``blind_descent_max_s`` is the
+        hard cap."""
         scfg = self.cfg.safety
         dt = 1.0 / self.cfg.control.rate_hz
         if self._blind_t is None:
             self._blind_t = self._blind_start = t
             self._blind_rest = 0.0
             self._blind_iz = 0.0
-            height = float(est.position[2] - self.mission.home[2])
-            self._blind_h = height if np.isfinite(height) else 2.0
-            self._blind_duration = max(self._blind_h, 0.0) / scfg.blind_descent_mps + 3.0
         self._blind_t = t
         v = self._ins_v
-        self._blind_h += float(v[2]) * dt
         v_err = -scfg.blind_descent_mps - float(v[2])
         self._blind_iz = float(np.clip(self._blind_iz + 1.5 * v_err * dt, -4.0, 4.0))
         acc = np.array([-1.0 * v[0], -1.0 * v[1], GRAVITY + 2.0 * v_err + self._blind_iz])
@@ -424,10 +421,9 @@ class FlightCore:
         resting = abs(float(v[2])) < 0.08 and t - self._blind_start > 1.0
         self._blind_rest = self._blind_rest + dt if resting else 0.0
         touchdown = (self._impact and t - self._blind_start > 0.3) or self._blind_rest > 1.0
-        elapsed = t - self._blind_start
-        timed_out = (elapsed > self._blind_duration and self._blind_h < 0.3) or (
-            elapsed > scfg.blind_descent_max_s
-        )
+        # no early time limit: dead reckoning from a stale estimate cannot tell the height
+        # well enough to cut the motors in the air; touchdown detection ends the descent
+        timed_out = t - self._blind_start > scfg.blind_descent_max_s
         if touchdown or timed_out:
             why = "touchdown" if touchdown else "time limit"
             self.mission.kill(t, f"blind descent over ({why})")
@@ -456,4 +452,3 @@ def _time_key(t: object) -> float:
     except (TypeError, ValueError):
         return math.inf
     return f if math.isfinite(f) else math.inf
-

@@ -26,6 +26,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import logging
 import math
 import os
 import subprocess
@@ -69,6 +70,7 @@ __all__ = [
 ]
 
 T = TypeVar("T")
+log = logging.getLogger("swooper_rt.hil.sitl")
 FC_READY_TIMEOUT_S = 30.0
 FC_READY_HOLD_S = 2.0
 """The firmware must report no arming-disable flags this long before the autopilot may arm."""
@@ -205,9 +207,12 @@ class SitlSession:
         rt.core.mission.set_terminal(self.scenario.terminal_point(cfg.mission))
 
         async def pump() -> None:
-            while True:
+            while not proxy.done:
                 proxy.pump()
                 await asyncio.sleep(0.01)
+            # the physics process ended (or died): nothing flies any more, stop the run
+            log.warning("SITL physics process ended; stopping the run")
+            rt.loop.stop()
 
         rt.extra_tasks.append(pump)
         return rt
@@ -245,6 +250,10 @@ def daemon_priority(raise_it: bool) -> Iterator[None]:
             os.setpriority(os.PRIO_PROCESS, 0, before)
 
 
+class FcNotReady(TimeoutError):
+    """The firmware kept an arming-disable flag past the arming gate's timeout."""
+
+
 def fc_ready(link: BetaflightLink) -> bool:
     """The firmware's last status shows no arming-disable flags and the link is up."""
     s = link.last_status
@@ -267,7 +276,7 @@ async def wait_fc_ready(rt: Runtime, timeout_s: float = FC_READY_TIMEOUT_S) -> N
             since = None
         if now > deadline:
             flags = link.last_status.arming_disable_names if link.last_status else "no status"
-            raise TimeoutError(f"SITL stays blocked from arming: {flags}; link {link.stats}")
+            raise FcNotReady(f"SITL stays blocked from arming: {flags}; link {link.stats}")
         await rt.clock.sleep(0.05)
 
 
@@ -282,6 +291,7 @@ def fly_sitl(
     script: Callable[[Runtime, SitlSession], Awaitable[None]] | None = None,
     on_build: Callable[[Runtime, SitlSession], None] | None = None,
     realtime_priority: bool = True,
+    boot_attempts: int = 2,
 ) -> T:
     """Fly against the SITL and return ``finish(rt, session, t_start)`` (called before the
     session closes).
@@ -291,7 +301,37 @@ def fly_sitl(
     mission by operator commands. ``stop_when`` sees tick results with ``t``
     counted from that moment (``t_start`` on the clock). ``realtime_priority``: SCHED_FIFO
     for the SITL and the physics where permitted (see :mod:`swooper_rt.hil.sitl_physics`).
+    A firmware that never clears its arming-disable flags (BOOTGRACE stuck, docs/hil.md)
+    is shut down and booted again, up to ``boot_attempts`` boots; then FcNotReady.
     """
+    for attempt in range(1, boot_attempts + 1):
+        try:
+            return _fly_once(
+                cfg, scenario, seed, controller, policy_file, stop_when, finish, script,
+                on_build, realtime_priority,
+            )  # fmt: skip
+        except FcNotReady as exc:
+            # nothing was armed: a fresh boot of the firmware is safe (docs/hil.md, BOOTGRACE)
+            log.warning("SITL boot %d/%d never cleared arming: %s", attempt, boot_attempts, exc)
+            if attempt == boot_attempts:
+                raise
+    raise ValueError(f"boot_attempts must be >= 1, got {boot_attempts}")
+
+
+def _fly_once(
+    cfg: Config,
+    scenario: Scenario,
+    seed: int,
+    controller: str | None,
+    policy_file: str | None,
+    stop_when: Callable[[Any], bool],
+    finish: Callable[[Runtime, SitlSession, float], T],
+    script: Callable[[Runtime, SitlSession], Awaitable[None]] | None,
+    on_build: Callable[[Runtime, SitlSession], None] | None,
+    realtime_priority: bool,
+) -> T:
+    """One boot of the SITL and one flight (:func:`fly_sitl`); FcNotReady if it never
+    cleared its arming-disable flags."""
     with (
         SitlSession(cfg, scenario, seed, realtime_priority) as session,
         daemon_priority(realtime_priority),
@@ -300,10 +340,16 @@ def fly_sitl(
         if on_build is not None:
             on_build(rt, session)
         t_start = math.inf
+        not_ready: list[FcNotReady] = []
 
         async def start_mission() -> None:
             nonlocal t_start
-            await wait_fc_ready(rt)
+            try:
+                await wait_fc_ready(rt)
+            except FcNotReady as exc:
+                not_ready.append(exc)
+                rt.loop.stop()
+                return
             t_start = rt.clock.now()
             if script is None:
                 rt.core.mission.auto = True
@@ -322,6 +368,8 @@ def fly_sitl(
             await rt.run(stop_when=stop)
 
         asyncio.run(main())
+        if not_ready:
+            raise not_ready[0]
         return finish(rt, session, t_start)
 
 

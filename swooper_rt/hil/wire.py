@@ -452,10 +452,17 @@ def run_wire_mission(
 
         async def main() -> None:
             nonlocal t_start
-            await rt.start()
-            t_start = rt.clock.now()
-            rt.extra_tasks.append(pump)
-            await rt.run(stop_when=stop_when)
+            # the truth pump runs through start and shutdown: a twin process blocked on a
+            # full pipe stops serving the pty and the mocap the daemon is waiting on
+            pumping = asyncio.create_task(pump(), name="truth-pump")
+            try:
+                await rt.start()
+                t_start = rt.clock.now()
+                await rt.run(stop_when=stop_when)
+            finally:
+                pumping.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await pumping
 
         asyncio.run(main())
         proxy.finish(SHUTDOWN_TIMEOUT_S)

@@ -322,28 +322,89 @@ def _concat(parts: list[dict[str, np.ndarray]], keys: tuple[str, ...]) -> dict[s
     return out
 
 
+TEXT_ARRAYS = frozenset({"phase", "pilot", "mocap_body", "event_text", "reason_text"})
+CHUNK_GROUPS = (
+    TICK_KEYS,
+    MOCAP_KEYS,
+    IMU_KEYS,
+    ("event_tick", "event_text"),
+    ("reason_tick", "reason_text"),
+)
+"""Arrays that are rows of one table: within a chunk they must have the same length."""
+
+
+def chunk_problem(arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]]) -> str | None:
+    """Why one chunk's arrays cannot be read as rows of the log, or None.
+
+    ``shapes`` holds each key's row shape (``shape[1:]``) from the chunks accepted
+    before; a chunk must match it so that the chunks concatenate."""
+    for group in CHUNK_GROUPS:
+        lengths = set()
+        for key in group:
+            if key not in arrays:
+                return f"array {key!r} missing"
+            a = arrays[key]
+            if a.ndim == 0:
+                return f"array {key!r} is a scalar"
+            want_kind = "U" if key in TEXT_ARRAYS else "biuf"
+            if a.dtype.kind not in want_kind:
+                return f"array {key!r} has dtype {a.dtype}"
+            if key in shapes and a.shape[1:] != shapes[key]:
+                return f"array {key!r} rows are {a.shape[1:]}, earlier chunks {shapes[key]}"
+            lengths.add(a.shape[0])
+        if len(lengths) > 1:
+            return f"arrays {group[0]!r}.. have different lengths {sorted(lengths)}"
+    return None
+
+
+def _meta_problem(meta: Any) -> str | None:
+    """Why ``meta.json``'s content is not this version's header, or None."""
+    if not isinstance(meta, dict):
+        return f"meta.json holds a {type(meta).__name__}, not an object"
+    if meta.get("format") != FORMAT:
+        return f"meta.json format is {meta.get('format')!r}, not {FORMAT!r}"
+    version = meta.get("format_version", 0)
+    if isinstance(version, bool) or not isinstance(version, int):
+        return f"meta.json format_version: expected an integer, got {version!r}"
+    if version > FORMAT_VERSION:
+        return f"format version {version} is newer than this reader"
+    fields = meta.get("fields", [])
+    if not isinstance(fields, list) or not all(isinstance(f, list) for f in fields):
+        return "meta.json fields: expected a list of [name, width]"
+    if fields != [[n, w] for n, w in FIELDS]:
+        return "field layout differs from this version's"
+    for key in ("policy", "config"):
+        if meta.get(key) is not None and not isinstance(meta[key], dict):
+            return f"meta.json {key}: expected an object, got {type(meta[key]).__name__}"
+    return None
+
+
 def read_log(path: str | Path) -> FlightLog:
-    """Read a flight log directory; unreadable chunks are skipped and listed in ``bad_chunks``."""
+    """Read a flight log directory; unreadable or inconsistent chunks are skipped and
+    listed in ``bad_chunks``."""
     path = Path(path)
     try:
         meta = json.loads((path / "meta.json").read_text())
     except (OSError, ValueError) as exc:
         raise LogError(f"{path}: not a flight log (meta.json: {exc})") from None
-    if meta.get("format") != FORMAT:
-        raise LogError(f"{path}: meta.json format is {meta.get('format')!r}, not {FORMAT!r}")
-    if int(meta.get("format_version", 0)) > FORMAT_VERSION:
-        raise LogError(f"{path}: format version {meta['format_version']} is newer than this reader")
-    if [list(f) for f in meta.get("fields", [])] != [[n, w] for n, w in FIELDS]:
-        raise LogError(f"{path}: field layout differs from this version's")
+    if (problem := _meta_problem(meta)) is not None:
+        raise LogError(f"{path}: {problem}")
     parts: list[dict[str, np.ndarray]] = []
     bad: list[str] = []
+    shapes: dict[str, tuple[int, ...]] = {}
     for chunk in sorted(path.glob(CHUNK_GLOB)):
         try:
             with np.load(chunk, allow_pickle=False) as z:
-                parts.append({k: z[k] for k in z.files})
+                arrays = {k: np.asarray(z[k]) for k in z.files}
+            problem = chunk_problem(arrays, shapes)
         except Exception as exc:
-            bad.append(f"{chunk.name}: {exc}")
-            log.warning("flight log %s: chunk %s unreadable: %s", path, chunk.name, exc)
+            problem = str(exc) or type(exc).__name__
+        if problem is not None:
+            bad.append(f"{chunk.name}: {problem}")
+            log.warning("flight log %s: chunk %s unreadable: %s", path, chunk.name, problem)
+            continue
+        parts.append(arrays)
+        shapes.update({k: a.shape[1:] for k, a in arrays.items()})
     summary = None
     if (path / "summary.json").exists():
         try:

@@ -232,7 +232,10 @@ class RerunScene:
         rates_cmd = np.asarray(s.get("rates_cmd"))
         omega = np.asarray(s.get("omega"))
         values: dict[str, list[float]] = {
-            "plots/position_error": [float(v) for v in obs[0:3]],
+            "plots/position_error": [
+                float(v)
+                for v in np.asarray(s.get("position")) - np.asarray(s.get("desired_position"))
+            ],
             "plots/yaw_error": [float(obs[5])],
             "plots/speed": [float(np.linalg.norm(s.get("velocity")))],
             "plots/rates/roll": [float(rates_cmd[0]), float(omega[0])],

@@ -15,6 +15,8 @@ class YawCurriculum:
         self._hits = 0
         self._episodes = 0
         self.widenings = 0
+        self.frozen = False
+        """Set by evaluations: episodes are still counted, the range never changes."""
 
     @property
     def at_max(self) -> bool:
@@ -29,7 +31,7 @@ class YawCurriculum:
             return False
         rate = self._hits / self._episodes
         self._hits = self._episodes = 0
-        if rate >= self.cfg.threshold and not self.at_max:
+        if rate >= self.cfg.threshold and not self.at_max and not self.frozen:
             self.range_deg = min(self.range_deg + self.cfg.step_deg, self.cfg.max_deg)
             self.widenings += 1
             return True

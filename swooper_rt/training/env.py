@@ -119,6 +119,7 @@ class SwoopVecEnv(VecEnv):
         self.ep_return = np.zeros(n)
         self.prev_action = np.zeros((n, ACT_DIM))
         self.p_des, self.yaw_des = z3(), np.zeros(n)
+        self.frame_yaw = np.zeros(n)  # heading at the (virtual) policy hand-over
         self.k_est = np.ones(n)
         self.latency = np.zeros(n)
         self.mocap_delay = np.zeros(n, dtype=np.int64)
@@ -161,6 +162,7 @@ class SwoopVecEnv(VecEnv):
         b = self.body
         b.p[idx], b.v[idx], b.w[idx] = p0, v0, 0.0
         b.q[idx] = yaw_quat_batch(yaw0)
+        self.frame_yaw[idx] = yaw0
         b.mass[idx] = mass
         b.inertia[idx] = np.asarray(a.inertia_kgm2) * (mass / a.mass_kg)[:, None]
         full = 4.0 * a.max_thrust_per_motor_n * gain / mass  # m/s^2 at full motor output
@@ -254,7 +256,7 @@ class SwoopVecEnv(VecEnv):
     def _obs(self, s: np.ndarray) -> np.ndarray:
         pd, yd = self._desired()
         return build_observation_batch(
-            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action
+            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action, self.frame_yaw
         ).astype(np.float32)
 
     # ------------------------------------------------------------------ VecEnv API

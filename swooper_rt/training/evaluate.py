@@ -1,0 +1,86 @@
+"""A policy file flown deterministically in the training environment.
+
+``python -m swooper_rt.training.evaluate POLICY.npz [--task fly|grasp] [--episodes N]
+[--yaw-range DEG] [--config FILE] [--json]``: one episode per drone, randomisation as
+configured; the same NumPy network the runtime flies (``Policy.mlp.forward_batch``),
+so this is the training-side figure of the cross-simulator check (the twin's is
+``swooper-rt eval``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swooper_rt.control.policy import Policy, load_policy
+from swooper_rt.training.config import TrainingConfig, load_training_config
+from swooper_rt.training.env import SwoopVecEnv
+
+
+def evaluate_in_env(
+    policy: Policy,
+    cfg: TrainingConfig,
+    task: str = "grasp",
+    episodes: int = 256,
+    seed: int = 0,
+    yaw_range_deg: float | None = None,
+) -> dict[str, Any]:
+    """First episode of each of ``episodes`` drones: success, crash and grasp rates,
+    mean grasp speed (m/s) and the final distance to the desired position (m)."""
+    env = SwoopVecEnv(cfg, task, n_envs=episodes, seed=seed, scaling=policy.scaling)  # type: ignore[arg-type]
+    if yaw_range_deg is not None:
+        env.curriculum.range_deg = float(yaw_range_deg)
+        env.curriculum.frozen = True
+    obs = env.reset()
+    first: list[dict[str, Any] | None] = [None] * episodes
+    dist = np.full(episodes, np.nan)
+    while any(f is None for f in first):
+        raw = policy.mlp.forward_batch(obs)
+        obs, _, done, infos = env.step_actions(raw)
+        for i in np.flatnonzero(done):
+            if first[i] is None:
+                first[i] = infos[i]
+                dist[i] = float(np.linalg.norm(infos[i]["terminal_observation"][0:3]))
+    got = [f for f in first if f is not None]
+    speeds = [f["grasp_speed"] for f in got if f["grasped"] and np.isfinite(f["grasp_speed"])]
+    return {
+        "task": task,
+        "episodes": episodes,
+        "yaw_range_deg": float(env.curriculum.range_deg),
+        "success_rate": float(np.mean([f["is_success"] for f in got])),
+        "tracked_rate": float(np.mean([f.get("tracked", False) for f in got])),
+        "crash_rate": float(np.mean([f["crash"] for f in got])),
+        "grasp_rate": float(np.mean([f["grasped"] for f in got])),
+        "mean_grasp_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
+        "final_distance_m_median": float(np.median(dist)),
+        "final_distance_m_p90": float(np.percentile(dist, 90)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.evaluate")
+    ap.add_argument("policy")
+    ap.add_argument("--task", choices=["fly", "grasp"], default="grasp")
+    ap.add_argument("--episodes", type=int, default=256)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--yaw-range", type=float, default=None, help="fly: yaw range (deg)")
+    ap.add_argument("--config", default=str(Path("config/training/swooper.yaml")))
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args(argv)
+    cfg = load_training_config(a.config)
+    r = evaluate_in_env(load_policy(a.policy), cfg, a.task, a.episodes, a.seed, a.yaw_range)
+    if a.json:
+        print(json.dumps(r))
+    else:
+        for k, v in r.items():
+            print(f"{k:26s} {v}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

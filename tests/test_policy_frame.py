@@ -1,0 +1,54 @@
+"""The policy sees positions and velocities in the frame of its hand-over heading.
+
+A lockstep HIL mission with the drone hovering at 90 deg hands over to a policy
+(random small weights, so it flies a little and the fallback takes over on the
+approach timeout); every policy tick's observation must be the world errors turned
+by the heading the drone had on the first policy tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from swooper_rt.config import load_config
+from swooper_rt.control.contract import ActionScaling
+from swooper_rt.control.core import TickResult
+from swooper_rt.control.policy import save_policy
+from swooper_rt.hil.runner import run_mission
+from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+pytest.importorskip("pybullet")
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_policy_observation_is_in_the_hand_over_frame(tmp_path: Path) -> None:
+    rnd = np.random.default_rng(0)
+    sizes = [17, 64, 64, 5]
+    ws = [rnd.normal(0, 0.02, (o, i)) for i, o in itertools.pairwise(sizes)]
+    bs = [np.zeros(o) for o in sizes[1:]]
+    bs[-1][4] = 1.0  # gripper open
+    policy = save_policy(tmp_path / "p.npz", ws, bs, ActionScaling(), {"tool": "test"})
+    cfg = load_config(ROOT / "config" / "hil.yaml")
+    cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, approach_timeout_s=1.0))
+    sc = load_scenario(find_scenario("default"))
+    sc = dataclasses.replace(sc, spec=dataclasses.replace(sc.spec, hover_yaw_deg=90.0))
+    ticks: list[TickResult] = []
+    run_mission(cfg, sc, seed=1, controller="policy", policy_file=str(policy), sinks=[ticks.append])
+    flown = [r for r in ticks if r.pilot == "policy"]
+    assert len(flown) > 10
+    frame = float(flown[0].estimate.euler[2])
+    assert abs(frame - math.pi / 2) < 0.2
+    c, s = math.cos(frame), math.sin(frame)
+    turn = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    for r in flown:
+        e = r.estimate.position - r.desired_position
+        np.testing.assert_allclose(r.observation[0:3], turn @ e, atol=1e-9)
+        np.testing.assert_allclose(r.observation[6:9], turn @ r.estimate.velocity, atol=1e-9)
+    world_e = flown[0].estimate.position - flown[0].desired_position
+    assert np.linalg.norm(flown[0].observation[0:2] - world_e[0:2]) > 0.1
