@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, get_args
 
+import numpy as np
 import pytest
 
 from swooper_rt.config import ConfigError, default_config_path, load_config
@@ -109,6 +110,32 @@ def test_mocap_dropout_in_hover_triggers_blind_descent() -> None:
     assert "mocap lost" in reasons(ticks)
     assert "-> BLIND_DESCENT" in transitions(res)
     assert not any(t.estimate.mocap_age < 0.05 for t in ticks if t.t > inj.t_start + 0.2)
+
+
+@pytest.mark.hil
+def test_blind_descent_brakes_before_it_sinks() -> None:
+    """Mocap lost early in the approach (the drone accelerating towards the table at
+    ~1 m/s): the blind descent holds its height while it brakes and only then sinks,
+    and it comes down without a crash. (Sinking while braking lost ~0.2 m of height
+    before the drone slowed and put it on the table's edge.)"""
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    cfg = load_config(default_config_path(True))
+    inj = FaultInjector(FaultSpec("mocap_dropout", phase="APPROACH", delay_s=0.2))
+    rows: list = []
+
+    def setup(rt: Any, twin: Any) -> None:
+        inj(rt, twin)
+        rt.loop.sinks.append(lambda r: rows.append((r.pilot, twin.truth())))
+
+    res = run_mission(cfg, load_scenario(find_scenario("table1_a")), 1, "classical", setup=setup)
+    blind = [truth for pilot, truth in rows if pilot == "blind"]
+    assert len(blind) > 30 and not res.crashed
+    assert float(np.hypot(*blind[0].velocity[:2])) > 0.6, "lost mocap while fast"
+    slow = next(k for k, tr in enumerate(blind) if float(np.hypot(*tr.velocity[:2])) < 0.2)
+    assert blind[0].position[2] - blind[slow].position[2] < 0.08
+    assert blind[-1].position[2] < blind[slow].position[2] - 0.3, "then it descends"
 
 
 @pytest.mark.hil

@@ -39,8 +39,8 @@ grasp:
   near_start_m: [0.1, 0.4]
   near_start_up_m: 0.05
   near_start_yaw_deg: 10
-stage1: {total_steps: 9000000, learning_rate: 0.001, n_steps: 128, batch_size: 1024,
-         n_epochs: 5, log_std_init: -1.0}
+stage1: {total_steps: 6000000, learning_rate: 0.001, n_steps: 128, batch_size: 1024,
+         n_epochs: 5, log_std_init: -1.6}
 stage2: {total_steps: 4000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
 scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,

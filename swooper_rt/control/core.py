@@ -75,6 +75,17 @@ FC_STATUS_SETTLE_S = 0.3
 FRESH_FOR_INERTIAL_S = 0.05
 """Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
 IMPACT_MPS2 = 6.0
+BLIND_BRAKE_GAIN = 2.5
+"""1/s: blind-descent horizontal braking, acceleration = -gain * inertial velocity. A
+swoop or a carry loses mocap at over 1 m/s, often next to the table."""
+BLIND_HOLD_GAIN = 1.0
+"""1/s: the same once braked (descending)."""
+BLIND_BRAKE_MAX_MPS2 = 4.0
+BLIND_MAX_TILT_DEG = 25.0
+BLIND_BRAKED_MPS = 0.15
+"""Blind descent holds its height until the inertial horizontal speed is below this (m/s),
+or for at most ``BLIND_BRAKE_MAX_S``."""
+BLIND_BRAKE_MAX_S = 1.5
 """Upward world acceleration beyond this in blind descent is taken as touchdown (m/s^2)."""
 
 
@@ -146,6 +157,8 @@ class FlightCore:
         self._blind_start = 0.0
         self._blind_rest = 0.0
         self._blind_iz = 0.0
+        self._blind_braked = False
+        self._blind_descent_t = 0.0
         self._bias_z = 0.0
         self._ins_q = np.array([1.0, 0.0, 0.0, 0.0])
         self._ins_v = np.zeros(3)
@@ -392,11 +405,12 @@ class FlightCore:
 
     def _blind_descent(self, t: float, est: StateEstimate) -> tuple[CtbrCommand, np.ndarray, str]:
         """Level descent without mocap (BLIND_DESCENT), on the inertial attitude and
-        velocity of :meth:`_track_inertial`: horizontal speed braked to zero, vertical
-        speed held at ``-blind_descent_mps`` by a PI loop (the integral absorbs a thrust
-        model still wrong by tens of percent, e.g. OTE not yet converged at take-off),
-        tilt limited to 15 deg. Touchdown (an impact spike, or resting: not moving
-        vertically for 1 s while commanded down) disarms; ``blind_descent_max_s`` is the
+        velocity of :meth:`_track_inertial`. Horizontal speed is braked to zero first
+        while the height is held, then the vertical speed is held at
+        ``-blind_descent_mps``; a PI loop on vertical speed (the integral absorbs a thrust
+        model still wrong by tens of percent, e.g. OTE not yet converged at take-off); tilt
+        limited to ``BLIND_MAX_TILT_DEG``. Touchdown (an impact spike, or resting: not
+        moving vertically for 1 s of descent) disarms; ``blind_descent_max_s`` is the
         hard cap."""
         scfg = self.cfg.safety
         dt = 1.0 / self.cfg.control.rate_hz
@@ -404,21 +418,33 @@ class FlightCore:
             self._blind_t = self._blind_start = t
             self._blind_rest = 0.0
             self._blind_iz = 0.0
+            self._blind_braked = False
+            self._blind_descent_t = t
         self._blind_t = t
         v = self._ins_v
-        v_err = -scfg.blind_descent_mps - float(v[2])
+        # brake first, then descend: a drone losing mocap mid-swoop is low and fast next to
+        # the table, and sinking while it brakes carried it onto the table's edge
+        if not self._blind_braked:
+            slow = float(np.hypot(v[0], v[1])) < BLIND_BRAKED_MPS
+            self._blind_braked = slow or t - self._blind_start > BLIND_BRAKE_MAX_S
+            self._blind_descent_t = t
+        v_err = (-scfg.blind_descent_mps if self._blind_braked else 0.0) - float(v[2])
         self._blind_iz = float(np.clip(self._blind_iz + 1.5 * v_err * dt, -4.0, 4.0))
-        acc = np.array([-1.0 * v[0], -1.0 * v[1], GRAVITY + 2.0 * v_err + self._blind_iz])
-        acc[:2] = np.clip(acc[:2], -2.0, 2.0)
+        # firm braking while fast; once braked a soft hold, since the inertial velocity
+        # drifts (~0.1-0.2 m/s per s) and a stiff loop would fly that drift
+        gain = BLIND_HOLD_GAIN if self._blind_braked else BLIND_BRAKE_GAIN
+        acc = np.array([-gain * v[0], -gain * v[1], GRAVITY + 2.0 * v_err + self._blind_iz])
+        acc[:2] = np.clip(acc[:2], -BLIND_BRAKE_MAX_MPS2, BLIND_BRAKE_MAX_MPS2)
         acc[2] = float(np.clip(acc[2], 0.4 * GRAVITY, 1.2 * GRAVITY))
-        acc = limit_tilt(acc, math.radians(15.0))
+        acc = limit_tilt(acc, math.radians(BLIND_MAX_TILT_DEG))
         r = quat_to_rotmat(self._ins_q)
         thrust = float(acc @ r[:, 2])
         _, _, yaw = quat_to_euler_zyx(self._ins_q)
         e_r = attitude_error(r, desired_rotation(acc / np.linalg.norm(acc), yaw))
         rates = np.clip(-6.0 * e_r, -3.0, 3.0)
         rates = np.where(np.isfinite(rates), rates, 0.0)
-        resting = abs(float(v[2])) < 0.08 and t - self._blind_start > 1.0
+        descending_s = t - self._blind_descent_t if self._blind_braked else 0.0
+        resting = abs(float(v[2])) < 0.08 and descending_s > 1.0
         self._blind_rest = self._blind_rest + dt if resting else 0.0
         touchdown = (self._impact and t - self._blind_start > 0.3) or self._blind_rest > 1.0
         # no early time limit: dead reckoning from a stale estimate cannot tell the height
