@@ -97,3 +97,25 @@ def test_export_round_trip_matches_model_predict(tmp_path) -> None:
     m2, vn2 = _load_stage(tmp_path / "s1")
     assert isinstance(m2, PPO) and isinstance(vn2, VecNormalize)
     np.testing.assert_allclose(vn2.obs_rms.mean, vn.obs_rms.mean)
+
+
+def test_grasp_alive_bonus_is_stage_2s_own(tmp_path) -> None:
+    """``reward.grasp_alive_bonus`` replaces ``alive_bonus`` in the grasp task only."""
+    base = tiny_config(tmp_path)
+    rewards = {}
+    for task in ("fly", "grasp"):
+        for bonus in (None, 0.5):
+            cfg = dataclasses.replace(
+                base, reward=dataclasses.replace(base.reward, grasp_alive_bonus=bonus)
+            )
+            env = SwoopVecEnv(cfg, task, n_envs=4, seed=2)
+            env.reset()
+            a = np.zeros((4, 5))
+            a[:, 4] = 1.0
+            _, r, done, _ = env.step_actions(a)
+            assert not done.any()
+            rewards[task, bonus] = r
+    np.testing.assert_allclose(rewards["fly", None], rewards["fly", 0.5], atol=1e-6)
+    np.testing.assert_allclose(
+        rewards["grasp", None] - rewards["grasp", 0.5], base.reward.alive_bonus - 0.5, atol=1e-5
+    )

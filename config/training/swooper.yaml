@@ -9,8 +9,8 @@ normalize_obs: true
 normalize_reward: true
 checkpoint_every_steps: 2000000
 action: {thrust_offset: 9.80665, thrust_scale: 9.80665, rate_scale: [3.0, 3.0, 2.0]}
-reward: {l1: 1.0, l2: 0.1, l3: 0.1, l4: 0.4, l5: 10.0, l6: 4.0, l7: 5.0, crash: -10.0,
-         alive_bonus: 2.0,         fly_terms_in_grasp: true}
+reward: {l1: 1.0, l2: 0.5, l3: 0.1, l4: 0.4, l5: 10.0, l6: 4.0, l7: 5.0, crash: -10.0,
+         alive_bonus: 2.0, grasp_alive_bonus: 0.5, fly_terms_in_grasp: true}
 randomization:
   enabled: true
   mass_frac: 0.2
@@ -41,7 +41,7 @@ grasp:
   near_start_yaw_deg: 10
 stage1: {total_steps: 6000000, learning_rate: 0.001, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.6}
-stage2: {total_steps: 4000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
+stage2: {total_steps: 6000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
          n_epochs: 5, log_std_init: -1.0}
 scratch: {total_steps: 20000000, learning_rate: 0.0003, n_steps: 128, batch_size: 1024,
           n_epochs: 5, log_std_init: -0.5}

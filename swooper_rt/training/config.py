@@ -29,6 +29,10 @@ class RewardConfig:
     alive_bonus: float = rng(2.0, 0.0, 100.0)
     """Constant reward per step in flight (not in the paper: with only penalties per step,
     crashing early (-10) beats flying a 5 s episode, and PPO learns to crash)."""
+    grasp_alive_bonus: float | None = rng(None, 0.0, 100.0)
+    """Stage 2's alive bonus (None: ``alive_bonus``). Smaller than stage 1's: with 2 per
+    step, holding off the table for the whole episode (about 720) outweighed the risk of
+    a crash next to it, and stage 2 unlearned its first grasps."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
 

@@ -420,7 +420,8 @@ class SwoopVecEnv(VecEnv):
         pd, yd = self._desired()
         yaw_true = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
         reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, w)
-        reward += w.alive_bonus
+        grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
+        reward += w.alive_bonus if self.task == "fly" else grasp_bonus
         success = np.zeros(n, dtype=bool)
         ended = np.zeros(n, dtype=bool)
         if self.task == "grasp":
