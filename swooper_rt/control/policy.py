@@ -40,7 +40,7 @@ from swooper_rt.control.contract import ACT_DIM, ACTION_LAYOUT, OBS_DIM, OBS_LAY
 
 FORMAT = "swooper-policy"
 FORMAT_VERSION = 1
-BUNDLED_NAME = "swooper-v1.npz"
+BUNDLED_NAME = "swooper-v2.npz"
 
 
 class PolicyError(ValueError):
