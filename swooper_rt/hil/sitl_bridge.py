@@ -304,73 +304,59 @@ def fly_sitl(
     A firmware that never clears its arming-disable flags (BOOTGRACE stuck, docs/hil.md)
     is shut down and booted again, up to ``boot_attempts`` boots; then FcNotReady.
     """
+
+    def one_boot() -> T:
+        """One boot of the SITL and one flight; FcNotReady if it never cleared its
+        arming-disable flags."""
+        with (
+            SitlSession(cfg, scenario, seed, realtime_priority) as session,
+            daemon_priority(realtime_priority),
+        ):
+            rt = session.build(controller, policy_file, auto=False)
+            if on_build is not None:
+                on_build(rt, session)
+            t_start = math.inf
+            not_ready: list[FcNotReady] = []
+
+            async def start_mission() -> None:
+                nonlocal t_start
+                try:
+                    await wait_fc_ready(rt)
+                except FcNotReady as exc:
+                    not_ready.append(exc)
+                    rt.loop.stop()
+                    return
+                t_start = rt.clock.now()
+                if script is None:
+                    rt.core.mission.auto = True
+                    await asyncio.Event().wait()
+                else:
+                    await script(rt, session)
+                    rt.loop.stop()
+
+            def stop(r: Any) -> bool:
+                return r.t >= t_start and stop_when(dataclasses.replace(r, t=r.t - t_start))
+
+            rt.extra_tasks.append(start_mission)
+
+            async def main() -> None:
+                await rt.start()
+                await rt.run(stop_when=stop)
+
+            asyncio.run(main())
+            if not_ready:
+                raise not_ready[0]
+            return finish(rt, session, t_start)
+
     for attempt in range(1, boot_attempts + 1):
         try:
-            return _fly_once(
-                cfg, scenario, seed, controller, policy_file, stop_when, finish, script,
-                on_build, realtime_priority,
-            )  # fmt: skip
+            return one_boot()
         except FcNotReady as exc:
             # nothing was armed: a fresh boot of the firmware is safe (docs/hil.md, BOOTGRACE)
             log.warning("SITL boot %d/%d never cleared arming: %s", attempt, boot_attempts, exc)
             if attempt == boot_attempts:
                 raise
     raise ValueError(f"boot_attempts must be >= 1, got {boot_attempts}")
-
-
-def _fly_once(
-    cfg: Config,
-    scenario: Scenario,
-    seed: int,
-    controller: str | None,
-    policy_file: str | None,
-    stop_when: Callable[[Any], bool],
-    finish: Callable[[Runtime, SitlSession, float], T],
-    script: Callable[[Runtime, SitlSession], Awaitable[None]] | None,
-    on_build: Callable[[Runtime, SitlSession], None] | None,
-    realtime_priority: bool,
-) -> T:
-    """One boot of the SITL and one flight (:func:`fly_sitl`); FcNotReady if it never
-    cleared its arming-disable flags."""
-    with (
-        SitlSession(cfg, scenario, seed, realtime_priority) as session,
-        daemon_priority(realtime_priority),
-    ):
-        rt = session.build(controller, policy_file, auto=False)
-        if on_build is not None:
-            on_build(rt, session)
-        t_start = math.inf
-        not_ready: list[FcNotReady] = []
-
-        async def start_mission() -> None:
-            nonlocal t_start
-            try:
-                await wait_fc_ready(rt)
-            except FcNotReady as exc:
-                not_ready.append(exc)
-                rt.loop.stop()
-                return
-            t_start = rt.clock.now()
-            if script is None:
-                rt.core.mission.auto = True
-                await asyncio.Event().wait()
-            else:
-                await script(rt, session)
-                rt.loop.stop()
-
-        def stop(r: Any) -> bool:
-            return r.t >= t_start and stop_when(dataclasses.replace(r, t=r.t - t_start))
-
-        rt.extra_tasks.append(start_mission)
-
-        async def main() -> None:
-            await rt.start()
-            await rt.run(stop_when=stop)
-
-        asyncio.run(main())
-        if not_ready:
-            raise not_ready[0]
-        return finish(rt, session, t_start)
 
 
 def run_sitl_mission(
