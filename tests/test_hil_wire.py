@@ -232,7 +232,12 @@ def test_betaflight_link_handshakes_and_flies_rc_through_the_pty(twin: Twin) -> 
             enc = RcEncoder(wcfg.rates, wcfg.drivers.fc)
             link.set_rc(enc.encode(0.0, np.zeros(3), True))
             runner = asyncio.create_task(link.run(inbox, WallClock()))
+            # at least 0.6 s, and until 20 IMU samples came (a loaded CI host is slower)
             await asyncio.sleep(0.6)
+            for _ in range(50):
+                if link.stats["imu_samples"] >= 20:
+                    break
+                await asyncio.sleep(0.1)
             rc = await link.read_rc()
             await link.close()
             await asyncio.wait_for(runner, 2.0)
