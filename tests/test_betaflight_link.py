@@ -382,3 +382,40 @@ async def test_device_gone_ends_run_with_link_lost(fake: FakeFc) -> None:
     with pytest.raises(DriverError):
         await link.request(Cmd.API_VERSION)
     await link.close()
+
+
+async def test_a_swallowed_cancel_still_stops_the_scheduler(fake: FakeFc) -> None:
+    """Python 3.11's ``asyncio.wait_for`` can swallow a cancel that arrives together with
+    the reply; the scheduler must still stop at its next slot (a shutdown against the SITL
+    once waited 2 s for it)."""
+    link = BetaflightLink(_cfg(fake.path, rc_rate_hz=100.0, request_timeout_s=0.5))
+    await link.start()
+    link.set_rc([1500] * 8)
+    fake.delay_s = 0.05  # the scheduler is always waiting on a reply
+    real_send_rc, real_poll = link.send_rc, link.poll
+
+    async def send_rc_swallowing_cancel() -> bool:
+        try:
+            return await real_send_rc()
+        except asyncio.CancelledError:
+            return True  # what the 3.11 race looks like from here
+
+    async def poll_swallowing_cancel(cmds):  # type: ignore[no-untyped-def]
+        try:
+            return await real_poll(cmds)
+        except asyncio.CancelledError:
+            return {}
+
+    link.send_rc = send_rc_swallowing_cancel  # type: ignore[method-assign]
+    link.poll = poll_swallowing_cancel  # type: ignore[method-assign]
+    task = asyncio.create_task(link.run(Inbox(), WallClock()))
+    await asyncio.sleep(0.2)
+    task.cancel()
+    done, _ = await asyncio.wait([task], timeout=1.0)
+    try:
+        assert task in done, "the scheduler ignored its cancel"
+        assert task.cancelled()
+    finally:
+        await link.close()
+        if not task.done():
+            await asyncio.wait([task], timeout=2.0)

@@ -493,7 +493,12 @@ class BetaflightLink:
         }
         now = clock.now()
         due = {k: now for k, p in periods.items() if p > 0}
+        task = asyncio.current_task()
         while not self._closed:
+            if task is not None and task.cancelling():
+                # Python 3.11's wait_for can swallow a cancel that arrives as its reply
+                # does; the request counter still shows it, so honour it here
+                raise asyncio.CancelledError
             now = clock.now()
             if self._transport is None:
                 if self._link_ok:
