@@ -105,7 +105,20 @@ class Pilot:
         self, rates: np.ndarray, gyro: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Torque indicators 0.25 s and 0.5 s after the stimulus (no physics: the I-term
-        integrates any rate error, so the indicator grows unless setpoint and gyro agree)."""
+        integrates any rate error, so the indicator grows unless setpoint and gyro agree).
+
+        Exactly zero on every axis at both times means no motor packet reflected the
+        stimulus (a realtime stall of the firmware on a busy host, seen once in CI), not a
+        sign: that is flown once more. A wrong sign is non-zero and never retried."""
+        for _ in range(2):
+            early, late = await self._respond_once(rates, gyro)
+            if np.any(early != 0.0) or np.any(late != 0.0):
+                break
+        return early, late
+
+    async def _respond_once(
+        self, rates: np.ndarray, gyro: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         await self.arm()
         self.link.set_rc(self.encoder.encode(THROTTLE, np.zeros(3), armed=True))
         await asyncio.sleep(0.15)
