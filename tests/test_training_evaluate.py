@@ -52,3 +52,15 @@ def test_hover_thrust_survives_and_reports_the_distance(cfg, tmp_path: Path, cap
     assert main([str(path), "--task", "grasp", "--episodes", "4", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["task"] == "grasp" and out["episodes"] == 4 and out["grasp_rate"] == 0.0
+
+
+def test_bad_policy_or_config_file_exits_2_naming_it(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a policy")
+    assert main([str(bad)]) == 2
+    assert "bad.npz" in capsys.readouterr().err
+    cfg = tmp_path / "t.yaml"
+    cfg.write_text("seed: high\n")
+    good = constant_policy(tmp_path / "p.npz", [0, 0, 0, 0, 1], ActionScaling())
+    assert main([str(good), "--config", str(cfg)]) == 2
+    assert "seed" in capsys.readouterr().err

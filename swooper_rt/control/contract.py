@@ -151,17 +151,11 @@ def build_observation_batch(
     n = position.shape[0]
     obs = np.empty((n, OBS_DIM))
     e = position - p_desired
-    if frame_yaw is None:
-        obs[:, 0:3] = e
-        obs[:, 6:9] = velocity
-    else:
-        c, s = np.cos(frame_yaw), np.sin(frame_yaw)
-        obs[:, 0] = c * e[:, 0] + s * e[:, 1]
-        obs[:, 1] = -s * e[:, 0] + c * e[:, 1]
-        obs[:, 2] = e[:, 2]
-        obs[:, 6] = c * velocity[:, 0] + s * velocity[:, 1]
-        obs[:, 7] = -s * velocity[:, 0] + c * velocity[:, 1]
-        obs[:, 8] = velocity[:, 2]
+    c, s = (1.0, 0.0) if frame_yaw is None else (np.cos(frame_yaw), np.sin(frame_yaw))
+    for i, vec in ((0, e), (6, velocity)):
+        obs[:, i] = c * vec[:, 0] + s * vec[:, 1]
+        obs[:, i + 1] = -s * vec[:, 0] + c * vec[:, 1]
+        obs[:, i + 2] = vec[:, 2]
     obs[:, 3:5] = euler[:, 0:2]
     obs[:, 5] = wrap_angle_batch(euler[:, 2] - yaw_desired)
     obs[:, 9:12] = omega

@@ -75,18 +75,20 @@ FC_STATUS_SETTLE_S = 0.3
 FRESH_FOR_INERTIAL_S = 0.05
 """Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
 IMPACT_MPS2 = 6.0
+"""Upward world acceleration beyond this in blind descent is taken as touchdown (m/s^2)."""
 BLIND_BRAKE_GAIN = 2.5
 """1/s: blind-descent horizontal braking, acceleration = -gain * inertial velocity. A
 swoop or a carry loses mocap at over 1 m/s, often next to the table."""
 BLIND_HOLD_GAIN = 1.0
 """1/s: the same once braked (descending)."""
 BLIND_BRAKE_MAX_MPS2 = 4.0
+"""Largest horizontal braking acceleration commanded in blind descent (m/s^2)."""
 BLIND_MAX_TILT_DEG = 25.0
+"""Tilt limit of the blind descent's thrust vector (deg)."""
 BLIND_BRAKED_MPS = 0.15
 """Blind descent holds its height until the inertial horizontal speed is below this (m/s),
 or for at most ``BLIND_BRAKE_MAX_S``."""
 BLIND_BRAKE_MAX_S = 1.5
-"""Upward world acceleration beyond this in blind descent is taken as touchdown (m/s^2)."""
 
 
 @dataclass(slots=True)

@@ -210,9 +210,9 @@ class SitlSession:
             while not proxy.done:
                 proxy.pump()
                 await asyncio.sleep(0.01)
-            # the physics process ended (or died): nothing flies any more, stop the run
+            # the physics process ended (or died): nothing flies any more, and this task
+            # ending ends Runtime.run
             log.warning("SITL physics process ended; stopping the run")
-            rt.loop.stop()
 
         rt.extra_tasks.append(pump)
         return rt

@@ -333,7 +333,7 @@ CHUNK_GROUPS = (
 """Arrays that are rows of one table: within a chunk they must have the same length."""
 
 
-def chunk_problem(arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]]) -> str | None:
+def _chunk_problem(arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]]) -> str | None:
     """Why one chunk's arrays cannot be read as rows of the log, or None.
 
     ``shapes`` holds each key's row shape (``shape[1:]``) from the chunks accepted
@@ -395,8 +395,8 @@ def read_log(path: str | Path) -> FlightLog:
     for chunk in sorted(path.glob(CHUNK_GLOB)):
         try:
             with np.load(chunk, allow_pickle=False) as z:
-                arrays = {k: np.asarray(z[k]) for k in z.files}
-            problem = chunk_problem(arrays, shapes)
+                arrays = {k: z[k] for k in z.files}
+            problem = _chunk_problem(arrays, shapes)
         except Exception as exc:
             problem = str(exc) or type(exc).__name__
         if problem is not None:

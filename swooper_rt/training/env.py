@@ -104,6 +104,10 @@ class SwoopVecEnv(VecEnv):
         self.obj_spec = obj
         self.obj_half = object_half_extents(obj)
         self.curriculum = YawCurriculum(cfg.curriculum)
+        w = cfg.reward
+        grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
+        self.alive_bonus = w.alive_bonus if task == "fly" else grasp_bonus
+        """Reward per step in flight: ``reward.alive_bonus``, or stage 2's own."""
         self.track_steps = round(cfg.curriculum.track_s / self.period)
         self.hover = np.array([0.0, 0.0, self.rt.mission.hover_height_m])
         self._alloc(n)
@@ -420,8 +424,7 @@ class SwoopVecEnv(VecEnv):
         pd, yd = self._desired()
         yaw_true = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
         reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, w)
-        grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
-        reward += w.alive_bonus if self.task == "fly" else grasp_bonus
+        reward += self.alive_bonus
         success = np.zeros(n, dtype=bool)
         ended = np.zeros(n, dtype=bool)
         if self.task == "grasp":

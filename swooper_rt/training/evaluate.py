@@ -12,12 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swooper_rt.control.policy import Policy, load_policy
+from swooper_rt.config import ConfigError
+from swooper_rt.control.policy import Policy, PolicyError, load_policy
 from swooper_rt.training.config import TrainingConfig, load_training_config
 from swooper_rt.training.env import SwoopVecEnv
 
@@ -69,11 +69,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--yaw-range", type=float, default=None, help="fly: yaw range (deg)")
-    ap.add_argument("--config", default=str(Path("config/training/swooper.yaml")))
+    ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
-    cfg = load_training_config(a.config)
-    r = evaluate_in_env(load_policy(a.policy), cfg, a.task, a.episodes, a.seed, a.yaw_range)
+    if a.episodes < 1:
+        ap.error("--episodes: expected a positive number")
+    try:
+        cfg = load_training_config(a.config)
+        policy = load_policy(a.policy)
+    except (ConfigError, PolicyError) as exc:
+        print(f"{ap.prog}: {exc}", file=sys.stderr)
+        return 2
+    r = evaluate_in_env(policy, cfg, a.task, a.episodes, a.seed, a.yaw_range)
     if a.json:
         print(json.dumps(r))
     else:
