@@ -28,16 +28,13 @@ from swooper_rt.drivers.sitl import (
     STATE_PORT,
     HostLock,
     find_sitl_binary,
+    state_timestamp,
 )
 from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.sitl_bridge import SITL_PIDS, ExternalMotorFc, fly_sitl, pid_payload
-from swooper_rt.hil.sitl_physics import (
-    SitlPhysics,
-    raise_process_priority,
-    state_timestamp,
-)
+from swooper_rt.hil.sitl_physics import SitlPhysics, raise_process_priority
 from tests.conftest import CONFIG_DIR
 
 pytestmark = [pytest.mark.hil, pytest.mark.sitl]

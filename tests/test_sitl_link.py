@@ -9,6 +9,8 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
 import time
@@ -192,14 +194,17 @@ async def test_scheduler_rates_against_firmware(rig: SitlRig) -> None:
     link = await _link(rig, rc_rate_hz=50.0, imu_rate_hz=25.0, status_rate_hz=5.0)
     link.set_rc([1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000])
     inbox = Inbox()
+    t0 = time.monotonic()
     task = asyncio.create_task(link.run(inbox, WallClock()))
     await asyncio.sleep(2.0)
     await link.close()
     await task
+    elapsed = time.monotonic() - t0
     s = link.stats
-    assert 90 <= s["rc_sent"] <= 102
-    assert 45 <= s["imu_samples"] <= 52
-    assert s["status_updates"] >= 8
+    # Never above the configured rates; below them only by what a loaded host costs.
+    assert 0.8 * 50.0 * elapsed <= s["rc_sent"] <= 50.0 * elapsed + 2
+    assert 0.8 * 25.0 * elapsed <= s["imu_samples"] <= 25.0 * elapsed + 2
+    assert s["status_updates"] >= 0.8 * 5.0 * 2.0
     assert s["timeouts"] == 0 and s["msp_checksum_errors"] == 0
     assert inbox.imu[-1].accel[2] == pytest.approx(G, abs=0.05)
 
@@ -233,7 +238,31 @@ def test_fc_info_json_against_firmware(rig: SitlRig) -> None:
 def test_cli_settings_persist_across_restart(rig: SitlRig) -> None:
     echo = cli_apply(rig.url, SWOOPER_CLI)
     assert "serial_update_rate_hz set to 1000" in echo
-    rig.process.restart()
+    rig.restart()
     with MspClient(rig.url) as c:
         ranges = msp.decode_mode_ranges(c.request(Cmd.MODE_RANGES).payload)
     assert ranges[0] == msp.ModeRange(0, 0, 32, 48)
+
+
+def _firmware_time_s(c: MspClient) -> float:
+    return msp.decode_rtc(c.request(Cmd.RTC).payload)
+
+
+def test_firmware_clock_stays_on_wall_time_when_the_firmware_is_descheduled(rig: SitlRig) -> None:
+    """The SITL re-estimates its clock rate from state packets that queued while it was
+    descheduled; with the bridge's stamps it must not (wall-clock stamps: 1121x, measured)."""
+    pid = rig.process.proc.pid  # type: ignore[union-attr]
+    with MspClient(rig.url) as c:
+        c.request(Cmd.SET_RTC, msp.encode_set_rtc(1_800_000_000, 0))  # the RTC needs >= 2000
+        fw0, wall0 = _firmware_time_s(c), time.monotonic()
+        try:
+            for _ in range(20):
+                os.kill(pid, signal.SIGSTOP)
+                time.sleep(0.06)  # six state packets queue up
+                os.kill(pid, signal.SIGCONT)
+                time.sleep(0.1)
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        fw1, wall1 = _firmware_time_s(c), time.monotonic()
+    assert fw0 == pytest.approx(1_800_000_000, abs=60.0)
+    assert (fw1 - fw0) / (wall1 - wall0) == pytest.approx(1.0, abs=0.05)

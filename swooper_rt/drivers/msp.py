@@ -53,6 +53,8 @@ class Cmd(IntEnum):
     BOXIDS = 119
     STATUS_EX = 150
     SET_RAW_RC = 200
+    SET_RTC = 246
+    RTC = 247
     EEPROM_WRITE = 250
     V2_FRAME = 255
 
@@ -708,6 +710,30 @@ def encode_set_raw_rc(channels_us: Sequence[int]) -> bytes:
         f"<{len(channels_us)}H",
         *(min(RC_MAX_US, max(RC_MIN_US, int(c))) for c in channels_us),
     )
+
+
+def encode_set_rtc(seconds: int, millis: int = 0) -> bytes:
+    """MSP_SET_RTC payload: i32 seconds since the Unix epoch, u16 milliseconds."""
+    return struct.pack("<iH", seconds, millis)
+
+
+def decode_rtc(payload: bytes) -> float:
+    """MSP_RTC reply (u16 year, u8 month, day, hours, minutes, seconds, u16 millis, UTC) as
+    seconds since the Unix epoch; the firmware keeps it as the value set plus its ``millis()``."""
+    _need(payload, 9, "RTC")
+    year, month, day, hours, minutes, seconds, millis = struct.unpack_from("<H5BH", payload)
+    days = _days_from_civil(year, month, day)
+    return days * 86400.0 + hours * 3600.0 + minutes * 60.0 + seconds + millis / 1000.0
+
+
+def _days_from_civil(year: int, month: int, day: int) -> int:
+    """Days since 1970-01-01 of a proleptic Gregorian date (any year, unlike ``datetime``)."""
+    y = year - (month <= 2)
+    era = y // 400
+    yoe = y - era * 400
+    doy = (153 * (month + (-3 if month > 2 else 9)) + 2) // 5 + day - 1
+    doe = yoe * 365 + yoe // 4 - yoe // 100 + doy
+    return era * 146097 + doe - 719468
 
 
 def encode_set_arming_disabled(disable: bool, disable_runaway_takeoff: bool = False) -> bytes:

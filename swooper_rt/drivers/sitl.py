@@ -31,7 +31,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +54,8 @@ were the 2000 dps scale (16.384), a 0.1 % difference."""
 STATE_FORMAT = struct.Struct("<d3d3d4d3d3dd")
 RC_FORMAT = struct.Struct("<d16H")
 MOTOR_FORMAT = struct.Struct("<4f")
+CLOCK_STEP_S = 0.025
+"""Timestamp step per state packet (s): above the SITL's 20 ms sim-rate window."""
 
 
 class SitlError(RuntimeError):
@@ -69,14 +71,34 @@ def find_sitl_binary() -> Path | None:
     return path if path.is_file() and os.access(path, os.X_OK) else None
 
 
-def wait_for_tcp(host: str, port: int, timeout_s: float) -> None:
-    """Return once a TCP connection to ``host:port`` succeeds; SitlError after ``timeout_s``."""
+def state_timestamp(n: int) -> float:
+    """Timestamp (s) of the ``n``-th state packet.
+
+    The SITL sets ``simRate = dt_packet / dt_received`` for every state packet
+    whose timestamp advanced by less than 20 ms, and runs its clock at that rate
+    until the next one. Packets that queued while its UDP thread was not
+    scheduled arrive microseconds apart, so ``simRate`` leaps (measured: the
+    firmware's time jumps past the RX timeout, or its scheduler stalls for tens
+    of seconds with BOOTGRACE stuck and the gyro task not run). A fixed step
+    above the window keeps ``simRate`` at its initial 1.0: the firmware runs on
+    the wall clock, like everything else here.
+    """
+    return n * CLOCK_STEP_S
+
+
+def wait_for_tcp(
+    host: str, port: int, timeout_s: float, alive: Callable[[], bool] | None = None
+) -> None:
+    """Return once a TCP connection to ``host:port`` succeeds; SitlError after ``timeout_s``,
+    or as soon as ``alive()`` (the server process still runs) turns False."""
     deadline = time.monotonic() + timeout_s
     while True:
         try:
             with socket.create_connection((host, port), timeout=0.2):
                 return
         except OSError as e:
+            if alive is not None and not alive():
+                raise SitlError(f"the process serving {host}:{port} exited") from e
             if time.monotonic() > deadline:
                 raise SitlError(f"nothing listens on {host}:{port} after {timeout_s} s") from e
             time.sleep(0.05)
@@ -97,6 +119,10 @@ def wait_for_port_free(port: int, timeout_s: float) -> None:
 
 
 LOCK_PATH = Path(tempfile.gettempdir()) / "swooper-sitl.lock"
+BOOT_ATTEMPTS = 4
+"""Boots tried by :meth:`SitlProcess.start` (measured: about one boot in ten stalls)."""
+BOOT_MSP_TIMEOUT_S = 5.0
+BOOT_PID_LOOP_TIMEOUT_S = 1.0
 
 
 class HostLock:
@@ -163,15 +189,39 @@ class SitlProcess:
         self.state_dir.mkdir(parents=True, exist_ok=True)
         self.proc: subprocess.Popen[bytes] | None = None
         self.url = f"socket://127.0.0.1:{MSP_TCP_PORT}"
+        self.boot_attempts = 0
+        """Boots the last :meth:`start` took."""
 
-    def start(self, timeout_s: float = 20.0) -> SitlProcess:
-        """Start the firmware (127.0.0.1 as simulator address) and wait for its MSP port."""
+    def start(self, timeout_s: float = 20.0, attempts: int = BOOT_ATTEMPTS) -> SitlProcess:
+        """Start the firmware (127.0.0.1 as simulator address) and wait until it answers MSP
+        with its gyro/PID loop running; a boot that does not get there is killed and booted
+        again, up to ``attempts`` times (see :data:`BOOT_ATTEMPTS`)."""
         self.lock.acquire(self.lock_timeout_s)
         try:
             wait_for_port_free(MSP_TCP_PORT, 1.0)
         except SitlError:
             self.lock.release()
             raise SitlError(f"TCP {MSP_TCP_PORT} is taken by a SITL not started here") from None
+        problems: list[str] = []
+        for attempt in range(1, attempts + 1):
+            self._spawn()
+            try:
+                wait_for_tcp("127.0.0.1", MSP_TCP_PORT, timeout_s, alive=self.running)
+                self._wait_msp(min(timeout_s, BOOT_MSP_TIMEOUT_S))
+                self._wait_pid_loop(BOOT_PID_LOOP_TIMEOUT_S)
+                self.boot_attempts = attempt
+                return self
+            except SitlError as e:
+                problems.append(f"boot {attempt}: {e} (firmware: {self.exit_reason()})")
+                tail = self.log_tail(600)
+                self._kill()
+                self.proc = None
+                with contextlib.suppress(SitlError):
+                    wait_for_port_free(MSP_TCP_PORT, 5.0)
+        self.stop()
+        raise SitlError("; ".join(problems) + f"; SITL log: ...{tail}")
+
+    def _spawn(self) -> None:
         log = open(self.state_dir / "sitl.log", "wb")  # noqa: SIM115 - owned by the child
         unbuffered = [stdbuf, "-oL"] if (stdbuf := shutil.which("stdbuf")) else []
         self.proc = subprocess.Popen(
@@ -183,14 +233,33 @@ class SitlProcess:
             start_new_session=True,
         )
         log.close()
-        try:
-            wait_for_tcp("127.0.0.1", MSP_TCP_PORT, timeout_s)
-            self._wait_msp(timeout_s)
-        except SitlError as e:
-            tail = self.log_tail(600)
-            self.stop()
-            raise SitlError(f"{e}; SITL log: ...{tail}") from e
-        return self
+
+    def _wait_pid_loop(self, timeout_s: float) -> None:
+        """Until MSP_STATUS reports a PID loop time: the firmware's scheduler can miss its
+        first gyro deadline and then never run the gyro, PID and RX tasks (see
+        docs/betaflight.md, "Boot stall"); that boot is useless and has to be redone."""
+        deadline = time.monotonic() + timeout_s
+        with MspClient(self.url, timeout_s=0.2) as c:
+            while True:
+                if msp.decode_status(c.request(Cmd.STATUS).payload, extended=False).cycle_time_us:
+                    return
+                if time.monotonic() > deadline:
+                    raise SitlError(f"scheduler stalled: no PID loop after {timeout_s} s")
+                time.sleep(0.05)
+
+    def running(self) -> bool:
+        """The firmware process exists and has not exited."""
+        return self.proc is not None and self.proc.poll() is None
+
+    def exit_reason(self) -> str:
+        """``"exit code N"``, ``"killed by SIGSEGV"``, or ``"running"``."""
+        code = None if self.proc is None else self.proc.poll()
+        if code is None:
+            return "running" if self.proc is not None else "not started"
+        if code < 0:
+            with contextlib.suppress(ValueError):
+                return f"killed by {signal.Signals(-code).name}"
+        return f"exit code {code}"
 
     def _wait_msp(self, timeout_s: float) -> None:
         """Until MSP answers: the firmware resets the first TCP clients while it boots."""
@@ -335,12 +404,12 @@ def motors_in_betaflight_order(packet: Sequence[float]) -> tuple[float, float, f
 class SitlBridge:
     """UDP side of the SITL: streams :class:`SimState` at ``rate_hz`` (thread), collects motors.
 
-    The firmware's clock runs at ``simRate`` = (timestamp step) / (receive
-    interval) of the last two state packets, so scheduling jitter on the
-    receive side makes it jump; at high packet rates the jumps trip the RX
-    timeout (RXLOSS flapping, measured: 0 flaps in 8 s at 50-100 Hz, 1 at
-    200 Hz, 3 at 500 Hz, 7-8 at 1-2 kHz on a loaded 2-core host). Hence the
-    100 Hz default. The bridge sends wall-clock time.
+    Packets carry :func:`state_timestamp` (a counter, not the wall clock), so the
+    firmware's clock stays on real time however the packets are scheduled.
+    Start it only once the firmware answers MSP, and stop it across a restart:
+    a state packet that arrives while the firmware boots, before its virtual
+    sensors exist, crashes it (seen as "new fdm" as the last line of its log
+    and a dead process; :meth:`SitlRig.restart` does this).
     ``motors`` is the latest motor output (Betaflight motor order M1..M4, 0..1) and
     ``motor_packets`` the count received. Set ``state`` at any time.
     """
@@ -368,7 +437,8 @@ class SitlBridge:
     def send_state(self, t: float | None = None) -> None:
         with self._lock:
             state = self.state
-        self._tx.sendto(pack_state(time.time() if t is None else t, state), (self.host, STATE_PORT))
+        stamp = state_timestamp(self.state_packets) if t is None else t
+        self._tx.sendto(pack_state(stamp, state), (self.host, STATE_PORT))
         self.state_packets += 1
 
     def set_state(self, state: SimState) -> None:
@@ -461,11 +531,18 @@ class SitlRig:
     def __enter__(self) -> SitlRig:
         try:
             self.process.start()
-            self._bridge = SitlBridge(self.rate_hz).start()
             provision(self.process)
+            self._bridge = SitlBridge(self.rate_hz).start()
         except BaseException:
             self.close()
             raise
+        return self
+
+    def restart(self, timeout_s: float = 20.0) -> SitlRig:
+        """Let the firmware restart (after a CLI ``save``) with the state stream held back."""
+        self.bridge.stop()
+        self.process.restart(timeout_s)
+        self.bridge.start()
         return self
 
     def close(self) -> None:

@@ -19,9 +19,9 @@ take-off crashes are designed out here:
   state packet whose timestamp advanced by less than 20 ms, and runs its clock at that rate
   until the next packet. Packets that queue up while its UDP thread is not scheduled arrive
   microseconds apart: ``simRate`` jumps to ~100, the firmware's time leaps past the 150 ms
-  RX timeout, RXLOSS, failsafe, the motors stop in flight. :func:`state_timestamp` steps by
-  :data:`CLOCK_STEP_S` (> 20 ms) per packet, so ``simRate`` stays at its initial 1.0 and
-  the firmware runs on the wall clock like the daemon.
+  RX timeout, RXLOSS, failsafe, the motors stop in flight.
+  :func:`~swooper_rt.drivers.sitl.state_timestamp` steps by 25 ms (> 20 ms) per packet, so
+  ``simRate`` stays at its initial 1.0 and the firmware runs on the wall clock like the daemon.
 - **CPU starvation.** On a loaded 2-core host the SITL's PID thread and this loop were
   descheduled for 10-20 ms at a time: motor outputs reached the physics 270 times/s instead
   of 1000 and were held up to 20 ms, enough to make the default-gain rate loop oscillate at
@@ -57,6 +57,7 @@ from swooper_rt.drivers.sitl import (
     SitlError,
     motors_in_betaflight_order,
     pack_state,
+    state_timestamp,
 )
 from swooper_rt.hil.airframe import MOTOR_SPIN_YAW, Airframe
 from swooper_rt.hil.scenario import Scenario
@@ -66,8 +67,6 @@ from swooper_rt.hil.wire import MocapPublisher
 
 PHYSICS_HZ = 1000.0
 """Physics and state-packet rate (Hz); pybullet DIRECT steps this scene in ~40 µs."""
-CLOCK_STEP_S = 0.025
-"""Timestamp step per state packet (s): above the SITL's 20 ms sim-rate window."""
 TRUTH_RATE_HZ = 30.0
 RT_PRIORITY = 10
 """SCHED_FIFO priority for the physics loop and the SITL threads (low among RT priorities)."""
@@ -162,12 +161,6 @@ def sim_state(twin: Twin) -> SimState:
         velocity=truth.velocity,
         position=truth.position,
     )
-
-
-def state_timestamp(n: int) -> float:
-    """Timestamp (s) of the ``n``-th state packet: a fixed step above the SITL's 20 ms window,
-    so the firmware never re-estimates its sim rate and keeps running on the wall clock."""
-    return n * CLOCK_STEP_S
 
 
 def raise_priority(tid: int = 0) -> str:
