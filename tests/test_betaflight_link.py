@@ -8,6 +8,7 @@ import itertools
 import math
 import os
 import struct
+import time
 import tty
 from dataclasses import dataclass, field, replace
 
@@ -285,6 +286,33 @@ async def test_never_more_than_one_request_in_flight(fake: FakeFc) -> None:
     link.set_rc([1500] * 8)
     await _run_for(link, 0.4)
     assert len(fake.received) > 40
+    assert fake.overlaps == 0
+
+
+async def test_changed_channels_go_out_at_once_unchanged_ones_at_the_rc_rate(
+    fake: FakeFc,
+) -> None:
+    link = BetaflightLink(_cfg(fake.path, rc_rate_hz=2.0, imu_rate_hz=100.0))
+    await link.start()
+    link.set_rc([1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000])
+    inbox = Inbox()
+    task = asyncio.create_task(link.run(inbox, WallClock()))
+    await asyncio.sleep(0.1)
+    latencies = []
+    for throttle in (1100, 1200, 1300, 1400):
+        t0 = time.monotonic()
+        link.set_rc([1500, 1500, throttle, 1500, 1000, 1000, 1000, 1000])
+        while fake.rc[2] != throttle:
+            await asyncio.sleep(0.001)
+        latencies.append(time.monotonic() - t0)
+        await asyncio.sleep(0.05)
+    sent = link.stats["rc_sent"]
+    link.set_rc([1500, 1500, 1400, 1500, 1000, 1000, 1000, 1000])  # unchanged
+    await asyncio.sleep(0.2)
+    await link.close()
+    await asyncio.wait_for(task, 2.0)
+    assert max(latencies) < 0.1, latencies  # the 2 Hz keepalive alone: up to 0.5 s
+    assert link.stats["rc_sent"] - sent <= 1
     assert fake.overlaps == 0
 
 

@@ -197,12 +197,6 @@ def test_physics_process_loop_exchanges_state_and_motors_over_loopback() -> None
 
 
 @needs_sitl
-@pytest.mark.xfail(
-    strict=False,
-    reason="open (docs/hil.md, 2026-12-15): on this session's host every flight failed "
-    "(BOOTGRACE stuck, RXLOSS failsafe disarm mid-hover, IMU not fresh; without realtime "
-    "priority a crash); it passed 10/10 in the session that built it",
-)
 def test_sitl_smoke_takeoff_hover_five_seconds_within_10_cm_land() -> None:
     cfg = load_config(CONFIG_DIR / "hil.yaml")
     scenario = load_scenario(find_scenario("default"))

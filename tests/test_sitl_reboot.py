@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 
 import pytest
 
+from swooper_rt.drivers.base import DriverError
 from swooper_rt.drivers.sitl import SitlError, SitlProcess
 from swooper_rt.hil import sitl_bridge
 from swooper_rt.hil.sitl_bridge import FcNotReady, fly_sitl
@@ -32,7 +33,10 @@ class FakeRuntime:
         return None
 
     async def run(self, stop_when: Any = None) -> None:
-        await asyncio.gather(*(f() for f in self.extra_tasks))
+        try:
+            await asyncio.gather(*(f() for f in self.extra_tasks))
+        except Exception as exc:  # as Runtime.run reports a task that died
+            raise DriverError(f"driver task extra died: {exc!r}") from exc
 
 
 class FakeSession:
@@ -59,13 +63,14 @@ def fake_sitl(monkeypatch: pytest.MonkeyPatch) -> list[FakeSession]:
     return FakeSession.boots
 
 
-def fly(ready_on_boot: int, attempts: int = 2) -> Any:
+async def _no_op_script(rt: Any, session: Any) -> None:
+    return None
+
+
+def fly(ready_on_boot: int, attempts: int = 2, script: Any = _no_op_script) -> Any:
     async def gate(rt: Any) -> None:
         if len(FakeSession.boots) < ready_on_boot:
             raise FcNotReady("SITL stays blocked from arming: ('BOOTGRACE',)")
-
-    async def script(rt: Any, session: Any) -> None:
-        return None
 
     sitl_bridge_gate = sitl_bridge.wait_fc_ready
     sitl_bridge.wait_fc_ready = gate  # type: ignore[assignment]
@@ -98,6 +103,17 @@ def test_a_ready_first_boot_flies_once(fake_sitl: list[FakeSession]) -> None:
     assert len(fake_sitl) == 1
 
 
+def test_a_failing_script_ends_the_flight_and_is_raised(fake_sitl: list[FakeSession]) -> None:
+    """Not swallowed into a runtime that flies on until the physics gives up (3 min)."""
+
+    async def script(rt: Any, session: Any) -> None:
+        raise AssertionError("land refused: DISARMED")
+
+    with pytest.raises(AssertionError, match="land refused"):
+        fly(ready_on_boot=1, script=script)
+    assert len(fake_sitl) == 1 and fake_sitl[0].closed
+
+
 def test_a_firmware_that_exits_at_boot_is_reported_at_once(tmp_path: Path) -> None:
     """Not after the whole MSP wait (a crashed SITL used to cost 20 s and say only that
     nothing listened)."""
@@ -112,7 +128,7 @@ def test_a_firmware_that_exits_at_boot_is_reported_at_once(tmp_path: Path) -> No
     assert process.proc is None and process.lock._fd is None
 
 
-STALLING_FIRMWARE = '''
+STALLING_FIRMWARE = """
 import pathlib, socket
 from swooper_rt.drivers import msp
 from swooper_rt.drivers.msp import ApiVersion, Cmd, Status
@@ -134,7 +150,7 @@ while True:
         for frame in parser.feed(data):
             conn.sendall(msp.encode(frame.cmd, replies[frame.cmd], direction=">"))
     conn.close()
-'''
+"""
 
 
 def _stalling_firmware(tmp_path: Path, stalled_boots: int) -> SitlProcess:

@@ -132,6 +132,7 @@ class BetaflightLink:
         self._lock = asyncio.Lock()
         self._pending: tuple[int, asyncio.Future[MspFrame]] | None = None
         self._channels: tuple[int, ...] | None = None
+        self._rc_fresh = False
         self._failures = 0
         self._link_ok = True
         self._multiple_ok = True
@@ -376,15 +377,20 @@ class BetaflightLink:
     # ------------------------------------------------------------------ commands
 
     def set_rc(self, channels_us: Sequence[int]) -> None:
-        """Latest RC channels (µs, FC channel order); sent at the next RC slot, clamped."""
+        """Latest RC channels (µs, FC channel order), clamped. Channels that changed go out
+        as the scheduler's next transaction; unchanged ones are repeated at ``rc_rate_hz``."""
         if not 1 <= len(channels_us) <= msp.MAX_RC_CHANNELS:
             raise ValueError(f"fc: 1..{msp.MAX_RC_CHANNELS} channels, got {len(channels_us)}")
-        self._channels = tuple(min(msp.RC_MAX_US, max(msp.RC_MIN_US, int(c))) for c in channels_us)
+        channels = tuple(min(msp.RC_MAX_US, max(msp.RC_MIN_US, int(c))) for c in channels_us)
+        if channels != self._channels:
+            self._rc_fresh = True
+        self._channels = channels
 
     async def send_rc(self) -> bool:
         """Send the latest channels now (False when :meth:`set_rc` was never called)."""
         if self._channels is None:
             return False
+        self._rc_fresh = False
         await self.request(Cmd.SET_RAW_RC, msp.encode_set_raw_rc(self._channels))
         self._counts["rc_sent"] += 1
         return True
@@ -475,7 +481,8 @@ class BetaflightLink:
             inbox.put_fc_status(self._status(t))
 
     async def run(self, inbox: Inbox, clock: Clock) -> None:
-        """Scheduler task: RC at ``rc_rate_hz``, IMU at ``imu_rate_hz`` (+ the slower reads).
+        """Scheduler task: RC at ``rc_rate_hz`` and whenever :meth:`set_rc` changed it, IMU at
+        ``imu_rate_hz`` (+ the slower reads).
 
         Deadlines are absolute; a slot missed by more than a period is skipped
         and counted (``rc_late``, ``imu_late``). Errors of one transaction are
@@ -507,6 +514,11 @@ class BetaflightLink:
                     inbox.put_fc_status(self._status(now))
                 return
             try:
+                if self._rc_fresh:
+                    due["rc"] = now + periods["rc"]
+                    if await self.send_rc():
+                        self._transaction_ok(inbox, clock.now())
+                    continue
                 if now >= due["rc"]:
                     due["rc"] = self._advance(due["rc"], periods["rc"], now, "rc_late")
                     if await self.send_rc():

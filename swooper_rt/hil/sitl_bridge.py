@@ -75,6 +75,18 @@ FC_READY_TIMEOUT_S = 30.0
 FC_READY_HOLD_S = 2.0
 """The firmware must report no arming-disable flags this long before the autopilot may arm."""
 SHUTDOWN_TIMEOUT_S = 10.0
+SITL_RC_RATE_HZ = 20.0
+SITL_IMU_RATE_HZ = 50.0
+"""The SITL's TCP UART flushes replies every 10 ms: about 95 MSP transactions/s in all
+(tests/test_sitl_link.py), not the 50 Hz RC + 150 Hz IMU of a real UART. New channels
+still go out every control tick (30 Hz); RC is repeated at 20 Hz only when they do not
+change. Measured in the smoke flight: 50/150 Hz got IMU at 30 Hz, IMU-stale escalations
+and an abort in 2 of 6 flights; 20/50 Hz got it at 50 Hz."""
+SITL_IMU_TIMEOUT_S = 0.3
+"""IMU staleness limit against the SITL (the drone's 0.1 s stays in its config): the
+firmware's replies take up to 51 ms when its main loop is held up (measured, 2-core host),
+and at 50 Hz two of those leave the IMU 0.12-0.25 s old; with 0.1 s the safety supervisor
+aborted 2 of 8 smoke flights for it."""
 
 
 MSP_PID = 112
@@ -133,9 +145,16 @@ def sitl_config(cfg: Config, url: str, mocap_endpoint: str, rate_fields: dict[st
     profile and accelerometer scale, ZMQ mocap from the physics process, mock-pin servo."""
     cfg = wire_config(cfg, WireEndpoints(url, mocap_endpoint))
     d = cfg.drivers
-    fc = dataclasses.replace(d.fc, acc_1g_lsb=256.0)
+    fc = dataclasses.replace(
+        d.fc, acc_1g_lsb=256.0, rc_rate_hz=SITL_RC_RATE_HZ, imu_rate_hz=SITL_IMU_RATE_HZ
+    )
     rates = dataclasses.replace(cfg.rates, **rate_fields)
-    return dataclasses.replace(cfg, drivers=dataclasses.replace(d, fc=fc), rates=rates)
+    est = dataclasses.replace(
+        cfg.estimation, imu_timeout_s=max(cfg.estimation.imu_timeout_s, SITL_IMU_TIMEOUT_S)
+    )
+    return dataclasses.replace(
+        cfg, drivers=dataclasses.replace(d, fc=fc), rates=rates, estimation=est
+    )
 
 
 class SitlSession:
@@ -302,7 +321,8 @@ def fly_sitl(
     counted from that moment (``t_start`` on the clock). ``realtime_priority``: SCHED_FIFO
     for the SITL and the physics where permitted (see :mod:`swooper_rt.hil.sitl_physics`).
     A firmware that never clears its arming-disable flags (BOOTGRACE stuck, docs/hil.md)
-    is shut down and booted again, up to ``boot_attempts`` boots; then FcNotReady.
+    is shut down and booted again, up to ``boot_attempts`` boots; then FcNotReady. An
+    exception in ``script`` ends the flight at once and is raised after the shutdown.
     """
 
     def one_boot() -> T:
@@ -317,6 +337,7 @@ def fly_sitl(
                 on_build(rt, session)
             t_start = math.inf
             not_ready: list[FcNotReady] = []
+            script_failed: list[BaseException] = []
 
             async def start_mission() -> None:
                 nonlocal t_start
@@ -331,7 +352,10 @@ def fly_sitl(
                     rt.core.mission.auto = True
                     await asyncio.Event().wait()
                 else:
-                    await script(rt, session)
+                    try:
+                        await script(rt, session)
+                    except Exception as exc:  # ends the run now, raised after shutdown
+                        script_failed.append(exc)
                     rt.loop.stop()
 
             def stop(r: Any) -> bool:
@@ -346,6 +370,8 @@ def fly_sitl(
             asyncio.run(main())
             if not_ready:
                 raise not_ready[0]
+            if script_failed:
+                raise script_failed[0]
             return finish(rt, session, t_start)
 
     for attempt in range(1, boot_attempts + 1):
