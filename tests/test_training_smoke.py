@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import tempfile
 
 import numpy as np
 import pytest
@@ -65,8 +66,12 @@ def test_two_stage_smoke_run_writes_curves_checkpoints_and_policy(tmp_path, monk
         "stage2: {total_steps: 2048, n_steps: 64, batch_size: 512, n_epochs: 2}\n"
     )
     out = tmp_path / "run"
+    scratch = tmp_path / "tmpdir"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     assert train_main(["--stage", "both", "--config", str(cfg_path), "--out", str(out),
                        "--no-progress", "--seed", "5"]) == 0  # fmt: skip
+    assert not list(scratch.glob("SB3-*")), "training left SB3 log folders in the temp dir"
     with open(out / "curves.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert {r["stage"] for r in rows} == {"1", "2"}

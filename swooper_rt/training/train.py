@@ -170,8 +170,9 @@ def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
     """SB3 PPO with the paper's network (pi/vf [64, 64], tanh)."""
     import torch.nn as nn
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger, make_output_format
 
-    return PPO(
+    model = PPO(
         "MlpPolicy",
         env,
         learning_rate=p.learning_rate,
@@ -194,6 +195,11 @@ def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
         device="cpu",
         verbose=verbose,
     )
+    # curves come from our callback; SB3's own default logger leaves an empty
+    # SB3-<date> folder in the temp dir per learn() call
+    outputs = [make_output_format("stdout", "")] if verbose else []
+    model.set_logger(Logger(folder=None, output_formats=outputs))
+    return model
 
 
 def _wrap(cfg: TrainingConfig, task: str, seed: int, obs_rms: Any | None = None) -> Any:
