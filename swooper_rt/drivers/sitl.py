@@ -77,11 +77,10 @@ def state_timestamp(n: int) -> float:
     The SITL sets ``simRate = dt_packet / dt_received`` for every state packet
     whose timestamp advanced by less than 20 ms, and runs its clock at that rate
     until the next one. Packets that queued while its UDP thread was not
-    scheduled arrive microseconds apart, so ``simRate`` leaps (measured: the
-    firmware's time jumps past the RX timeout, or its scheduler stalls for tens
-    of seconds with BOOTGRACE stuck and the gyro task not run). A fixed step
-    above the window keeps ``simRate`` at its initial 1.0: the firmware runs on
-    the wall clock, like everything else here.
+    scheduled arrive microseconds apart, so ``simRate`` leaps (measured: with
+    wall-clock stamps the firmware's clock ran 1121x fast while it was held up,
+    past the RX timeout). A fixed step above the window keeps ``simRate`` at its
+    initial 1.0: the firmware runs on the wall clock, like everything else here.
     """
     return n * CLOCK_STEP_S
 
@@ -196,6 +195,8 @@ class SitlProcess:
         """Start the firmware (127.0.0.1 as simulator address) and wait until it answers MSP
         with its gyro/PID loop running; a boot that does not get there is killed and booted
         again, up to ``attempts`` times (see :data:`BOOT_ATTEMPTS`)."""
+        if attempts < 1:
+            raise ValueError(f"attempts must be >= 1, got {attempts}")
         self.lock.acquire(self.lock_timeout_s)
         try:
             wait_for_port_free(MSP_TCP_PORT, 1.0)
@@ -211,7 +212,7 @@ class SitlProcess:
                 self._wait_pid_loop(BOOT_PID_LOOP_TIMEOUT_S)
                 self.boot_attempts = attempt
                 return self
-            except SitlError as e:
+            except (SitlError, serial.SerialException, OSError, msp.MspDecodeError) as e:
                 problems.append(f"boot {attempt}: {e} (firmware: {self.exit_reason()})")
                 tail = self.log_tail(600)
                 self._kill()

@@ -165,9 +165,10 @@ class SitlSession:
     ``priority`` says what scheduling the SITL's threads got (``fifo``, ``nice``,
     ``none``); the physics process reports its own in ``twin.stats``.
 
-    Order: the firmware is provisioned over MSP before the physics process streams
-    state. With 1 kHz state arriving from the end of boot, BOOTGRACE stayed set
-    for over 30 s in about half the runs (see docs/hil.md).
+    Order: the firmware boots (``SitlProcess.start`` redoes a boot whose scheduler
+    stalled, docs/betaflight.md "Boot stall") and is provisioned over MSP before the
+    physics process streams state: a state packet before its virtual sensors exist
+    crashes it.
     """
 
     def __init__(
