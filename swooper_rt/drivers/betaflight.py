@@ -514,13 +514,12 @@ class BetaflightLink:
                     inbox.put_fc_status(self._status(now))
                 return
             try:
-                if self._rc_fresh:
-                    due["rc"] = now + periods["rc"]
-                    if await self.send_rc():
-                        self._transaction_ok(inbox, clock.now())
-                    continue
-                if now >= due["rc"]:
-                    due["rc"] = self._advance(due["rc"], periods["rc"], now, "rc_late")
+                if self._rc_fresh or now >= due["rc"]:
+                    due["rc"] = (
+                        now + periods["rc"]
+                        if self._rc_fresh
+                        else self._advance(due["rc"], periods["rc"], now, "rc_late")
+                    )
                     if await self.send_rc():
                         self._transaction_ok(inbox, clock.now())
                     continue
