@@ -124,3 +124,30 @@ def test_grasp_alive_bonus_is_stage_2s_own(tmp_path) -> None:
     np.testing.assert_allclose(
         rewards["grasp", None] - rewards["grasp", 0.5], base.reward.alive_bonus - 0.5, atol=1e-5
     )
+
+
+def test_log_std_cap_falls_linearly_and_clamps_the_policy(tmp_path) -> None:
+    """``log_std_final``: the cap runs from ``log_std_init`` to the final value over the
+    stage, and the policy's log std is clamped to it at every rollout."""
+    import torch
+
+    from swooper_rt.training.train import _callback_class, run_stage
+
+    cfg = tiny_config(tmp_path)
+    p = dataclasses.replace(TINY, total_steps=4096, log_std_init=-1.0, log_std_final=-2.0)
+    model, _, _, _ = run_stage(cfg, "1", "fly", p, tmp_path / "s1", progress=False)
+    # 4 rollouts of 1024 steps: the last one started at 3072 steps, under a cap of -1.75
+    assert float(model.policy.log_std.detach().max()) <= -1.75 + 0.05
+    cb = _callback_class()("1", tmp_path / "cb", 4096, 0, 10**6, False, -2.0, -1.0)
+    cb.init_callback(model)
+    with torch.no_grad():
+        model.policy.log_std.fill_(0.3)
+    model.num_timesteps = 0
+    cb._on_training_start()  # starts at log_std_init (the policy's 0.3 is higher)
+    assert cb.log_std_cap() == pytest.approx(-1.0)
+    model.num_timesteps = 2048
+    assert cb.log_std_cap() == pytest.approx(-1.5)
+    cb._on_rollout_start()
+    np.testing.assert_allclose(model.policy.log_std.detach().numpy(), -1.5, atol=1e-6)
+    model.num_timesteps = 10**6
+    assert cb.log_std_cap() == pytest.approx(-2.0)  # held at the final value

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -87,6 +88,29 @@ def test_fly_reward_wraps_yaw_and_is_zero_on_target() -> None:
     assert fly_reward(z, np.array([2 * math.pi]), z, a, a, W)[0] == pytest.approx(0.0, abs=1e-12)
     worse = fly_reward(z, np.array([1.0]), z, a, a, W)[0]
     assert worse == pytest.approx(1 - math.exp(0.1))
+
+
+def test_precision_term_hand_computed() -> None:
+    wp = dataclasses.replace(W, precision_w=2.0, precision_sigma_m=0.1)
+    z = np.zeros((1, 3))
+    a = np.zeros((1, 5))
+    off = np.array([[0.06, 0.08, 0.0]])  # |.| = 0.1 m = sigma
+    # on target: the full bonus; at sigma: -l1 * 0.1 + 2 exp(-1)
+    assert fly_reward(z, np.zeros(1), z, a, a, wp)[0] == pytest.approx(2.0)
+    got = fly_reward(off, np.zeros(1), z, a, a, wp)[0]
+    assert got == pytest.approx(-0.1 + 2.0 * math.exp(-1.0))
+    # off by default: the paper's r_fly unchanged
+    assert fly_reward(off, np.zeros(1), z, a, a, W)[0] == pytest.approx(-0.1)
+
+
+def test_yaw_precision_term_hand_computed() -> None:
+    wy = dataclasses.replace(W, yaw_precision_w=1.5, yaw_precision_sigma_deg=20.0)
+    z = np.zeros((1, 3))
+    a = np.zeros((1, 5))
+    assert fly_reward(z, np.zeros(1), z, a, a, wy)[0] == pytest.approx(1.5)
+    e = math.radians(20.0)  # one sigma, also wrapped from e + 2 pi
+    expected = (1.0 - math.exp(0.1 * e * e)) + 1.5 * math.exp(-1.0)
+    assert fly_reward(z, np.array([e + 2 * math.pi]), z, a, a, wy)[0] == pytest.approx(expected)
 
 
 def test_phase_rewards_are_powers_of_l5() -> None:

@@ -33,6 +33,19 @@ class RewardConfig:
     """Stage 2's alive bonus (None: ``alive_bonus``). Smaller than stage 1's: with 2 per
     step, holding off the table for the whole episode (about 720) outweighed the risk of
     a crash next to it, and stage 2 unlearned its first grasps."""
+    precision_w: float = rng(0.0, 0.0, 100.0)
+    """Weight of the precision term ``+ precision_w exp(-|p - p_d|^2 / precision_sigma_m^2)``
+    per step (not in the paper; 0: off). The linear distance term is worth only ~0.1 per
+    step at 12 cm, and stage 1 kept a fixed 12-13 cm offset from every target."""
+    precision_sigma_m: float = rng(0.05, 0.001, 10.0)
+    """Width (m) of the precision term."""
+    yaw_precision_w: float = rng(0.0, 0.0, 100.0)
+    """Weight of the yaw precision term ``+ yaw_precision_w exp(-e_yaw^2 / sigma^2)`` per
+    step (not in the paper; 0: off). With the position precision term alone, stage 1
+    reached 2 cm but settled at a constant 26 deg yaw error (the yaw term 1 - exp(l2 e^2)
+    is worth only ~0.1 per step there)."""
+    yaw_precision_sigma_deg: float = rng(20.0, 0.1, 180.0)
+    """Width (deg) of the yaw precision term."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
 
@@ -127,6 +140,10 @@ class PpoConfig:
     max_grad_norm: float = rng(0.5, 0.01, 100.0)
     log_std_init: float = rng(-0.5, -5.0, 2.0)
     target_kl: float | None = rng(None, 0.0, 10.0)
+    log_std_final: float | None = rng(None, -5.0, 2.0)
+    """Cap on the policy's log std at the end of the stage (None: no cap). The cap falls
+    linearly over the stage from ``log_std_init`` (or the starting policy's log std, if
+    lower) to this value; PPO's learned log std is clamped to it after every rollout."""
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from typing import Any
 
@@ -31,7 +32,8 @@ def evaluate_in_env(
     yaw_range_deg: float | None = None,
 ) -> dict[str, Any]:
     """First episode of each of ``episodes`` drones: success, crash and grasp rates,
-    mean grasp speed (m/s) and the final distance to the desired position (m)."""
+    mean grasp speed (m/s), the final distance to the desired position (m), its mean
+    vector in the policy frame (m: a fixed offset shows here) and the final yaw error (deg)."""
     env = SwoopVecEnv(cfg, task, n_envs=episodes, seed=seed, scaling=policy.scaling)  # type: ignore[arg-type]
     if yaw_range_deg is not None:
         env.curriculum.range_deg = float(yaw_range_deg)
@@ -39,13 +41,18 @@ def evaluate_in_env(
     obs = env.reset()
     first: list[dict[str, Any] | None] = [None] * episodes
     dist = np.full(episodes, np.nan)
+    err = np.full((episodes, 3), np.nan)
+    yaw = np.full(episodes, np.nan)
     while any(f is None for f in first):
         raw = policy.mlp.forward_batch(obs)
         obs, _, done, infos = env.step_actions(raw)
         for i in np.flatnonzero(done):
             if first[i] is None:
                 first[i] = infos[i]
-                dist[i] = float(np.linalg.norm(infos[i]["terminal_observation"][0:3]))
+                term = infos[i]["terminal_observation"]
+                dist[i] = float(np.linalg.norm(term[0:3]))
+                err[i] = term[0:3]
+                yaw[i] = abs(math.degrees(float(term[5])))
     got = [f for f in first if f is not None]
     speeds = [f["grasp_speed"] for f in got if f["grasped"] and np.isfinite(f["grasp_speed"])]
     return {
@@ -59,6 +66,9 @@ def evaluate_in_env(
         "mean_grasp_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
         "final_distance_m_median": float(np.median(dist)),
         "final_distance_m_p90": float(np.percentile(dist, 90)),
+        "final_offset_m_mean": [round(float(x), 4) for x in np.mean(err, axis=0)],
+        "final_yaw_error_deg_median": float(np.median(yaw)),
+        "final_yaw_error_deg_p90": float(np.percentile(yaw, 90)),
     }
 
 

@@ -4,6 +4,8 @@ Stage 1, Learning-to-fly::
 
     r_fly = -l1 |p - p_d| + (1 - exp(l2 (yaw - yaw_d)^2)) - l3 |omega|^2
             - l4 |a_fly - a_fly_prev|            (-10 and end on a safety violation)
+            + w_p exp(-|p - p_d|^2 / sigma_p^2)  (precision terms, not in the paper;
+            + w_y exp(-(yaw - yaw_d)^2 / sigma_y^2)   weight 0 = off)
 
 Stage 2, Learning-to-grasp: ``l5^i`` on the first completion of phase i
 (1 approach, 2 grasp, 3 lift), gripper instruction
@@ -13,6 +15,8 @@ are wrapped to [-pi, pi).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -28,17 +32,24 @@ def fly_reward(
     prev_action: np.ndarray,
     w: RewardConfig,
 ) -> np.ndarray:
-    """r_fly (N,) without the crash term: ``pos_err`` (N, 3) m, ``yaw_err`` (N,) rad,
-    ``omega`` (N, 3) rad/s body, actions (N, 5) normalised (CTBR = first four)."""
+    """r_fly (N,) without the crash term, with the optional precision term: ``pos_err``
+    (N, 3) m, ``yaw_err`` (N,) rad, ``omega`` (N, 3) rad/s body, actions (N, 5)
+    normalised (CTBR = first four)."""
     dist = np.linalg.norm(pos_err, axis=1)
     e = wrap_angle_batch(yaw_err)
     smooth = np.linalg.norm(action[:, :4] - prev_action[:, :4], axis=1)
-    return (
+    r = (
         -w.l1 * dist
         + (1.0 - np.exp(w.l2 * e * e))
         - w.l3 * np.sum(omega * omega, axis=1)
         - w.l4 * smooth
     )
+    if w.precision_w > 0.0:
+        r = r + w.precision_w * np.exp(-(dist * dist) / (w.precision_sigma_m**2))
+    if w.yaw_precision_w > 0.0:
+        sigma = math.radians(w.yaw_precision_sigma_deg)
+        r = r + w.yaw_precision_w * np.exp(-(e * e) / (sigma * sigma))
+    return r
 
 
 def phase_reward(newly_done: np.ndarray, phase_index: int, w: RewardConfig) -> np.ndarray:

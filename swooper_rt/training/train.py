@@ -47,8 +47,13 @@ def _callback_class():
             step_offset: int,
             checkpoint_every: int,
             progress: bool,
+            log_std_final: float | None = None,
+            log_std_init: float = 0.0,
         ) -> None:
             super().__init__()
+            self.log_std_final = log_std_final
+            self.log_std_init = log_std_init
+            self._cap_start = log_std_init
             self.stage, self.out, self.total = stage, out, total
             self.offset = step_offset
             self.checkpoint_every = checkpoint_every
@@ -60,10 +65,28 @@ def _callback_class():
             self._bar = None
 
         def _on_training_start(self) -> None:
+            if self.log_std_final is not None:
+                current = float(self.model.policy.log_std.detach().max())
+                self._cap_start = min(self.log_std_init, current)
             if self.progress:
                 from tqdm import tqdm
 
                 self._bar = tqdm(total=self.total, desc=f"stage {self.stage}", unit="step")
+
+        def log_std_cap(self) -> float | None:
+            """Current cap on the log std (None: no cap): linear in the stage's steps."""
+            if self.log_std_final is None:
+                return None
+            frac = min(1.0, self.model.num_timesteps / max(1, self.total))
+            return self._cap_start + (self.log_std_final - self._cap_start) * frac
+
+        def _on_rollout_start(self) -> None:
+            cap = self.log_std_cap()
+            if cap is not None:
+                import torch
+
+                with torch.no_grad():
+                    self.model.policy.log_std.clamp_(max=cap)
 
         def _on_step(self) -> bool:
             for info in self.locals["infos"]:
@@ -236,7 +259,10 @@ def run_stage(
     if init_from is not None:
         model.policy.load_state_dict(init_from[0].policy.state_dict())
     total = total_steps if total_steps is not None else ppo_cfg.total_steps
-    cb = _callback_class()(name, out, total, step_offset, cfg.checkpoint_every_steps, progress)
+    cb = _callback_class()(
+        name, out, total, step_offset, cfg.checkpoint_every_steps, progress,
+        ppo_cfg.log_std_final, ppo_cfg.log_std_init,
+    )  # fmt: skip
     t0 = time.monotonic()
     model.learn(total_timesteps=total, callback=cb)
     wall = time.monotonic() - t0
