@@ -78,3 +78,37 @@ def test_bumpless_reset_matches_last_thrust() -> None:
     c.reset(last_thrust=GRAVITY + 2.0, est=est())
     cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
     assert cmd.thrust == pytest.approx(GRAVITY + 2.0)
+
+
+def reference_compute(cfg: FallbackConfig, e: StateEstimate, sp: Setpoint, integral_z: float):
+    """The controller's equations on NumPy arrays, from the module's helper functions."""
+    acc = np.asarray(cfg.kp_pos) * (sp.position - e.position)
+    acc = acc + np.asarray(cfg.kd_vel) * (sp.velocity - e.velocity) + sp.acceleration
+    n = float(np.linalg.norm(acc))
+    if n > cfg.max_accel_mps2:
+        acc = acc * (cfg.max_accel_mps2 / n)
+    acc[2] += GRAVITY + integral_z
+    acc = limit_tilt(acc, math.radians(cfg.max_tilt_deg))
+    r = quat_to_rotmat(e.quaternion)
+    thrust = min(max(float(acc @ r[:, 2]), 0.0), cfg.max_thrust_mps2)
+    e_r = attitude_error(r, desired_rotation(acc / np.linalg.norm(acc), sp.yaw))
+    gains = np.array([cfg.kp_att, cfg.kp_att, cfg.kp_yaw])
+    rates = np.clip(-gains * e_r, -np.asarray(cfg.max_rate), np.asarray(cfg.max_rate))
+    return thrust, rates
+
+
+def test_float_compute_equals_the_numpy_reference_on_random_states() -> None:
+    cfg = FallbackConfig()
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        euler = rng.uniform([-0.8, -0.8, -math.pi], [0.8, 0.8, math.pi])
+        e = est(pos=rng.uniform(-2, 2, 3), vel=rng.uniform(-3, 3, 3), euler=euler)
+        sp = Setpoint(rng.uniform(-2, 2, 3), float(rng.uniform(-4, 4)), rng.uniform(-2, 2, 3),
+                      rng.uniform(-3, 3, 3))  # fmt: skip
+        c = FallbackController(cfg)
+        c.integral_z = float(rng.uniform(-3, 3))
+        thrust_ref, rates_ref = reference_compute(cfg, e, sp, c.integral_z)
+        cmd = c.compute(e, sp, 0.0, 0.5)  # first call: no integration step
+        assert cmd.thrust == pytest.approx(thrust_ref, abs=1e-12)
+        np.testing.assert_allclose(cmd.rates, rates_ref, atol=1e-12)
+        assert cmd.gripper == 0.5

@@ -68,26 +68,36 @@ class ActionScaling:
 
 
 def clip_action(a: np.ndarray) -> np.ndarray:
-    """The action clipped to [-1, 1]; non-finite entries are left for the caller to reject."""
-    return np.clip(a, -1.0, 1.0)
+    """The action clipped to [-1, 1]; non-finite entries are left for the caller to reject
+    (NaN stays NaN, as with ``np.clip``)."""
+    return np.minimum(np.maximum(a, -1.0), 1.0)
+
+
+def _clip1(x: float) -> float:
+    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
 
 
 def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
     """Normalised action (already clipped) -> SI collective thrust, body rates, gripper width."""
+    a0, a1, a2, a3, a4 = (a.tolist() if isinstance(a, np.ndarray) else [float(x) for x in a])[:5]
+    rs = scaling.rate_scale
     return CtbrCommand(
-        thrust=scaling.thrust_offset + scaling.thrust_scale * float(a[0]),
-        rates=np.asarray(scaling.rate_scale) * np.asarray(a[1:4], dtype=float),
-        gripper=float(a[4]),
+        thrust=scaling.thrust_offset + scaling.thrust_scale * a0,
+        rates=np.array([rs[0] * a1, rs[1] * a2, rs[2] * a3]),
+        gripper=float(a4),
     )
 
 
 def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
     """SI command -> normalised action, clipped to [-1, 1] (inverse of :func:`decode_action`)."""
-    a = np.empty(ACT_DIM)
-    a[0] = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
-    a[1:4] = np.asarray(cmd.rates, dtype=float) / np.asarray(scaling.rate_scale)
-    a[4] = cmd.gripper
-    return clip_action(a)
+    r = cmd.rates
+    r0, r1, r2 = r.tolist() if isinstance(r, np.ndarray) else (float(x) for x in r)
+    rs = scaling.rate_scale
+    thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
+    return np.array(
+        [_clip1(thrust), _clip1(r0 / rs[0]), _clip1(r1 / rs[1]), _clip1(r2 / rs[2]),
+         _clip1(float(cmd.gripper))]
+    )  # fmt: skip
 
 
 def build_observation(
@@ -104,15 +114,18 @@ def build_observation(
     paper's positions are relative to the drone's pose when the policy starts). Roll,
     pitch, the yaw error and the body rates do not depend on it. Without it the
     world-frame errors would not tell the policy which way its body points."""
-    obs = np.empty(OBS_DIM)
     c, s = math.cos(frame_yaw), math.sin(frame_yaw)
-    e = est.position - p_desired
-    v = est.velocity
-    obs[0], obs[1], obs[2] = c * e[0] + s * e[1], -s * e[0] + c * e[1], e[2]
-    obs[3] = est.euler[0]
-    obs[4] = est.euler[1]
-    obs[5] = wrap_angle(float(est.euler[2]) - yaw_desired)
-    obs[6], obs[7], obs[8] = c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]
+    px, py, pz = est.position.tolist()
+    dx, dy, dz = np.asarray(p_desired, dtype=float).tolist()
+    ex, ey, ez = px - dx, py - dy, pz - dz
+    vx, vy, vz = est.velocity.tolist()
+    roll, pitch, yaw = est.euler.tolist()
+    obs = np.empty(OBS_DIM)
+    obs[:9] = (
+        c * ex + s * ey, -s * ex + c * ey, ez,
+        roll, pitch, wrap_angle(yaw - yaw_desired),
+        c * vx + s * vy, -s * vx + c * vy, vz,
+    )  # fmt: skip
     obs[9:12] = est.omega
     obs[12:17] = prev_action
     return obs

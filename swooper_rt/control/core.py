@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 import numpy as np
 
@@ -300,11 +301,15 @@ class FlightCore:
         """Feed the tick's samples to the estimator merged in time order (each mocap update
         is predicted with the IMU sample current at its time); returns the IMU samples the
         estimator accepted, the only ones OTE and the inertial tracker may use."""
+        inf = math.inf
         merged: list[tuple[float, int, PoseSample | ImuSample]] = [
-            (_time_key(s.t), 0, s) for s in mocap
+            (s.t if type(s.t) is float and -inf < s.t < inf else _time_key(s.t), 0, s)
+            for s in mocap
         ]
-        merged.extend((_time_key(s.t), 1, s) for s in imu)
-        merged.sort(key=lambda e: (e[0], e[1]))
+        merged.extend(
+            (s.t if type(s.t) is float and -inf < s.t < inf else _time_key(s.t), 1, s) for s in imu
+        )
+        merged.sort(key=_TIME_KIND)
         add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
         accepted: list[ImuSample] = []
         for _, kind, s in merged:
@@ -376,21 +381,28 @@ class FlightCore:
         """
         fresh = est.valid and est.mocap_age <= FRESH_FOR_INERTIAL_S
         if fresh:
-            self._ins_q = np.asarray(est.quaternion, dtype=float).copy()
-            self._ins_v = np.asarray(est.velocity, dtype=float).copy()
+            self._ins_q = np.array(est.quaternion, dtype=float)
+            self._ins_v = np.array(est.velocity, dtype=float)
             self._ins_t = est.t
-            r = quat_to_rotmat(self._ins_q)
             # at rest on the ground the vertical specific force is exactly g: calibrate fast
             # there; in tracked flight refine slowly (true vertical accel averages ~0)
             grounded = self.mission.phase not in FLYING_PHASES
-            still = float(np.linalg.norm(est.velocity)) < 0.05
+            vx, vy, vz = self._ins_v.tolist()
+            still = math.sqrt(vx * vx + vy * vy + vz * vz) < 0.05
             alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
-            airborne = float(est.position[2] - self.mission.home[2]) > 0.2
-            if (grounded and still) or airborne:
+            airborne = float(est.position[2]) - float(self.mission.home[2]) > 0.2
+            if imu and ((grounded and still) or airborne):
+                w, x, y, z = self._ins_q.tolist()
+                # world z row of R (body -> world)
+                r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+                bias = self._bias_z
                 for s in imu:
-                    a_z = float(r[2] @ s.accel) - GRAVITY
+                    f = s.accel
+                    fx, fy, fz = f.tolist() if type(f) is np.ndarray else (float(c) for c in f)
+                    a_z = r20 * fx + r21 * fy + r22 * fz - GRAVITY
                     if abs(a_z) < 5.0:
-                        self._bias_z += (a_z - self._bias_z) * alpha
+                        bias += (a_z - bias) * alpha
+                self._bias_z = bias
             return
         self._impact = False
         for s in imu:
@@ -471,6 +483,9 @@ class FlightCore:
             return self.encoder.encode(throttle, np.zeros(3), True)
         except Exception:
             return list(self._last_channels)
+
+
+_TIME_KIND = itemgetter(0, 1)
 
 
 def _time_key(t: object) -> float:

@@ -71,11 +71,12 @@ class FallbackController:
 
     def __init__(self, cfg: FallbackConfig) -> None:
         self.cfg = cfg
-        self._kp = np.asarray(cfg.kp_pos, dtype=float)
-        self._kd = np.asarray(cfg.kd_vel, dtype=float)
-        self._max_rate = np.asarray(cfg.max_rate, dtype=float)
+        self._kp_f = [float(v) for v in cfg.kp_pos]
+        self._kd_f = [float(v) for v in cfg.kd_vel]
+        self._max_rate_f = [float(v) for v in cfg.max_rate]
         self._max_tilt = math.radians(cfg.max_tilt_deg)
-        self._gains = np.array([cfg.kp_att, cfg.kp_att, cfg.kp_yaw])
+        self._gains_f = [float(cfg.kp_att), float(cfg.kp_att), float(cfg.kp_yaw)]
+        self._tan_max_tilt = math.tan(self._max_tilt)
         self.integral_z = 0.0
         self._t_last: float | None = None
 
@@ -89,24 +90,69 @@ class FallbackController:
             self.integral_z = float(np.clip(vertical, -3.0, 3.0))
 
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
-        """CTBR command flying toward ``sp`` at time ``t`` (s)."""
+        """CTBR command flying toward ``sp`` at time ``t`` (s).
+
+        The same equations as :func:`limit_tilt`, :func:`desired_rotation` and
+        :func:`attitude_error`, written out on Python floats (this runs every tick)."""
+        cfg = self.cfg
         dt = 0.0 if self._t_last is None else max(0.0, min(t - self._t_last, 0.1))
         self._t_last = t
-        e_p = sp.position - est.position
-        e_v = sp.velocity - est.velocity
+        px, py, pz = est.position.tolist()
+        vx, vy, vz = est.velocity.tolist()
+        sx, sy, sz = sp.position.tolist()
+        svx, svy, svz = sp.velocity.tolist()
+        sax, say, saz = sp.acceleration.tolist()
+        ez = sz - pz
         if dt > 0:
-            self.integral_z = float(
-                np.clip(self.integral_z + self.cfg.ki_pos_z * e_p[2] * dt, -3.0, 3.0)
-            )
-        acc = self._kp * e_p + self._kd * e_v + sp.acceleration
-        n = math.sqrt(float(acc @ acc))
-        if n > self.cfg.max_accel_mps2:
-            acc *= self.cfg.max_accel_mps2 / n
-        acc[2] += GRAVITY + self.integral_z
-        acc = limit_tilt(acc, self._max_tilt)
-        r = quat_to_rotmat(est.quaternion)
-        thrust = min(max(float(acc @ r[:, 2]), 0.0), self.cfg.max_thrust_mps2)
-        r_des = desired_rotation(acc / math.sqrt(float(acc @ acc)), sp.yaw)
-        e_r = attitude_error(r, r_des)
-        rates = np.clip(-self._gains * e_r, -self._max_rate, self._max_rate)
+            iz = self.integral_z + cfg.ki_pos_z * ez * dt
+            self.integral_z = -3.0 if iz < -3.0 else 3.0 if iz > 3.0 else iz
+        kp, kd = self._kp_f, self._kd_f
+        ax = kp[0] * (sx - px) + kd[0] * (svx - vx) + sax
+        ay = kp[1] * (sy - py) + kd[1] * (svy - vy) + say
+        az = kp[2] * ez + kd[2] * (svz - vz) + saz
+        n = math.sqrt(ax * ax + ay * ay + az * az)
+        if n > cfg.max_accel_mps2:
+            f = cfg.max_accel_mps2 / n
+            ax, ay, az = ax * f, ay * f, az * f
+        az += GRAVITY + self.integral_z
+        # limit_tilt
+        az = max(az, 0.1 * GRAVITY)
+        max_h = az * self._tan_max_tilt
+        h = math.hypot(ax, ay)
+        if h > max_h:
+            ax, ay = ax * (max_h / h), ay * (max_h / h)
+        # body axes of the estimate (columns of R, body -> world)
+        w, x, y, z = est.quaternion.tolist()
+        r00, r10, r20 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
+        r01, r11, r21 = 2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)
+        r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+        thrust = min(max(ax * r02 + ay * r12 + az * r22, 0.0), cfg.max_thrust_mps2)
+        # desired_rotation: z along the acceleration, heading sp.yaw
+        inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+        zx, zy, zz = ax * inv, ay * inv, az * inv
+        cx, cy = math.cos(sp.yaw), math.sin(sp.yaw)
+        yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
+        ny = math.sqrt(yx * yx + yy * yy + yz * yz)
+        if ny < 1e-6:
+            yx, yy, yz = -cy, cx, 0.0
+        else:
+            yx, yy, yz = yx / ny, yy / ny, yz / ny
+        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+        # attitude_error: 0.5 vee(R_d^T R - R^T R_d); (R_d^T R)[i, j] = col_i(R_d) . col_j(R)
+        e0 = 0.5 * ((zx * r01 + zy * r11 + zz * r21) - (r02 * yx + r12 * yy + r22 * yz))
+        e1 = 0.5 * ((xx * r02 + xy * r12 + xz * r22) - (r00 * zx + r10 * zy + r20 * zz))
+        e2 = 0.5 * ((yx * r00 + yy * r10 + yz * r20) - (r01 * xx + r11 * xy + r21 * xz))
+        g, m = self._gains_f, self._max_rate_f
+        rates = np.array(
+            [
+                _clamp(-g[0] * e0, m[0]),
+                _clamp(-g[1] * e1, m[1]),
+                _clamp(-g[2] * e2, m[2]),
+            ]
+        )
         return CtbrCommand(thrust=thrust, rates=rates, gripper=gripper)
+
+
+def _clamp(v: float, limit: float) -> float:
+    """``v`` limited to [-limit, limit]."""
+    return -limit if v < -limit else limit if v > limit else v

@@ -155,6 +155,10 @@ class AxisRates:
             raise ValueError(f"rate profile values must be finite and >= 0, got {values}")
         if self.expo > 100:
             raise ValueError(f"expo must be in [0, 100], got {self.expo}")
+        # the inverse runs every control tick: its constants are fixed per profile
+        w_max = min(abs(self.curve_dps(1.0)), self.rate_limit)
+        object.__setattr__(self, "_w_max", w_max)
+        object.__setattr__(self, "_closed", self._closed_form_constants())
 
     def curve_dps(self, x: float) -> float:
         """The curve alone (no rate limit) at stick ``x`` in [-1, 1] (deg/s)."""
@@ -172,7 +176,7 @@ class AxisRates:
     @property
     def max_rate_dps(self) -> float:
         """The largest setpoint magnitude this axis can command (deg/s)."""
-        return min(abs(self.curve_dps(1.0)), self.rate_limit)
+        return self._w_max  # type: ignore[attr-defined]
 
     def stick(self, rate_dps: float) -> tuple[float, bool]:
         """Stick ``x`` in [-1, 1] whose setpoint is ``rate_dps``, and whether it was clamped.
@@ -182,7 +186,7 @@ class AxisRates:
         """
         if not math.isfinite(rate_dps):
             raise ValueError(f"rate command must be finite, got {rate_dps}")
-        w_max = self.max_rate_dps
+        w_max = self._w_max  # type: ignore[attr-defined]
         w = abs(rate_dps)
         clamped = w > w_max * (1.0 + 1e-12)
         if w_max <= 0.0:
@@ -206,24 +210,33 @@ class AxisRates:
 
     def _closed_form_abs(self, w: float) -> float | None:
         """Exact inverse for ``expo == 0`` (``w`` within the curve's range), else None."""
+        closed = self._closed  # type: ignore[attr-defined]
+        if closed is None:
+            return None
+        quadratic, a, b = closed
+        return _invert_quadratic(w, a, b) if quadratic else _invert_super(w, a, b)
+
+    def _closed_form_constants(self) -> tuple[bool, float, float] | None:
+        """(quadratic?, and the two constants of :func:`_invert_quadratic` or
+        :func:`_invert_super`) of the exact inverse for ``expo == 0``, else None."""
         if self.expo != 0:
             return None
         r, s = float(self.rc_rate), float(self.super_rate)
         if self.rates_type == "ACTUAL":
             c = 10.0 * r
-            return _invert_quadratic(w, c, max(0.0, 10.0 * s - c))
+            return True, c, max(0.0, 10.0 * s - c)
         if self.rates_type == "RACEFLIGHT":
-            return _invert_quadratic(w, 10.0 * r, 0.1 * r * s)
+            return True, 10.0 * r, 0.1 * r * s
         if self.rates_type == "BETAFLIGHT":
             rr = r / 100.0
             if rr > 2.0:
                 rr += RC_RATE_INCREMENTAL * (rr - 2.0)
-            return _invert_super(w, 200.0 * rr, s / 100.0)
+            return False, 200.0 * rr, s / 100.0
         if self.rates_type == "KISS":
-            return _invert_super(w, 2.0 * r, s / 100.0)
+            return False, 2.0 * r, s / 100.0
         centre = 2.0 * r
         max_dps = max(10.0 * s, centre)
-        return _invert_super(w, centre, 1.0 - centre / max_dps)
+        return False, centre, 1.0 - centre / max_dps
 
 
 _CURVES: dict[str, Callable[[float, float, float, float], float]] = {

@@ -171,16 +171,17 @@ class RcEncoder:
         AUX channels by index. Non-finite commands raise ValueError (counted).
         """
         m = self._map
-        rates = np.asarray(rates_flu, dtype=float)
-        if rates.shape != (3,) or not np.all(np.isfinite(rates)) or not math.isfinite(throttle):
+        rates = _three_floats(rates_flu)
+        if rates is None or not math.isfinite(throttle + rates[0] + rates[1] + rates[2]):
             self.stats["rejected"] += 1
             raise ValueError(f"bad command: throttle={throttle!r}, rates_flu={rates_flu!r}")
         channels = [AUX_DEFAULT_US] * m.n_channels
-        for index, value in (aux_us or {}).items():
-            if not 4 <= index < m.n_channels or index == m.arm_channel:
-                self.stats["rejected"] += 1
-                raise ValueError(f"aux channel index {index} is not a free AUX channel")
-            channels[index] = int(value)
+        if aux_us:
+            for index, value in aux_us.items():
+                if not 4 <= index < m.n_channels or index == m.arm_channel:
+                    self.stats["rejected"] += 1
+                    raise ValueError(f"aux channel index {index} is not a free AUX channel")
+                channels[index] = int(value)
         channels[m.arm_channel] = m.arm_us if armed else m.disarm_us
         if armed:
             thr_us, thr_clamped = m.throttle_curve.us_from_throttle(throttle)
@@ -189,17 +190,20 @@ class RcEncoder:
         else:
             thr_us, sticks = PWM_RANGE_MIN_US, [us_from_stick(0.0)] * 3
         channels[m.throttle_channel] = thr_us
-        for axis, us in enumerate(sticks):
-            channels[m.rate_channels[axis]] = us
-        out = []
-        for us in channels:
-            c, was_clamped = clamp_channel_us(us)
-            self.stats["channel_clamped"] += was_clamped
-            out.append(c)
+        rate_channels = m.rate_channels
+        channels[rate_channels[0]] = sticks[0]
+        channels[rate_channels[1]] = sticks[1]
+        channels[rate_channels[2]] = sticks[2]
+        clamped = 0
+        for i, us in enumerate(channels):
+            if not RC_VALID_MIN_US <= us <= RC_VALID_MAX_US:
+                channels[i] = clamp_channel_us(us)[0]
+                clamped += 1
+        self.stats["channel_clamped"] += clamped
         self.stats["frames"] += 1
-        return out
+        return channels
 
-    def _sticks_us(self, rates_flu: np.ndarray) -> list[int]:
+    def _sticks_us(self, rates_flu: list[float]) -> list[int]:
         m = self._map
         sticks = []
         for axis in range(3):
@@ -209,6 +213,17 @@ class RcEncoder:
                 self.stats[f"rate_clamped_{_AXIS_NAMES[axis]}"] += 1
             sticks.append(us_from_stick(m.stick_sign(axis) * x, m.deadbands[axis]))
         return sticks
+
+
+def _three_floats(values: object) -> list[float] | None:
+    """``values`` (array or sequence) as three Python floats, or None if it is not that."""
+    try:
+        out = values.tolist() if isinstance(values, np.ndarray) else list(values)  # type: ignore[call-overload]
+        if len(out) != 3:
+            return None
+        return [float(out[0]), float(out[1]), float(out[2])]
+    except (TypeError, ValueError):
+        return None
 
 
 class RcDecoder:

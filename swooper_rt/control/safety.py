@@ -68,10 +68,10 @@ def arming_check(
     if est.valid and not inside_geofence(est.position, cfg):
         why.append("outside geofence")
     if est.valid:
-        tilt = math.degrees(max(abs(float(est.euler[0])), abs(float(est.euler[1]))))
+        tilt = tilt_deg(est.euler)
         if tilt > cfg.arm_max_tilt_deg:
             why.append(f"not level ({tilt:.1f} deg)")
-        if float(np.linalg.norm(est.velocity)) > cfg.arm_max_speed_mps:
+        if norm3(est.velocity) > cfg.arm_max_speed_mps:
             why.append("not still")
     if fc is not None:
         if not fc.link_ok:
@@ -84,8 +84,23 @@ def arming_check(
 
 
 def inside_geofence(p: np.ndarray, cfg: SafetyConfig) -> bool:
+    """Whether position ``p`` (m, world) lies inside the geofence box (bounds included)."""
     g = cfg.geofence
-    return all(g.min[i] <= float(p[i]) <= g.max[i] for i in range(3))
+    x, y, z = p.tolist() if type(p) is np.ndarray else (float(c) for c in p)
+    lo, hi = g.min, g.max
+    return lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
+
+
+def tilt_deg(euler: np.ndarray) -> float:
+    """The larger of |roll| and |pitch| (deg) of ZYX Euler angles (rad)."""
+    roll, pitch = float(euler[0]), float(euler[1])
+    return math.degrees(max(abs(roll), abs(pitch)))
+
+
+def norm3(v: np.ndarray) -> float:
+    """Euclidean norm of a 3-vector (NaN if any component is NaN)."""
+    x, y, z = v.tolist() if type(v) is np.ndarray else (float(c) for c in v)
+    return math.sqrt(x * x + y * y + z * z)
 
 
 class Supervisor:
@@ -140,7 +155,8 @@ class Supervisor:
         reasons = state.reasons
         if overrun:
             self._overruns.append(t)
-        self._overruns = [x for x in self._overruns if t - x <= 1.0]
+        if self._overruns and t - self._overruns[0] > 1.0:
+            self._overruns = [x for x in self._overruns if t - x <= 1.0]
         if not flying:
             if not action_finite:
                 reasons.append("non-finite action")
@@ -171,19 +187,20 @@ class Supervisor:
         if not action_finite:
             reasons.append("non-finite action")
             self._raise(state, Level.HOLD, t, reasons[-1])
-        finite_state = bool(np.all(np.isfinite(est.position)) and np.all(np.isfinite(est.velocity)))
-        if not finite_state:
+        px, py, pz = est.position.tolist()
+        vx, vy, vz = est.velocity.tolist()
+        if not math.isfinite(px + py + pz + vx + vy + vz):
             reasons.append("non-finite estimate")
             self._raise(state, Level.BLIND_DESCENT, t, reasons[-1])
         elif est.mocap_age <= cfg.mocap_lost_s:
             if not inside_geofence(est.position, cfg):
                 reasons.append("geofence breach")
                 self._raise(state, Level.LAND, t, reasons[-1])
-            tilt = math.degrees(max(abs(float(est.euler[0])), abs(float(est.euler[1]))))
+            tilt = tilt_deg(est.euler)
             if tilt > cfg.max_tilt_deg:
                 reasons.append(f"tilt {tilt:.0f} deg")
                 self._raise(state, Level.HOLD, t, reasons[-1])
-            speed = float(np.linalg.norm(est.velocity))
+            speed = math.sqrt(vx * vx + vy * vy + vz * vz)
             if speed > cfg.max_speed_mps:
                 reasons.append(f"speed {speed:.1f} m/s")
                 self._raise(state, Level.HOLD, t, reasons[-1])

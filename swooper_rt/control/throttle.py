@@ -21,6 +21,7 @@ as 1000 µs, below min_check, where Betaflight allows arming).
 from __future__ import annotations
 
 import math
+from bisect import bisect_left
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -86,7 +87,7 @@ class ThrottleCurve:
     thr_hover: int = 50
     min_check_us: int = 1050
     lookup: tuple[int, ...] = field(init=False, repr=False)
-    _table: np.ndarray = field(init=False, repr=False, compare=False)
+    _table: list[float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not PWM_RANGE_MIN_US <= self.min_check_us < PWM_RANGE_MAX_US:
@@ -95,7 +96,7 @@ class ThrottleCurve:
         object.__setattr__(self, "lookup", lookup)
         us = range(PWM_RANGE_MIN_US, PWM_RANGE_MAX_US + 1)
         table = np.array([self.throttle_from_us(u) for u in us])
-        object.__setattr__(self, "_table", np.maximum.accumulate(table))
+        object.__setattr__(self, "_table", np.maximum.accumulate(table).tolist())
 
     @classmethod
     def from_profile(cls, profile: RateProfileConfig) -> ThrottleCurve:
@@ -126,10 +127,10 @@ class ThrottleCurve:
         clamped = not 0.0 <= throttle <= 1.0
         u = min(max(throttle, 0.0), 1.0)
         table = self._table
-        i = int(np.searchsorted(table, u, side="left"))
+        i = bisect_left(table, u)
         if i >= len(table):
             i = len(table) - 1
         elif i > 0 and u - table[i - 1] <= table[i] - u:
             i -= 1
-        i = int(np.searchsorted(table, table[i], side="left"))
+        i = bisect_left(table, table[i])
         return PWM_RANGE_MIN_US + i, clamped

@@ -100,13 +100,24 @@ class Estimator:
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
         cfg = self.cfg
-        gyro = gates.as_floats(sample.gyro, 3)
-        accel = gates.as_floats(sample.accel, 3)
-        t = _as_float(sample.t)
+        g, a = sample.gyro, sample.accel
+        if (
+            type(g) is np.ndarray
+            and type(a) is np.ndarray
+            and g.shape == (3,)
+            and a.shape == (3,)
+            and g.dtype.kind == "f"
+            and a.dtype.kind == "f"
+        ):
+            gyro: list[float] | None = g.tolist()
+            accel: list[float] | None = a.tolist()
+        else:
+            gyro, accel = gates.as_floats(g, 3), gates.as_floats(a, 3)
+        t = sample.t if type(sample.t) is float else _as_float(sample.t)
         reason: str | None
         if gyro is None or accel is None or t is None:
             reason = gates.MALFORMED
-        elif not (gates.all_finite(gyro) and gates.all_finite(accel) and math.isfinite(t)):
+        elif not math.isfinite(sum(gyro) + sum(accel) + t):
             reason = gates.NON_FINITE
         elif t < self._i_t:
             reason = gates.OUT_OF_ORDER
@@ -126,38 +137,60 @@ class Estimator:
     def _static_pose_gate(
         self, sample: PoseSample
     ) -> tuple[str | None, list[float], list[float], float, float]:
-        """Form, finiteness and quaternion checks shared by both bodies."""
-        pos = gates.as_floats(sample.position, 3)
-        quat = gates.as_floats(sample.quaternion, 4)
-        t = _as_float(sample.t)
-        ts = _as_float(sample.t_source)
-        if pos is None or quat is None or t is None or ts is None:
-            return gates.MALFORMED, [], [], 0.0, 0.0
-        if not (
-            gates.all_finite(pos)
-            and gates.all_finite(quat)
-            and math.isfinite(t)
-            and math.isfinite(ts)
+        """Form, finiteness and quaternion checks shared by both bodies; an accepted
+        quaternion comes back canonical (unit, ``w >= 0``)."""
+        p, q = sample.position, sample.quaternion
+        if (
+            type(p) is np.ndarray
+            and type(q) is np.ndarray
+            and p.shape == (3,)
+            and q.shape == (4,)
+            and p.dtype.kind == "f"
+            and q.dtype.kind == "f"
         ):
+            pos, quat = p.tolist(), q.tolist()
+        else:
+            pos_or_none = gates.as_floats(p, 3)
+            quat_or_none = gates.as_floats(q, 4)
+            if pos_or_none is None or quat_or_none is None:
+                return gates.MALFORMED, [], [], 0.0, 0.0
+            pos, quat = pos_or_none, quat_or_none
+        t, ts = sample.t, sample.t_source
+        if type(t) is not float or type(ts) is not float:
+            t_or_none, ts_or_none = _as_float(t), _as_float(ts)
+            if t_or_none is None or ts_or_none is None:
+                return gates.MALFORMED, [], [], 0.0, 0.0
+            t, ts = t_or_none, ts_or_none
+        w, x, y, z = quat
+        # one sum finds any NaN or inf (or values so huge that they overflow)
+        if not math.isfinite(pos[0] + pos[1] + pos[2] + w + x + y + z + t + ts):
             return gates.NON_FINITE, pos, quat, t, ts
-        reason = gates.quaternion_gate(quat, self.cfg.quaternion_norm_tolerance)
-        return reason, pos, quat, t, ts
+        norm = math.sqrt(w * w + x * x + y * y + z * z)
+        if norm < 1e-6:
+            return gates.ZERO_QUATERNION, pos, quat, t, ts
+        if abs(norm - 1.0) > self.cfg.quaternion_norm_tolerance:
+            return gates.NON_UNIT_QUATERNION, pos, quat, t, ts
+        inv = -1.0 / norm if w < 0.0 else 1.0 / norm
+        return None, pos, [w * inv, x * inv, y * inv, z * inv], t, ts
 
     def _add_drone(self, sample: PoseSample) -> bool:
         cfg = self.cfg
         counts = self._counts
-        reason, pos, quat, t, ts = self._static_pose_gate(sample)
+        reason, pos, q, t, ts = self._static_pose_gate(sample)
         if reason is not None:
             counts["drone.rejected." + reason] += 1
             return False
+        kf = self.kf
         # silence (not a run of rejections) longer than the timeout voids the prediction
-        after_gap = not self.kf.initialised or (
+        after_gap = not kf.initialised or (
             self._drone_run.count == 0 and (t - self._m_t) > cfg.mocap_timeout_s
         )
-        reason = gates.order_gate(ts, self._m_ts)
-        if reason is None and not after_gap:
-            predicted = self.kf.predicted_position(t, self._world_accel(t))
-            if gates.distance(pos, predicted) > cfg.max_position_jump_m:
+        accel: list[float] | None = None
+        if ts <= self._m_ts:
+            reason = gates.order_gate(ts, self._m_ts)
+        elif not after_gap:
+            accel = self._world_accel(t)
+            if gates.distance(pos, kf.predicted_position(t, accel)) > cfg.max_position_jump_m:
                 reason = gates.POSITION_JUMP
             else:
                 speed = gates.implied_speed(
@@ -173,16 +206,15 @@ class Estimator:
                 return False
             counts["drone.reinit"] += 1
             after_gap = True
-        elif after_gap and self.kf.initialised:
+        elif after_gap and kf.initialised:
             counts["drone.reinit_after_gap"] += 1
-        q = gates.canonical_quaternion(quat)
         if after_gap:
-            self.kf.reset(t, pos)
+            kf.reset(t, pos)
             self._rate.clear()
             self._m_q_prev = None
         else:
-            self.kf.predict(t, self._world_accel(t))
-            self.kf.update(pos)
+            kf.predict(t, accel)
+            kf.update(pos)
             self._m_q_prev = self._m_q
             self._m_dts = ts - self._m_ts
         self._drone_run.clear()
@@ -193,7 +225,7 @@ class Estimator:
 
     def _add_object(self, sample: PoseSample) -> bool:
         counts = self._counts
-        reason, pos, quat, t, ts = self._static_pose_gate(sample)
+        reason, pos, q, t, ts = self._static_pose_gate(sample)
         if reason is None:
             reason = gates.order_gate(ts, self._o_ts)
             if reason is not None and self._object_run.observe(pos, ts):
@@ -203,8 +235,7 @@ class Estimator:
             counts["object.rejected." + reason] += 1
             return False
         self._object_run.clear()
-        self._o_t, self._o_ts, self._o_pos = t, ts, pos
-        self._o_q = gates.canonical_quaternion(quat)
+        self._o_t, self._o_ts, self._o_pos, self._o_q = t, ts, pos, q
         counts["object.accepted"] += 1
         return True
 

@@ -13,6 +13,14 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
+def _floats4(q: np.ndarray | list[float] | tuple[float, ...]) -> list[float]:
+    """A quaternion's four components as Python floats (arrays via ``tolist``, fast)."""
+    out = q.tolist() if type(q) is np.ndarray else [float(c) for c in q]
+    if len(out) != 4:
+        raise ValueError(f"expected 4 quaternion components, got {len(out)}")
+    return out
+
+
 def wrap_angle(a: float) -> float:
     """Wrap an angle in radians to [-pi, pi)."""
     return (a + math.pi) % TWO_PI - math.pi
@@ -29,7 +37,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix R (3x3) with v_world = R @ v_body for a unit quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = _floats4(q)
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
@@ -49,7 +57,7 @@ def rotmat_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
 
 def quat_to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in radians of a unit quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = _floats4(q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -87,7 +95,7 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def tilt_angle(q: np.ndarray) -> float:
     """Angle in radians between the body z axis and world z (0 when level)."""
-    _, x, y, _ = (float(c) for c in q)
+    _, x, y, _ = _floats4(q)
     cos_tilt = 1 - 2 * (x * x + y * y)
     return math.acos(max(-1.0, min(1.0, cos_tilt)))
 
@@ -109,7 +117,7 @@ def quat_from_rotvec(rv: np.ndarray) -> np.ndarray:
 
 def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle, rad, angle in [0, pi]) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = _floats4(q)
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
     vn = math.sqrt(x * x + y * y + z * z)
@@ -139,5 +147,5 @@ def body_rates_from_quats(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarr
 
 def yaw_of_quat(q: np.ndarray) -> float:
     """ZYX yaw (rad, in [-pi, pi]) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = (float(c) for c in q)
+    w, x, y, z = _floats4(q)
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
