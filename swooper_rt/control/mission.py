@@ -25,6 +25,7 @@ from swooper_rt.config import MissionConfig
 from swooper_rt.control.contract import choose_grasp_yaw
 from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
+from swooper_rt.vecmath import dist2, dist3, norm3
 
 RELEASE_BEFORE_TOUCHDOWN_M = 0.35
 """Height above home below which a landing drone opens the gripper (m)."""
@@ -224,7 +225,7 @@ class Mission:
         """Land: first fly level to ``xy`` (default: straight down), then descend."""
         self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
         self._climb_xy: np.ndarray | None = None
-        if xy is not None and float(np.linalg.norm(est.position[:2] - xy)) > 0.15:
+        if xy is not None and dist2(est.position, xy) > 0.15:
             # travel to the landing point at hover height at least: low, it would sweep
             # through whatever is near (the table, the object)
             self._land_from[:2] = xy
@@ -250,7 +251,7 @@ class Mission:
         if self._descent_t0 is None:
             if self._climb_xy is not None and est.position[2] >= self._land_from[2] - 0.1:
                 self._climb_xy = None  # high enough: now travel
-            if float(np.linalg.norm(est.position[:2] - self._land_from[:2])) < 0.15:
+            if dist2(est.position, self._land_from) < 0.15:
                 self._descent_t0 = t
             return
         z_des = self._land_z(t)
@@ -383,11 +384,11 @@ class Mission:
     def _settled(self, t: float, est: StateEstimate) -> bool:
         """In the hand-over envelope for ``hover_settle_s``: position error and a smoothed
         speed (EMA, 0.3 s) within bounds, so estimate noise alone cannot keep it out."""
-        err = float(np.linalg.norm(est.position - self.hold_position))
+        err = dist3(est.position, self.hold_position)
         dt = 0.0 if self._speed_t is None else min(max(t - self._speed_t, 0.0), 0.5)
         self._speed_t = t
         alpha = 1.0 - math.exp(-dt / SPEED_SMOOTHING_S) if dt > 0 else 1.0
-        self._speed_ema += alpha * (float(np.linalg.norm(est.velocity)) - self._speed_ema)
+        self._speed_ema += alpha * (norm3(est.velocity) - self._speed_ema)
         speed = self._speed_ema
         inside = (
             err < self.cfg.activation_max_pos_err_m and speed < self.cfg.activation_max_speed_mps
@@ -421,7 +422,7 @@ class Mission:
             if t - self.t_phase > cfg.approach_timeout_s and p == Phase.APPROACH:
                 self.abort(t, est, "approach timeout")
                 return
-            dist = float(np.linalg.norm(est.position - g.grasp_point))
+            dist = dist3(est.position, g.grasp_point)
             yaw_err = abs(wrap_angle(float(est.euler[2]) - g.grasp_yaw))
             if (
                 p == Phase.APPROACH
@@ -437,11 +438,9 @@ class Mission:
                 self.abort(t, est, "grasp timeout")
         elif p == Phase.LIFT:
             assert g.terminal is not None
-            dist = float(np.linalg.norm(est.position - g.terminal))
+            dist = dist3(est.position, g.terminal)
             yaw_err = abs(wrap_angle(float(est.euler[2]) - math.radians(cfg.terminal_yaw_deg)))
-            obj_ok = (not obj.valid) or float(
-                np.linalg.norm(obj.position - est.position)
-            ) < cfg.d_obj_m
+            obj_ok = (not obj.valid) or dist3(obj.position, est.position) < cfg.d_obj_m
             if not obj_ok and cfg.grasp_detection == "tracked":
                 if self._lost_since is None:
                     self._lost_since = t
@@ -479,20 +478,20 @@ class Mission:
         if cfg.grasp_detection == "tracked" and obj.valid:
             rel = self._object_in_body(est, obj)
             expected = -np.asarray(cfg.grasp_offset_m)
-            near = float(np.linalg.norm(rel - expected)) < cfg.grasp_max_offset_m
+            near = dist3(rel, expected) < cfg.grasp_max_offset_m
             upright = math.degrees(obj.tilt) < cfg.object_tilt_abort_deg
             if near and closed and upright:
                 if self._confirm_since is None:
                     self._confirm_since = t
                     self._confirm_rel = rel
                 # held, not pushed: the object keeps its place between the fingers
-                if float(np.linalg.norm(rel - self._confirm_rel)) > cfg.grasp_hold_tolerance_m:
+                if dist3(rel, self._confirm_rel) > cfg.grasp_hold_tolerance_m:
                     self._confirm_since, self._confirm_rel = t, rel
                 return t - self._confirm_since >= cfg.grasp_confirm_s
             self._confirm_since = None
             return False
         # timed fallback: object not tracked
-        at_point = float(np.linalg.norm(est.position - self.targets.grasp_point)) < cfg.d_dist_m * 2
+        at_point = dist3(est.position, self.targets.grasp_point) < cfg.d_dist_m * 2
         if at_point and closed:
             if self._close_since is None:
                 self._close_since = t

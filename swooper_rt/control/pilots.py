@@ -19,6 +19,7 @@ from swooper_rt.control.fallback import FallbackController, Setpoint
 from swooper_rt.control.mission import MissionOutput, Phase
 from swooper_rt.control.policy import Policy
 from swooper_rt.samples import ObjectEstimate, StateEstimate
+from swooper_rt.vecmath import dist3, norm3
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,8 +155,8 @@ class ClassicalPilot:
             )
             return sp, False
         if plan.get("t_swoop") is None:
-            err = float(np.linalg.norm(est.position - plan["pre"]))
-            slow = float(np.linalg.norm(est.velocity)) < 0.15
+            err = dist3(est.position, plan["pre"])
+            slow = norm3(est.velocity) < 0.15
             if (err < self.settle_m and slow) or tau - plan["t_pre"] > self.settle_max_s:
                 plan["t_swoop"] = t
             else:
@@ -184,8 +185,8 @@ class ClassicalPilot:
         if self._closing:
             return -1.0
         to_go = grasp - est.position
-        closing_speed = float(est.velocity @ to_go) / max(float(np.linalg.norm(to_go)), 1e-6)
-        dist = float(np.linalg.norm(to_go))
+        dist = norm3(to_go)
+        closing_speed = float(est.velocity @ to_go) / max(dist, 1e-6)
         if planned < 0 and (
             dist < 0.03 or (closing_speed > 0.1 and dist / closing_speed <= self.close_lead)
         ):

@@ -27,6 +27,7 @@ import numpy as np
 
 from swooper_rt.config import EstimationConfig, SafetyConfig
 from swooper_rt.samples import FcStatus, StateEstimate
+from swooper_rt.vecmath import norm3
 
 
 class Level(IntEnum):
@@ -95,12 +96,6 @@ def tilt_deg(euler: np.ndarray) -> float:
     """The larger of |roll| and |pitch| (deg) of ZYX Euler angles (rad)."""
     roll, pitch = float(euler[0]), float(euler[1])
     return math.degrees(max(abs(roll), abs(pitch)))
-
-
-def norm3(v: np.ndarray) -> float:
-    """Euclidean norm of a 3-vector (NaN if any component is NaN)."""
-    x, y, z = v.tolist() if type(v) is np.ndarray else (float(c) for c in v)
-    return math.sqrt(x * x + y * y + z * z)
 
 
 class Supervisor:

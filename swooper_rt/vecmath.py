@@ -1,0 +1,41 @@
+"""3-vector norms on Python floats for the control tick.
+
+``np.linalg.norm`` of a 3-vector costs a few microseconds of call overhead; these
+take arrays (via ``tolist``) or sequences and give the same Euclidean value (NaN
+in, NaN out).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def floats3(v: np.ndarray | Sequence[float]) -> list[float]:
+    """The three components of ``v`` as Python floats."""
+    out = v.tolist() if type(v) is np.ndarray else [float(c) for c in v]
+    if len(out) != 3:
+        raise ValueError(f"expected a 3-vector, got {len(out)} values")
+    return out
+
+
+def norm3(v: np.ndarray | Sequence[float]) -> float:
+    """Euclidean norm of a 3-vector."""
+    x, y, z = floats3(v)
+    return math.sqrt(x * x + y * y + z * z)
+
+
+def dist3(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float]) -> float:
+    """Euclidean distance between two 3-vectors."""
+    ax, ay, az = floats3(a)
+    bx, by, bz = floats3(b)
+    dx, dy, dz = ax - bx, ay - by, az - bz
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def dist2(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float]) -> float:
+    """Euclidean distance between the first two components (x, y) of two vectors."""
+    dx, dy = float(a[0]) - float(b[0]), float(a[1]) - float(b[1])
+    return math.sqrt(dx * dx + dy * dy)
