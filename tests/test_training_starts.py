@@ -97,3 +97,61 @@ def test_near_start_fraction_and_default_off() -> None:
         at_hover = np.linalg.norm(env.body.p - env.hover, axis=1) < 0.2
         assert abs((1.0 - at_hover.mean()) - frac) < 0.04
     assert load_training_config().grasp.near_start_frac > 0.0
+
+
+def soft_contact_run(ends: bool, table: float = -3.0, crash: float = -10.0):
+    """Two hover steps of two drones, randomisation off: drone 0 sits on the table 18 cm
+    from the object's centre (skids 1 cm below the top), drone 1 puts a finger into the
+    object, skids over the table top (a knock, no table contact).
+    Returns (rewards per step, dones per step, infos, env)."""
+    cfg = load_training_config()
+    cfg = dataclasses.replace(
+        cfg,
+        randomization=dataclasses.replace(cfg.randomization, enabled=False),
+        grasp=dataclasses.replace(cfg.grasp, near_start_frac=0.0, contact_ends_episode=ends),
+        reward=dataclasses.replace(cfg.reward, table_contact=table, crash=crash),
+    )
+    env = SwoopVecEnv(cfg, "grasp", n_envs=2, seed=4)
+    env.reset()
+    obj = env.obj_init
+    half_t = np.asarray(cfg.grasp.table_size_m) / 2.0
+    env.body.p[0, :2] = [obj[0, 0] + half_t[0] - 0.02, obj[0, 1]]
+    # drone 1: the open left finger's inner face on the block's centre, 8.5 cm below the
+    # body (the fingers span 3.5..13.5 cm): a knock; its skids end 5 mm over the table
+    env.body.p[1] = obj[1] - env.body.r[1] @ np.array([0.0, env.geo.max_opening / 2, -0.085])
+    env.body.v[:] = 0.0
+    rewards, dones, infos = [], [], []
+    for _ in range(2):
+        env.body.p[0, 2] = env.table_top[0] - 0.01 - env.geo.skid_bottom
+        env.body.v[0] = 0.0
+        env.history[:] = env._state_vector()[:, None, :]
+        _, r, done, info = env.step_actions(np.tile(HOVER, (2, 1)))
+        rewards.append(r.astype(float))
+        dones.append(done)
+        infos.append(info)
+        if done.all():
+            break
+    return rewards, dones, infos, env
+
+
+def test_contacts_end_the_episode_as_crashes_by_default() -> None:
+    rewards, dones, infos, _ = soft_contact_run(True)
+    assert len(rewards) == 1 and dones[0].all()
+    assert [i["crash"] for i in infos[0]] == [True, True] and infos[0][1]["knocked"]
+    np.testing.assert_allclose(rewards[0], -10.0)
+
+
+def test_soft_contacts_cost_a_penalty_and_the_episode_goes_on() -> None:
+    """``contact_ends_episode: false``: table contact costs ``table_contact`` per step,
+    a knock costs ``crash`` once; compared with the same run at other weights."""
+    r, dones, _, env = soft_contact_run(False, table=-3.0, crash=-10.0)
+    r_t, _, _, _ = soft_contact_run(False, table=0.0, crash=-10.0)
+    r_c, _, _, _ = soft_contact_run(False, table=-3.0, crash=-25.0)
+    assert len(r) == 2 and not any(d.any() for d in dones)
+    assert env.knocked[1] and not env.knocked[0]
+    for k in range(2):
+        assert r[k][0] - r_t[k][0] == pytest.approx(-3.0, abs=1e-5)  # on the table
+        assert r[k][1] - r_t[k][1] == pytest.approx(0.0, abs=1e-5)  # not on the table
+    assert r_c[0][1] - r[0][1] == pytest.approx(-15.0, abs=1e-5)  # the knock, once
+    assert r_c[1][1] - r[1][1] == pytest.approx(0.0, abs=1e-5)
+    assert r_c[0][0] - r[0][0] == pytest.approx(0.0, abs=1e-5)

@@ -46,6 +46,8 @@ class RewardConfig:
     is worth only ~0.1 per step there)."""
     yaw_precision_sigma_deg: float = rng(20.0, 0.1, 180.0)
     """Width (deg) of the yaw precision term."""
+    table_contact: float = rng(-2.0, -1000.0, 0.0)
+    """Penalty per step on the table (``grasp.contact_ends_episode: false`` only)."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
 
@@ -121,6 +123,11 @@ class GraspTaskConfig:
     """Height above the grasp point, drawn in [0, near_start_up_m] (m)."""
     near_start_yaw_deg: float = rng(10.0, 0.0, 180.0)
     """Heading error from the grasp yaw, drawn uniform +- (deg)."""
+    contact_ends_episode: bool = True
+    """Touching the table or knocking the object ends the episode as a crash (``reward.crash``).
+    False: a knock costs ``reward.crash`` once and the episode goes on (no grasp is possible
+    any more); each step with a skid or finger below the table top over the table costs
+    ``reward.table_contact``, so near-misses still teach."""
 
 
 @dataclass(frozen=True)

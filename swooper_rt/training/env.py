@@ -12,7 +12,8 @@ Tasks: ``fly`` (stage 1, set-point flight, r_fly, yaw curriculum) and
 ``grasp`` (stage 2 and the from-scratch run: the runtime mission's phases,
 geometric gripper, r_grasp). Episodes start in a hover as the runtime hands
 over. Safety violations (tilt, speed, geofence, ground, table, knocking the
-object) end the episode with the crash penalty.
+object) end the episode with the crash penalty (table and object: unless
+``grasp.contact_ends_episode`` is false, then they cost a penalty and the episode goes on).
 """
 
 from __future__ import annotations
@@ -143,6 +144,8 @@ class SwoopVecEnv(VecEnv):
         self.history = np.zeros((n, self.substeps, 12))
         self.max_steps = np.zeros(n, dtype=np.int64)
         self.near_steps = np.zeros(n, dtype=np.int64)
+        self.knock_now = np.zeros(n, dtype=bool)
+        """Objects knocked over in the current step."""
 
     def _uniform(self, lo: float, hi: float, k: int) -> np.ndarray:
         return self.rng.uniform(lo, hi, k)
@@ -389,10 +392,15 @@ class SwoopVecEnv(VecEnv):
             self.obj_rel = np.where(new[:, None], rel, self.obj_rel)
             speed = np.linalg.norm(b.v, axis=1)
             self.grasp_speed = np.where(new, speed, self.grasp_speed)
-        self.knocked |= free & hit & ~new
-        crashed |= free & hit & ~new
+        knock = free & hit & ~new
+        self.knocked |= knock
+        self.knock_now |= knock
+        if self.cfg.grasp.contact_ends_episode:
+            crashed |= knock
 
-    def _safety(self) -> np.ndarray:
+    def _safety(self) -> tuple[np.ndarray, np.ndarray]:
+        """(safety violations, on the table) (N,) bool; the table is counted among the
+        violations unless ``grasp.contact_ends_episode`` is false."""
         b, s = self.body, self.rt.safety
         tilt = np.arccos(np.clip(b.r[:, 2, 2], -1.0, 1.0))
         speed = np.linalg.norm(b.v, axis=1)
@@ -403,9 +411,10 @@ class SwoopVecEnv(VecEnv):
         half_t = np.asarray(self.cfg.grasp.table_size_m) / 2.0
         over = np.all(np.abs(b.p[:, :2] - self.obj_init[:, :2]) < half_t + 0.06, axis=1)
         table = (self.task == "grasp") & over & (low < self.table_top)
-        return (
-            (tilt > math.radians(s.max_tilt_deg)) | (speed > s.max_speed_mps) | out | ground | table
-        )
+        bad = (tilt > math.radians(s.max_tilt_deg)) | (speed > s.max_speed_mps) | out | ground
+        if self.cfg.grasp.contact_ends_episode:
+            bad = bad | table
+        return bad, table
 
     def step_actions(self, raw: np.ndarray):
         """One policy step for all drones: (obs, rewards, dones, infos), SB3 conventions."""
@@ -413,11 +422,13 @@ class SwoopVecEnv(VecEnv):
         action = np.clip(np.nan_to_num(raw, nan=0.0), -1.0, 1.0)
         self._command(action)
         crashed = np.zeros(n, dtype=bool)
+        self.knock_now = np.zeros(n, dtype=bool)
         for k in range(self.substeps):
             self._physics_substep(k, crashed)
         self.t = self.t + self.period
         self.steps += 1
-        crashed |= self._safety()
+        violation, on_table = self._safety()
+        crashed |= violation
         s = self._observed_state()
         b = self.body
         w = self.cfg.reward
@@ -431,6 +442,9 @@ class SwoopVecEnv(VecEnv):
             if not w.fly_terms_in_grasp:
                 reward = np.zeros(n)
             reward += self._grasp_step(s, action, success, ended)
+            if not self.cfg.grasp.contact_ends_episode:
+                reward += np.where(self.knock_now, w.crash, 0.0)
+                reward += np.where(on_table, w.table_contact, 0.0)
         reward = np.where(crashed, w.crash, reward)
         self.prev_action = action
         timeout = self.steps >= self.max_steps
