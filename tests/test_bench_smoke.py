@@ -15,6 +15,7 @@ pytest.importorskip("pybullet")
 KEYS = (
     "policy_us_median", "sb3_predict_us_median", "torch_us_median", "tick_us_p99",
     "tick_to_wire_us_p99", "period_jitter_ms_p99", "cpu_percent", "rss_mb", "hil_rtf",
+    "tick_policy_us_p99", "tick_stages_us",
 )  # fmt: skip
 
 
@@ -34,6 +35,11 @@ def test_bench_quick_json_keys() -> None:
     for k in ("policy_us_median", "tick_us_p99", "tick_to_wire_us_p99", "rss_mb", "hil_rtf"):
         assert isinstance(d[k], float) and math.isfinite(d[k]) and d[k] > 0, k
     assert d["tick_to_wire_bench"]["bytes_on_wire"] > 0
+    stages = d["tick_stages_us"]
+    assert len(stages) == 12 and all(math.isfinite(v) for v in stages.values())
+    assert stages["estimator: samples in (gates, Kalman)"] > 0
+    timed = sum(v for k, v in stages.items() if k != "whole step (timed stages)")
+    assert timed == pytest.approx(stages["whole step (timed stages)"], rel=1e-9)
     assert d["msp_bench"]["parsed_frames"] > 0
     if d["sb3_predict_us_median"] is not None:
         assert d["policy_bench"]["max_abs_diff_vs_sb3"] < 1e-5  # same weights, same answer

@@ -204,6 +204,58 @@ def bench_ticks(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
     return out
 
 
+TICK_STAGES: tuple[tuple[str, str, str], ...] = (
+    ("estimator: samples in (gates, Kalman)", "core", "_ingest"),
+    ("estimator: state out", "estimator", "estimate"),
+    ("estimator: object out", "estimator", "object_estimate"),
+    ("inertial tracker", "core", "_track_inertial"),
+    ("arming check", "core", "arm_check"),
+    ("safety supervisor", "supervisor", "assess"),
+    ("mission", "mission", "step"),
+    ("pilot / fallback (incl. action codec)", "core", "_decide"),
+    ("OTE update", "ote", "update"),
+    ("RC encode", "encoder", "encode"),
+)
+"""Stages of ``FlightCore.step`` timed by :func:`bench_tick_stages`: (label, owner, method)."""
+
+
+def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, float]:
+    """Mean microseconds per tick spent in each stage of ``FlightCore.step`` (classical
+    pilot, same replay as :func:`bench_ticks`), and the rest of ``step`` (observation,
+    command assembly, result record). Each stage is wrapped in a timer, which adds
+    ~0.1-0.3 us per call: the stages add up to a little more than the plain tick."""
+    clock = time.perf_counter
+    spent: dict[str, float] = {label: 0.0 for label, _, _ in TICK_STAGES}
+    total = 0.0
+    ticks = 0
+    for _ in range(repeats):
+        core = fresh_core(cfg, "classical")
+        owners = {"core": core, "estimator": core.estimator, "supervisor": core.supervisor,
+                  "mission": core.mission, "ote": core.ote, "encoder": core.encoder}  # fmt: skip
+        for label, owner, method in TICK_STAGES:
+            obj = owners[owner]
+            fn = getattr(obj, method)
+
+            def timed(*a: Any, _fn: Any = fn, _label: str = label, **k: Any) -> Any:
+                t0 = clock()
+                try:
+                    return _fn(*a, **k)
+                finally:
+                    spent[_label] += clock() - t0
+
+            setattr(obj, method, timed)
+        for t, mocap, imu, status, width, overrun in calls:
+            t0 = clock()
+            core.step(t, mocap, imu, status, width, overrun)
+            total += clock() - t0
+            ticks += 1
+    out = {label: 1e6 * v / ticks for label, v in spent.items()}
+    # arm_check and _decide run inside step; the fallback runs inside _decide
+    out["rest of step"] = 1e6 * total / ticks - sum(out.values())
+    out["whole step (timed stages)"] = 1e6 * total / ticks
+    return out
+
+
 def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
     """Tick start to SET_RAW_RC bytes written into a pty (pyserial on the slave side)."""
     import pty
@@ -388,6 +440,7 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
     if quick:
         calls = calls[:: max(1, len(calls) // 60)]
     res["tick_bench"] = bench_ticks(cfg, calls, 1 if quick else 5)
+    res["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
     res["tick_to_wire_bench"] = bench_tick_to_wire(cfg, calls, 1 if quick else 5)
     res["realtime_bench"] = bench_realtime(cfg, 2.0 if quick else realtime_s)
     res["lockstep_bench"] = (
@@ -416,6 +469,8 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_us_p50=res["tick_bench"]["classical"]["median"],
         tick_us_p99=res["tick_bench"]["classical"]["p99"],
         tick_us_max=res["tick_bench"]["classical"]["max"],
+        tick_policy_us_p50=res["tick_bench"]["policy"]["median"],
+        tick_policy_us_p99=res["tick_bench"]["policy"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
         tick_to_wire_us_p99=res["tick_to_wire_bench"]["p99"],
         period_jitter_ms_p99=rt["period_jitter_ms_p99"],
@@ -444,7 +499,9 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['torch_us_p99'])}", ""),
         ("NumPy speed-up vs SB3 predict", f"{f(res['numpy_speedup_vs_sb3'])}x", ">= 20x"),
         ("tick compute p50 / p99 / max (us)", f"{f(res['tick_us_p50'])} / "
-         f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", ""),
+         f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", "<= 100 us p99"),
+        ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
+         f"{f(res['tick_policy_us_p99'])}", ""),
         ("tick-to-wire p50 / p99 (us)", f"{f(res['tick_to_wire_us_p50'])} / "
          f"{f(res['tick_to_wire_us_p99'])}", ""),
         ("period jitter p99 (ms)", f(res["period_jitter_ms_p99"], 3), "<= 1 ms"),
@@ -459,6 +516,8 @@ def table(res: dict[str, Any]) -> str:
     ]  # fmt: skip
     lines = ["| benchmark | result | target |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
+    lines += ["", "| tick stage (classical pilot) | mean us per tick |", "|---|---|"]
+    lines += [f"| {k} | {v:.1f} |" for k, v in res["tick_stages_us"].items()]
     return "\n".join(lines)
 
 
