@@ -165,13 +165,8 @@ class Estimator:
         # one sum finds any NaN or inf (or values so huge that they overflow)
         if not math.isfinite(pos[0] + pos[1] + pos[2] + w + x + y + z + t + ts):
             return gates.NON_FINITE, pos, quat, t, ts
-        norm = math.sqrt(w * w + x * x + y * y + z * z)
-        if norm < 1e-6:
-            return gates.ZERO_QUATERNION, pos, quat, t, ts
-        if abs(norm - 1.0) > self.cfg.quaternion_norm_tolerance:
-            return gates.NON_UNIT_QUATERNION, pos, quat, t, ts
-        inv = -1.0 / norm if w < 0.0 else 1.0 / norm
-        return None, pos, [w * inv, x * inv, y * inv, z * inv], t, ts
+        reason, quat = gates.quaternion_gate(quat, self.cfg.quaternion_norm_tolerance)
+        return reason, pos, quat, t, ts
 
     def _add_drone(self, sample: PoseSample) -> bool:
         cfg = self.cfg

@@ -54,27 +54,17 @@ def as_floats(values: object, n: int) -> list[float] | None:
         return None
 
 
-def all_finite(values: list[float]) -> bool:
-    """True when no value is NaN or infinite (or so huge that their sum overflows)."""
-    return math.isfinite(sum(values))
-
-
-def quaternion_gate(q: list[float], tolerance: float) -> str | None:
-    """Reject a zero quaternion or one whose norm differs from 1 by more than ``tolerance``."""
-    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+def quaternion_gate(q: list[float], tolerance: float) -> tuple[str | None, list[float]]:
+    """Reject a zero quaternion or one whose norm differs from 1 by more than ``tolerance``;
+    a passing one comes back canonical: unit, ``(w, x, y, z)`` with ``w >= 0``."""
+    w, x, y, z = q
+    norm = math.sqrt(w * w + x * x + y * y + z * z)
     if norm < 1e-6:
-        return ZERO_QUATERNION
+        return ZERO_QUATERNION, q
     if abs(norm - 1.0) > tolerance:
-        return NON_UNIT_QUATERNION
-    return None
-
-
-def canonical_quaternion(q: list[float]) -> list[float]:
-    """Unit quaternion (w, x, y, z) with ``w >= 0`` from a nearly-unit one."""
-    inv = 1.0 / math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
-        inv = -inv
-    return [q[0] * inv, q[1] * inv, q[2] * inv, q[3] * inv]
+        return NON_UNIT_QUATERNION, q
+    inv = -1.0 / norm if w < 0.0 else 1.0 / norm
+    return None, [w * inv, x * inv, y * inv, z * inv]
 
 
 def order_gate(t_source: float, last_t_source: float) -> str | None:
