@@ -155,3 +155,32 @@ def test_soft_contacts_cost_a_penalty_and_the_episode_goes_on() -> None:
     assert r_c[0][1] - r[0][1] == pytest.approx(-15.0, abs=1e-5)  # the knock, once
     assert r_c[1][1] - r[1][1] == pytest.approx(0.0, abs=1e-5)
     assert r_c[0][0] - r[0][0] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_yaw_precision_ramp_follows_training_progress() -> None:
+    cfg = load_training_config()
+    w = dataclasses.replace(cfg.reward, yaw_precision_w=3.0, yaw_precision_ramp=(0.4, 0.8))
+    cfg = dataclasses.replace(cfg, reward=w)
+    fly = SwoopVecEnv(cfg, "fly", n_envs=2, seed=0)
+    got = []
+    for frac in (0.0, 0.4, 0.6, 0.8, 1.0):
+        fly.set_progress(frac)
+        got.append(fly.weights.yaw_precision_w)
+    np.testing.assert_allclose(got, [0.0, 0.0, 1.5, 3.0, 3.0])
+    assert fly.weights.precision_w == w.precision_w  # only the yaw weight is ramped
+    grasp = SwoopVecEnv(cfg, "grasp", n_envs=2, seed=0)
+    grasp.set_progress(0.0)
+    assert grasp.weights.yaw_precision_w == 3.0  # stage 2: full weight
+    # the ramped weight is the one the reward uses: on target, yaw error 1 sigma
+    fly.set_progress(0.6)
+    fly.reset()
+    e = math.radians(w.yaw_precision_sigma_deg)
+    fly.yaw_des[:] = euler_zyx_batch(fly.body.r)[:, 2] - e
+    fly.p_des[:] = fly.body.p
+    _, r06, _, _ = fly.step_actions(np.tile(HOVER, (2, 1)))
+    fly.set_progress(0.0)
+    fly.reset()
+    fly.yaw_des[:] = euler_zyx_batch(fly.body.r)[:, 2] - e
+    fly.p_des[:] = fly.body.p
+    _, r0, _, _ = fly.step_actions(np.tile(HOVER, (2, 1)))
+    np.testing.assert_allclose(r06 - r0, 1.5 * math.exp(-1.0), atol=0.05)

@@ -46,6 +46,11 @@ class RewardConfig:
     is worth only ~0.1 per step there)."""
     yaw_precision_sigma_deg: float = rng(20.0, 0.1, 180.0)
     """Width (deg) of the yaw precision term."""
+    yaw_precision_ramp: tuple[float, float] = rng([0.0, 0.0], 0.0, 1.0)
+    """Stage 1 only: fractions of the stage's steps between which the yaw precision weight
+    rises linearly from 0 to ``yaw_precision_w`` (0 before; [0, 0]: full weight throughout).
+    With the full weight from the start, stage 1 settled 12 cm off every target (yaw held);
+    learning the position first and adding the yaw term later gave both."""
     table_contact: float = rng(-2.0, -1000.0, 0.0)
     """Penalty per step on the table (``grasp.contact_ends_episode: false`` only)."""
     fly_terms_in_grasp: bool = True

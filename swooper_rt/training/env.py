@@ -18,6 +18,7 @@ object) end the episode with the crash penalty (table and object: unless
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 from typing import Any, Literal
@@ -109,11 +110,27 @@ class SwoopVecEnv(VecEnv):
         grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
         self.alive_bonus = w.alive_bonus if task == "fly" else grasp_bonus
         """Reward per step in flight: ``reward.alive_bonus``, or stage 2's own."""
+        self.weights = w
+        """Reward weights in use (stage 1: the yaw precision ramp applied, set_progress)."""
+        self.set_progress(0.0)
         self.track_steps = round(cfg.curriculum.track_s / self.period)
         self.hover = np.array([0.0, 0.0, self.rt.mission.hover_height_m])
         self._alloc(n)
         self._pending_actions: np.ndarray | None = None
         self.reset_all = True
+
+    def set_progress(self, frac: float) -> None:
+        """Training progress of the stage (0..1, from the training callback): in the fly task
+        the yaw precision weight follows ``reward.yaw_precision_ramp``."""
+        w = self.cfg.reward
+        lo, hi = w.yaw_precision_ramp
+        if self.task != "fly" or hi <= 0.0:
+            scale = 1.0
+        elif hi <= lo:
+            scale = 1.0 if frac >= lo else 0.0
+        else:
+            scale = min(1.0, max(0.0, (frac - lo) / (hi - lo)))
+        self.weights = dataclasses.replace(w, yaw_precision_w=w.yaw_precision_w * scale)
 
     # ------------------------------------------------------------------ state
 
@@ -434,7 +451,7 @@ class SwoopVecEnv(VecEnv):
         w = self.cfg.reward
         pd, yd = self._desired()
         yaw_true = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
-        reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, w)
+        reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, self.weights)
         reward += self.alive_bonus
         success = np.zeros(n, dtype=bool)
         ended = np.zeros(n, dtype=bool)

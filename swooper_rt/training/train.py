@@ -81,6 +81,8 @@ def _callback_class():
             return self._cap_start + (self.log_std_final - self._cap_start) * frac
 
         def _on_rollout_start(self) -> None:
+            frac = min(1.0, self.model.num_timesteps / max(1, self.total))
+            self.training_env.env_method("set_progress", frac)
             cap = self.log_std_cap()
             if cap is not None:
                 import torch
