@@ -184,3 +184,18 @@ def test_yaw_precision_ramp_follows_training_progress() -> None:
     fly.p_des[:] = fly.body.p
     _, r0, _, _ = fly.step_actions(np.tile(HOVER, (2, 1)))
     np.testing.assert_allclose(r06 - r0, 1.5 * math.exp(-1.0), atol=0.05)
+
+
+@pytest.mark.parametrize("bootstrap", [False, True])
+def test_mission_end_is_bootstrapped_only_when_asked(bootstrap: bool) -> None:
+    """An approach timeout ends the episode; ``grasp.bootstrap_mission_end`` marks it
+    ``TimeLimit.truncated`` (PPO adds the last state's value), else it is terminal."""
+    cfg = load_training_config()
+    g = dataclasses.replace(cfg.grasp, near_start_frac=0.0, bootstrap_mission_end=bootstrap)
+    env = SwoopVecEnv(dataclasses.replace(cfg, grasp=g), "grasp", n_envs=2, seed=5)
+    env.reset()
+    env.mission.t_phase[0] = -100.0  # drone 0: approach started 100 s ago, times out now
+    _, _, done, infos = env.step_actions(np.tile(HOVER, (2, 1)))
+    assert done.tolist() == [True, False]
+    assert infos[0]["abort_reason"] == "approach timeout" and not infos[0]["crash"]
+    assert infos[0]["TimeLimit.truncated"] is bootstrap

@@ -128,6 +128,13 @@ class GraspTaskConfig:
     """Height above the grasp point, drawn in [0, near_start_up_m] (m)."""
     near_start_yaw_deg: float = rng(10.0, 0.0, 180.0)
     """Heading error from the grasp yaw, drawn uniform +- (deg)."""
+    bootstrap_mission_end: bool = False
+    """Episodes that end by the mission (TERMINAL reached, or an approach/grasp/lift
+    timeout) are bootstrapped like the time limit (``TimeLimit.truncated``: PPO adds the
+    value of the last state) instead of being terminal. False: terminal, so that with
+    positive per-step rewards (alive bonus, gripper instruction, precision terms) a grasp
+    attempt that times out, and even a success, forfeits the rest of the episode, and
+    stage 2 learned to hover short of the grasp point until the approach timeout."""
     contact_ends_episode: bool = True
     """Touching the table or knocking the object ends the episode as a crash (``reward.crash``).
     False: a knock costs ``reward.crash`` once and the episode goes on (no grasp is possible

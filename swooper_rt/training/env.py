@@ -481,11 +481,14 @@ class SwoopVecEnv(VecEnv):
         self.ep_return += reward
         obs = self._obs(s)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
+        truncated = timeout & ~(crashed | success)
+        if self.task == "grasp" and self.cfg.grasp.bootstrap_mission_end:
+            truncated = done & ~crashed
         finished = np.flatnonzero(done)
         for i in finished:
             info = infos[i]
             info["terminal_observation"] = obs[i].copy()
-            info["TimeLimit.truncated"] = bool(timeout[i] and not (crashed[i] or success[i]))
+            info["TimeLimit.truncated"] = bool(truncated[i])
             info["is_success"] = bool(success[i])
             info["crash"] = bool(crashed[i])
             info["grasped"] = bool(self.attached[i])
