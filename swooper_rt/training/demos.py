@@ -99,11 +99,17 @@ class ExpertFleet:
     episode has just started (``env.steps == 0``) gets its pilot reset (hand-over from
     the hover, last thrust = g)."""
 
-    def __init__(self, env: SwoopVecEnv, scaling: ActionScaling | None = None) -> None:
+    def __init__(
+        self,
+        env: SwoopVecEnv,
+        scaling: ActionScaling | None = None,
+        pilot_kwargs: dict[str, float] | None = None,
+    ) -> None:
         self.env = env
         self.scaling = scaling or env.scaling
         fb = env.rt.fallback
-        self.pilots = [ClassicalPilot(fb, self.scaling) for _ in range(env.num_envs)]
+        kw = pilot_kwargs or {}
+        self.pilots = [ClassicalPilot(fb, self.scaling, **kw) for _ in range(env.num_envs)]
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Expert actions (N, 5), clipped to [-1, 1], for the observations ``obs`` (N, 17)."""
@@ -163,18 +169,27 @@ def rollout(
     record: bool = True,
     stop_after_first: bool = False,
     rng: np.random.Generator | None = None,
+    noise: float = 0.0,
+    pilot_kwargs: dict[str, float] | None = None,
 ) -> Rollout:
     """Fly ``steps`` policy steps of every drone (or until each drone finished one episode
     with ``stop_after_first``), labelling each visited observation with the expert.
 
     ``actor`` None: the expert flies. Otherwise each episode is flown by the expert with
     probability ``beta`` (DAgger's mixture), else by ``actor``; the expert runs alongside
-    either way, so its labels follow the visited states."""
+    either way, so its labels follow the visited states.
+
+    ``noise`` > 0 (DART): when the expert flies, Gaussian noise of a standard deviation
+    drawn per episode in [0, ``noise``] is added to its thrust and rate actions
+    (normalised units) before they are applied; the recorded label stays the expert's
+    own action, so the data show how the expert recovers from off-plan states.
+    ``pilot_kwargs`` override :class:`ClassicalPilot`'s parameters (e.g. ``settle_max_s``)."""
     rng = rng or np.random.default_rng(0)
-    fleet = ExpertFleet(env)
+    fleet = ExpertFleet(env, pilot_kwargs=pilot_kwargs)
     n = env.num_envs
     obs = env.reset()
     use_expert = np.ones(n, dtype=bool) if actor is None else rng.uniform(0, 1, n) < beta
+    sigma = rng.uniform(0.0, noise, n)
     obs_buf: list[np.ndarray] = []
     act_buf: list[np.ndarray] = []
     episodes: list[dict[str, Any]] = []
@@ -186,6 +201,10 @@ def rollout(
             run = label
         else:
             run = np.where(use_expert[:, None], label, np.clip(actor(obs), -1.0, 1.0))
+        if noise > 0.0:
+            kick = rng.normal(0.0, 1.0, (n, ACT_DIM)) * sigma[:, None]
+            kick[:, 4] = 0.0
+            run = np.where(use_expert[:, None], np.clip(run + kick, -1.0, 1.0), run)
         if record:
             obs_buf.append(obs.copy())
             act_buf.append(label.astype(np.float32))
@@ -198,6 +217,7 @@ def rollout(
                 first[i] = info
             if actor is not None:
                 use_expert[i] = rng.uniform() < beta
+            sigma[i] = rng.uniform(0.0, noise)
         if stop_after_first and all(f is not None for f in first):
             break
     o = np.concatenate(obs_buf) if obs_buf else np.zeros((0, OBS_DIM), np.float32)
@@ -231,22 +251,34 @@ def episode_stats(eps: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
-def evaluate_expert(cfg: TrainingConfig, episodes: int = 256, seed: int = 0) -> dict[str, Any]:
+def evaluate_expert(
+    cfg: TrainingConfig,
+    episodes: int = 256,
+    seed: int = 0,
+    pilot_kwargs: dict[str, float] | None = None,
+) -> dict[str, Any]:
     """The classical pilot's first episode on each of ``episodes`` drones (as
     ``training.evaluate`` flies a policy)."""
     env = make_env(cfg, episodes, seed)
     steps = round(cfg.grasp.episode_s * cfg.control_hz) + 2
-    r = rollout(env, steps, record=False, stop_after_first=True)
+    r = rollout(env, steps, record=False, stop_after_first=True, pilot_kwargs=pilot_kwargs)
     return {**episode_stats(r.first), "wall_s": round(r.wall_s, 1)}
 
 
 def collect(
-    cfg: TrainingConfig, samples: int, seed: int = 0, n_envs: int | None = None
+    cfg: TrainingConfig,
+    samples: int,
+    seed: int = 0,
+    n_envs: int | None = None,
+    noise: float = 0.0,
+    pilot_kwargs: dict[str, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """At least ``samples`` expert (observation, action) pairs; returns obs, act, stats."""
+    """At least ``samples`` expert (observation, action) pairs, the expert's actions
+    perturbed by up to ``noise`` (see :func:`rollout`); returns obs, act, stats."""
     n = n_envs or cfg.n_envs
     env = make_env(cfg, n, seed)
-    r = rollout(env, math.ceil(samples / n))
+    rng = np.random.default_rng(seed)
+    r = rollout(env, math.ceil(samples / n), rng=rng, noise=noise, pilot_kwargs=pilot_kwargs)
     return r.obs, r.act, {**episode_stats(r.episodes), "wall_s": round(r.wall_s, 1)}
 
 
@@ -422,9 +454,23 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
+def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
+    """``["settle_max_s=0", ...]`` -> ``{"settle_max_s": 0.0}`` (ClassicalPilot parameters)."""
+    out: dict[str, float] = {}
+    for it in items:
+        key, sep, val = it.partition("=")
+        if not sep:
+            raise ValueError(f"--pilot {it!r}: expected NAME=VALUE")
+        out[key.strip()] = float(val)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.demos")
     ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
+    ap.add_argument(
+        "--pilot", action="append", default=[], help="ClassicalPilot NAME=VALUE (repeatable)"
+    )
     sub = ap.add_subparsers(dest="cmd", required=True)
     e = sub.add_parser("expert", help="the classical pilot's rates in the training env")
     e.add_argument("--episodes", type=int, default=256)
@@ -433,6 +479,7 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--samples", type=int, required=True)
     c.add_argument("--out", required=True)
     c.add_argument("--seed", type=int, default=100)
+    c.add_argument("--noise", type=float, default=0.0, help="DART: max action noise std")
     b = sub.add_parser("bc", help="behaviour cloning")
     b.add_argument("--data", action="append", required=True)
     b.add_argument("--out", required=True)
@@ -456,12 +503,13 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-std", type=float, default=-2.0)
     a = ap.parse_args(argv)
     cfg = load_training_config(a.config)
+    pk = parse_pilot_kwargs(a.pilot)
 
     if a.cmd == "expert":
-        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed), indent=1))
+        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk), indent=1))
         return 0
     if a.cmd == "collect":
-        obs, act, stats = collect(cfg, a.samples, a.seed)
+        obs, act, stats = collect(cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk)
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(a.out, obs=obs, act=act)
         print(json.dumps({"samples": len(obs), **stats}, indent=1))
@@ -482,7 +530,8 @@ def main(argv: list[str] | None = None) -> int:
         report = []
         for k in range(a.rounds):
             env = make_env(cfg, cfg.n_envs, a.seed + k)
-            r = rollout(env, math.ceil(a.samples / cfg.n_envs), torch_actor(model, vn), a.beta)
+            actor = torch_actor(model, vn)
+            r = rollout(env, math.ceil(a.samples / cfg.n_envs), actor, a.beta, pilot_kwargs=pk)
             learner = [ep for ep in r.episodes if not ep["expert"]]
             stats = episode_stats(learner)
             _log(f"round {k + 1}: learner {json.dumps(stats)}")
