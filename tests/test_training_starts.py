@@ -171,6 +171,9 @@ def test_yaw_precision_ramp_follows_training_progress() -> None:
     grasp = SwoopVecEnv(cfg, "grasp", n_envs=2, seed=0)
     grasp.set_progress(0.0)
     assert grasp.weights.yaw_precision_w == 3.0  # stage 2: full weight
+    w2 = dataclasses.replace(w, precision_w=2.0, grasp_precision_scale=0.25)
+    grasp = SwoopVecEnv(dataclasses.replace(cfg, reward=w2), "grasp", n_envs=2, seed=0)
+    assert (grasp.weights.precision_w, grasp.weights.yaw_precision_w) == (0.5, 0.75)
     # the ramped weight is the one the reward uses: on target, yaw error 1 sigma
     fly.set_progress(0.6)
     fly.reset()

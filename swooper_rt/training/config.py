@@ -51,6 +51,10 @@ class RewardConfig:
     rises linearly from 0 to ``yaw_precision_w`` (0 before; [0, 0]: full weight throughout).
     With the full weight from the start, stage 1 settled 12 cm off every target (yaw held);
     learning the position first and adding the yaw term later gave both."""
+    grasp_precision_scale: float = rng(1.0, 0.0, 100.0)
+    """Stage 2: factor on both precision weights (0: off). With the stage-1 weights
+    (up to 5 per step at the target) hovering next to the object was worth more over an
+    episode than the grasp reward, and stage 2 unlearned its first grasps."""
     table_contact: float = rng(-2.0, -1000.0, 0.0)
     """Penalty per step on the table (``grasp.contact_ends_episode: false`` only)."""
     fly_terms_in_grasp: bool = True

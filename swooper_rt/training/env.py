@@ -121,10 +121,17 @@ class SwoopVecEnv(VecEnv):
 
     def set_progress(self, frac: float) -> None:
         """Training progress of the stage (0..1, from the training callback): in the fly task
-        the yaw precision weight follows ``reward.yaw_precision_ramp``."""
+        the yaw precision weight follows ``reward.yaw_precision_ramp``; in the grasp task
+        both precision weights are scaled by ``reward.grasp_precision_scale``."""
         w = self.cfg.reward
+        if self.task != "fly":
+            k = w.grasp_precision_scale
+            self.weights = dataclasses.replace(
+                w, precision_w=w.precision_w * k, yaw_precision_w=w.yaw_precision_w * k
+            )
+            return
         lo, hi = w.yaw_precision_ramp
-        if self.task != "fly" or hi <= 0.0:
+        if hi <= 0.0:
             scale = 1.0
         elif hi <= lo:
             scale = 1.0 if frac >= lo else 0.0
