@@ -151,3 +151,17 @@ def test_log_std_cap_falls_linearly_and_clamps_the_policy(tmp_path) -> None:
     np.testing.assert_allclose(model.policy.log_std.detach().numpy(), -1.5, atol=1e-6)
     model.num_timesteps = 10**6
     assert cb.log_std_cap() == pytest.approx(-2.0)  # held at the final value
+
+
+def test_gripper_log_std_resets_the_gripper_exploration_only(tmp_path) -> None:
+    from swooper_rt.training.train import run_stage
+
+    cfg = tiny_config(tmp_path)
+    p1 = dataclasses.replace(TINY, log_std_init=-2.5)
+    s1 = run_stage(cfg, "1", "fly", p1, tmp_path / "s1", progress=False)
+    p2 = dataclasses.replace(TINY, total_steps=64 * 16, n_epochs=1, gripper_log_std=-0.7)
+    model, _, _, _ = run_stage(cfg, "2", "grasp", p2, tmp_path / "s2", (s1[0], s1[1]), 0, False)
+    got = model.policy.log_std.detach().numpy()
+    before = s1[0].policy.log_std.detach().numpy()
+    assert abs(got[4] - -0.7) < 0.05  # one small update after the reset
+    np.testing.assert_allclose(got[:4], before[:4], atol=0.05)

@@ -163,6 +163,10 @@ class PpoConfig:
     max_grad_norm: float = rng(0.5, 0.01, 100.0)
     log_std_init: float = rng(-0.5, -5.0, 2.0)
     target_kl: float | None = rng(None, 0.0, 10.0)
+    gripper_log_std: float | None = rng(None, -5.0, 2.0)
+    """Log std of the gripper action at the start of the stage (None: the starting policy's,
+    or ``log_std_init``). Stage 1 does not reward the gripper, its log std shrinks with the
+    others (to -2.5), and stage 2 then kept the gripper half closed from the start."""
     log_std_final: float | None = rng(None, -5.0, 2.0)
     """Cap on the policy's log std at the end of the stage (None: no cap). The cap falls
     linearly over the stage from ``log_std_init`` (or the starting policy's log std, if

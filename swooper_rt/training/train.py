@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from swooper_rt.control.contract import ACT_DIM
 from swooper_rt.training.config import PpoConfig, TrainingConfig, action_scaling
 from swooper_rt.training.env import SwoopVecEnv
 from swooper_rt.training.export import export_model, git_commit
@@ -260,6 +261,9 @@ def run_stage(
     model = make_ppo(env, ppo_cfg, seed)
     if init_from is not None:
         model.policy.load_state_dict(init_from[0].policy.state_dict())
+    if ppo_cfg.gripper_log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std[ACT_DIM - 1] = ppo_cfg.gripper_log_std  # the gripper action
     total = total_steps if total_steps is not None else ppo_cfg.total_steps
     cb = _callback_class()(
         name, out, total, step_offset, cfg.checkpoint_every_steps, progress,
