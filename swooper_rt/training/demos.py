@@ -43,7 +43,13 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.control.contract import ACT_DIM, GRAVITY, OBS_DIM, ActionScaling
+from swooper_rt.control.contract import (
+    ACT_DIM,
+    GRAVITY,
+    OBS_DIM,
+    ActionScaling,
+    build_observation_batch,
+)
 from swooper_rt.control.mission import MissionOutput, Phase
 from swooper_rt.control.pilots import ClassicalPilot, PilotInput
 from swooper_rt.estimation.rotations import euler_zyx_to_quat, wrap_angle
@@ -116,11 +122,12 @@ class ExpertFleet:
         env = self.env
         m = env.mission
         pd, yd = env._desired()
+        frame = observation_frame(env)
         out = np.empty((env.num_envs, ACT_DIM))
         zero3 = np.zeros(3)
         for i, pilot in enumerate(self.pilots):
             t = float(env.t[i])
-            est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(env.frame_yaw[i]), t)
+            est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(frame[i]), t)
             if env.steps[i] == 0:
                 pilot.reset(t, est, GRAVITY)
             obj_pos = env.obj_pos[i].copy()
@@ -145,9 +152,42 @@ class ExpertFleet:
         return np.clip(out, -1.0, 1.0)
 
 
-def make_env(cfg: TrainingConfig, n_envs: int, seed: int) -> SwoopVecEnv:
-    """A grasp-task environment with the training config's action scaling."""
-    return SwoopVecEnv(cfg, "grasp", n_envs=n_envs, seed=seed, scaling=action_scaling(cfg))
+class DesiredFrameEnv(SwoopVecEnv):
+    """:class:`SwoopVecEnv` whose observation gives ``p - p_d`` and ``v`` in the frame of
+    the *desired* yaw instead of the hand-over heading (a contract variant for this
+    prototype only; the runtime's ``build_observation`` uses the hand-over heading).
+
+    Why: with the hand-over frame, once the drone has turned to a grasp yaw that differs
+    from its hand-over heading (objects at +-60 deg) the observation no longer says which
+    way the body points in that frame (only ``yaw - yaw_d`` is in it), so the same
+    observation needs different body-rate commands. In the desired-yaw frame the body
+    heading is ``yaw - yaw_d``, which the observation holds."""
+
+    def _obs(self, s: np.ndarray) -> np.ndarray:
+        pd, yd = self._desired()
+        return build_observation_batch(
+            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action, yd
+        ).astype(np.float32)
+
+
+FRAMES = ("handover", "desired")
+"""Observation frames: the runtime's (hand-over heading), or :class:`DesiredFrameEnv`'s."""
+
+
+def observation_frame(env: SwoopVecEnv) -> np.ndarray:
+    """The heading (N,) rad each drone's observation is expressed in."""
+    if isinstance(env, DesiredFrameEnv):
+        return env._desired()[1]
+    return env.frame_yaw
+
+
+def make_env(cfg: TrainingConfig, n_envs: int, seed: int, frame: str = "handover") -> SwoopVecEnv:
+    """A grasp-task environment with the training config's action scaling; ``frame``
+    one of :data:`FRAMES`."""
+    if frame not in FRAMES:
+        raise ValueError(f"frame {frame!r}: expected one of {FRAMES}")
+    cls = DesiredFrameEnv if frame == "desired" else SwoopVecEnv
+    return cls(cfg, "grasp", n_envs=n_envs, seed=seed, scaling=action_scaling(cfg))
 
 
 @dataclass
@@ -196,8 +236,11 @@ def rollout(
     first: list[dict[str, Any] | None] = [None] * n
     t0 = time.monotonic()
     for _ in range(steps):
-        label = fleet.act(obs)
-        if actor is None:
+        label = fleet.act(obs) if (record or actor is None or beta > 0) else None
+        if label is None:
+            assert actor is not None
+            run = np.clip(actor(obs), -1.0, 1.0)
+        elif actor is None:
             run = label
         else:
             run = np.where(use_expert[:, None], label, np.clip(actor(obs), -1.0, 1.0))
@@ -205,7 +248,7 @@ def rollout(
             kick = rng.normal(0.0, 1.0, (n, ACT_DIM)) * sigma[:, None]
             kick[:, 4] = 0.0
             run = np.where(use_expert[:, None], np.clip(run + kick, -1.0, 1.0), run)
-        if record:
+        if record and label is not None:
             obs_buf.append(obs.copy())
             act_buf.append(label.astype(np.float32))
         obs, _, done, infos = env.step_actions(run)
@@ -256,13 +299,33 @@ def evaluate_expert(
     episodes: int = 256,
     seed: int = 0,
     pilot_kwargs: dict[str, float] | None = None,
+    frame: str = "handover",
 ) -> dict[str, Any]:
     """The classical pilot's first episode on each of ``episodes`` drones (as
     ``training.evaluate`` flies a policy)."""
-    env = make_env(cfg, episodes, seed)
+    env = make_env(cfg, episodes, seed, frame)
     steps = round(cfg.grasp.episode_s * cfg.control_hz) + 2
     r = rollout(env, steps, record=False, stop_after_first=True, pilot_kwargs=pilot_kwargs)
     return {**episode_stats(r.first), "wall_s": round(r.wall_s, 1)}
+
+
+def evaluate_policy_file(
+    path: str | Path,
+    cfg: TrainingConfig,
+    episodes: int = 512,
+    seed: int = 0,
+    frame: str = "handover",
+) -> dict[str, Any]:
+    """A policy file (the runtime's NumPy network) flown deterministically, first episode of
+    each drone, in :func:`make_env`'s environment (``frame="handover"`` is what
+    ``python -m swooper_rt.training.evaluate`` measures)."""
+    from swooper_rt.control.policy import load_policy
+
+    policy = load_policy(path)
+    env = make_env(cfg, episodes, seed, frame)
+    steps = round(cfg.grasp.episode_s * cfg.control_hz) + 2
+    r = rollout(env, steps, policy.mlp.forward_batch, record=False, stop_after_first=True)
+    return {**episode_stats(r.first), "frame": frame, "wall_s": round(r.wall_s, 1)}
 
 
 def collect(
@@ -272,11 +335,12 @@ def collect(
     n_envs: int | None = None,
     noise: float = 0.0,
     pilot_kwargs: dict[str, float] | None = None,
+    frame: str = "handover",
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """At least ``samples`` expert (observation, action) pairs, the expert's actions
     perturbed by up to ``noise`` (see :func:`rollout`); returns obs, act, stats."""
     n = n_envs or cfg.n_envs
-    env = make_env(cfg, n, seed)
+    env = make_env(cfg, n, seed, frame)
     rng = np.random.default_rng(seed)
     r = rollout(env, math.ceil(samples / n), rng=rng, noise=noise, pilot_kwargs=pilot_kwargs)
     return r.obs, r.act, {**episode_stats(r.episodes), "wall_s": round(r.wall_s, 1)}
@@ -468,6 +532,7 @@ def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.demos")
     ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
+    ap.add_argument("--frame", choices=FRAMES, default="handover", help="observation frame")
     ap.add_argument(
         "--pilot", action="append", default=[], help="ClassicalPilot NAME=VALUE (repeatable)"
     )
@@ -475,6 +540,10 @@ def main(argv: list[str] | None = None) -> int:
     e = sub.add_parser("expert", help="the classical pilot's rates in the training env")
     e.add_argument("--episodes", type=int, default=256)
     e.add_argument("--seed", type=int, default=0)
+    v = sub.add_parser("evaluate", help="a policy file in this module's env (see --frame)")
+    v.add_argument("policy")
+    v.add_argument("--episodes", type=int, default=512)
+    v.add_argument("--seed", type=int, default=0)
     c = sub.add_parser("collect", help="expert demonstrations")
     c.add_argument("--samples", type=int, required=True)
     c.add_argument("--out", required=True)
@@ -506,10 +575,16 @@ def main(argv: list[str] | None = None) -> int:
     pk = parse_pilot_kwargs(a.pilot)
 
     if a.cmd == "expert":
-        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk), indent=1))
+        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk, a.frame), indent=1))
+        return 0
+    if a.cmd == "evaluate":
+        r = evaluate_policy_file(a.policy, cfg, a.episodes, a.seed, a.frame)
+        print(json.dumps(r, indent=1))
         return 0
     if a.cmd == "collect":
-        obs, act, stats = collect(cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk)
+        obs, act, stats = collect(
+            cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk, frame=a.frame
+        )
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(a.out, obs=obs, act=act)
         print(json.dumps({"samples": len(obs), **stats}, indent=1))
@@ -529,7 +604,7 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(a.out)
         report = []
         for k in range(a.rounds):
-            env = make_env(cfg, cfg.n_envs, a.seed + k)
+            env = make_env(cfg, cfg.n_envs, a.seed + k, a.frame)
             actor = torch_actor(model, vn)
             r = rollout(env, math.ceil(a.samples / cfg.n_envs), actor, a.beta, pilot_kwargs=pk)
             learner = [ep for ep in r.episodes if not ep["expert"]]
