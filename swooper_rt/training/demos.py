@@ -431,7 +431,7 @@ def bc_fit(
             loss.backward()
             opt.step()
             sched.step()
-            total += float(loss)
+            total += float(loss.detach())
         hist.append(total / steps_per_epoch)
         if log is not None:
             log(f"epoch {ep + 1}/{epochs}: train {hist[-1]:.5f}")

@@ -1,0 +1,96 @@
+"""Demonstration tools (swooper_rt/training/demos.py): expert rollouts, cloning, export."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from swooper_rt.control.contract import ACT_DIM, OBS_DIM, build_observation
+from swooper_rt.control.policy import load_policy
+from swooper_rt.training.config import load_training_config
+from swooper_rt.training.demos import (
+    ExpertFleet,
+    bc_fit,
+    estimate_from_observation,
+    make_env,
+    make_model,
+    parse_pilot_kwargs,
+    rollout,
+    save_bc,
+    torch_actor,
+)
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_training_config()
+
+
+def test_estimate_inverts_the_observation(cfg):
+    env = make_env(cfg, 4, seed=3)
+    obs = env.reset()
+    pd, yd = env._desired()
+    for i in range(4):
+        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(env.frame_yaw[i]), 0.0)
+        again = build_observation(est, pd[i], float(yd[i]), obs[i, 12:], float(env.frame_yaw[i]))
+        np.testing.assert_allclose(again, obs[i], atol=1e-5)
+        assert abs(np.linalg.norm(est.quaternion) - 1.0) < 1e-12
+
+
+def test_expert_rollout_shapes_and_flight(cfg):
+    env = make_env(cfg, 8, seed=1)
+    r = rollout(env, 30)
+    assert r.obs.shape == (30 * 8, OBS_DIM) and r.act.shape == (30 * 8, ACT_DIM)
+    assert np.all(np.isfinite(r.obs)) and np.all(np.isfinite(r.act))
+    assert np.all(np.abs(r.act) <= 1.0)
+    # the expert flies: no drone crashed in its first second, gripper open on the way in
+    assert not any(e["crash"] for e in r.episodes)
+    assert np.all(r.act[:, 4] == 1.0)
+    # the recorded observation is the env's own: its a_{t-1} is the expert's previous action
+    np.testing.assert_allclose(r.obs[8:16, 12:17], r.act[0:8], atol=1e-6)
+
+
+def test_expert_overrides_and_noise(cfg):
+    assert parse_pilot_kwargs(["settle_max_s=0.3"]) == {"settle_max_s": 0.3}
+    with pytest.raises(ValueError):
+        parse_pilot_kwargs(["settle_max_s"])
+    env = make_env(cfg, 4, seed=2)
+    fleet = ExpertFleet(env, pilot_kwargs={"settle_max_s": 0.3})
+    assert all(p.settle_max_s == 0.3 for p in fleet.pilots)
+    r = rollout(env, 10, noise=0.2, rng=np.random.default_rng(0))
+    # labels stay the expert's own (noise only on what is applied): a_{t-1} differs from them
+    assert not np.allclose(r.obs[4:, 12:16], r.act[:-4, 0:4], atol=1e-4)
+
+
+def test_bc_reduces_loss_and_exports(cfg, tmp_path):
+    env = make_env(cfg, 16, seed=4)
+    r = rollout(env, 40)
+    model, vn = make_model(cfg, r.obs, seed=0, n_envs=2)
+    fit = bc_fit(model, vn, r.obs, r.act, epochs=30, batch=128, lr=3e-3)
+    assert fit["val_loss_after"] < 0.5 * fit["val_loss_before"]
+    assert fit["train_loss_per_epoch"][-1] < fit["train_loss_per_epoch"][0]
+    path = save_bc(model, vn, cfg, tmp_path / "bc", {"test": True}, log_std=-2.0)
+    pol = load_policy(path)
+    assert pol.scaling.rate_scale == tuple(cfg.action.rate_scale)
+    # the runtime's NumPy network reproduces the torch actor (VecNormalize inside the file)
+    a_np = np.clip(pol.mlp.forward_batch(r.obs[:50]), -1.0, 1.0)
+    a_torch = np.clip(torch_actor(model, vn)(r.obs[:50]), -1.0, 1.0)
+    np.testing.assert_allclose(a_np, a_torch, atol=1e-4)
+    assert math.isclose(float(model.policy.log_std.detach().mean()), -2.0)
+
+
+def test_desired_frame_env_observation(cfg):
+    env = make_env(cfg, 4, seed=5, frame="desired")
+    obs = env.reset()
+    pd, yd = env._desired()
+    for i in range(4):
+        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(yd[i]), 0.0)
+        # in the desired-yaw frame the body heading is the observed yaw error
+        c, s = np.cos(est.euler[2] - yd[i]), np.sin(est.euler[2] - yd[i])
+        assert abs(np.arctan2(s, c) - obs[i, 5]) < 1e-5
+    with pytest.raises(ValueError):
+        make_env(cfg, 2, seed=0, frame="world")
