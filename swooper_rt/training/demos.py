@@ -511,6 +511,79 @@ def load_data(paths: list[str]) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(obs), np.concatenate(act)
 
 
+# ---------------------------------------------------------------------------- PPO fine-tune
+
+
+def _set_actor_trainable(model: Any, on: bool) -> None:
+    pol = model.policy
+    for p in [
+        *pol.mlp_extractor.policy_net.parameters(),
+        *pol.action_net.parameters(),
+        pol.log_std,
+    ]:
+        p.requires_grad_(on)
+
+
+def finetune(
+    model_dir: str | Path,
+    cfg: TrainingConfig,
+    out: str | Path,
+    steps: int,
+    frame: str = "handover",
+    log_std: float = -2.0,
+    critic_steps: int = 0,
+    learning_rate: float | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """PPO (the config's ``stage2`` hyper-parameters, its r_grasp reward) from a BC model
+    in :func:`make_env`'s environment: ``critic_steps`` with the actor frozen (the value
+    network learns the cloned policy's returns first), then ``steps`` of ordinary PPO with
+    the action std set to ``exp(log_std)``. Writes ``out/model.zip``, ``vecnormalize.pkl``,
+    ``policy.npz`` and ``curve.csv`` (the training learning-curve rows)."""
+    import dataclasses
+
+    import torch
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from swooper_rt.training.train import _callback_class, make_ppo
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    bc_model, bc_vn = load_bc(model_dir, cfg)
+    env = make_env(cfg, cfg.n_envs, seed, frame)
+    vn = VecNormalize(env, norm_obs=True, norm_reward=cfg.normalize_reward, clip_obs=10.0)
+    vn.obs_rms = bc_vn.obs_rms
+    ppo = (
+        cfg.stage2
+        if learning_rate is None
+        else dataclasses.replace(cfg.stage2, learning_rate=learning_rate)
+    )
+    model = make_ppo(vn, ppo, seed)
+    model.policy.load_state_dict(bc_model.policy.state_dict())
+    with torch.no_grad():
+        model.policy.log_std.fill_(log_std)
+    cb_cls = _callback_class()
+    rows: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    if critic_steps > 0:
+        _set_actor_trainable(model, False)
+        cb = cb_cls("critic", out, critic_steps, 0, 10**12, False)
+        model.learn(total_timesteps=critic_steps, callback=cb)
+        rows += cb.rows
+        _set_actor_trainable(model, True)
+    cb = cb_cls("ppo", out, steps, 0, 10**12, False)  # its num_timesteps includes the critic's
+    model.learn(total_timesteps=steps, callback=cb, reset_num_timesteps=False)
+    rows += cb.rows
+    wall = time.monotonic() - t0
+    from swooper_rt.training.train import write_curve
+
+    write_curve(out / "curve.csv", rows)
+    prov = {"finetune": {"from": str(model_dir), "steps": steps, "critic_steps": critic_steps,
+                         "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)}}  # fmt: skip
+    save_bc(model, vn, cfg, out, prov)
+    return {"wall_s": round(wall, 1), "last_rows": rows[-3:]}
+
+
 # ---------------------------------------------------------------------------- CLI
 
 
@@ -566,6 +639,14 @@ def main(argv: list[str] | None = None) -> int:
     d.add_argument("--epochs", type=int, default=10)
     d.add_argument("--lr", type=float, default=5e-4)
     d.add_argument("--seed", type=int, default=200)
+    f = sub.add_parser("finetune", help="PPO on the grasp task from a BC model")
+    f.add_argument("--model", required=True)
+    f.add_argument("--out", required=True)
+    f.add_argument("--steps", type=int, default=3_000_000)
+    f.add_argument("--critic-steps", type=int, default=500_000)
+    f.add_argument("--log-std", type=float, default=-2.0)
+    f.add_argument("--lr", type=float, default=None, help="default: stage2.learning_rate")
+    f.add_argument("--seed", type=int, default=0)
     s = sub.add_parser("stage1", help="a BC model as TRAINDIR/stage1 for `train --stage 2`")
     s.add_argument("--model", required=True)
     s.add_argument("--out", required=True)
@@ -619,6 +700,10 @@ def main(argv: list[str] | None = None) -> int:
         save_bc(model, vn, cfg, out, prov)
         (out / "dagger.json").write_text(json.dumps(report, indent=1))
         print(json.dumps(report[-1], indent=1))
+        return 0
+    if a.cmd == "finetune":
+        r = finetune(a.model, cfg, a.out, a.steps, a.frame, a.log_std, a.critic_steps, a.lr, a.seed)
+        print(json.dumps(r, indent=1, default=str))
         return 0
     if a.cmd == "stage1":
         model, vn = load_bc(a.model, cfg)
