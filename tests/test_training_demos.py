@@ -94,3 +94,17 @@ def test_desired_frame_env_observation(cfg):
         assert abs(np.arctan2(s, c) - obs[i, 5]) < 1e-5
     with pytest.raises(ValueError):
         make_env(cfg, 2, seed=0, frame="world")
+
+
+def test_stage1_cli_writes_a_stage_for_train(cfg, tmp_path):
+    from swooper_rt.training.demos import main
+
+    env = make_env(cfg, 4, seed=6)
+    r = rollout(env, 10)
+    model, vn = make_model(cfg, r.obs, seed=0, n_envs=2)
+    save_bc(model, vn, cfg, tmp_path / "bc", {})
+    assert main(["stage1", "--model", str(tmp_path / "bc"), "--out", str(tmp_path / "t")]) == 0
+    stage = tmp_path / "t" / "stage1"
+    for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "stage.json"):
+        assert (stage / name).is_file()
+    load_policy(stage / "policy.npz")
