@@ -34,6 +34,14 @@ ACTION_LAYOUT: tuple[str, ...] = ("thrust", "rate_x", "rate_y", "rate_z", "gripp
 OBS_DIM = len(OBS_LAYOUT)
 ACT_DIM = len(ACTION_LAYOUT)
 
+HANDOVER_FRAME = "handover"
+"""``p - p_d`` and ``v`` turned to the drone's heading when the policy took over."""
+DESIRED_FRAME = "desired"
+"""``p - p_d`` and ``v`` turned to the desired yaw: the body's heading in that frame is the
+observation's own yaw error, so the observation always says which way the body points."""
+OBS_FRAMES = (HANDOVER_FRAME, DESIRED_FRAME)
+"""Policy-frame choices a policy file can declare (manifest ``obs_frame``)."""
+
 
 @dataclass(frozen=True)
 class ActionScaling:

@@ -26,7 +26,9 @@ import numpy as np
 from swooper_rt.config import Config
 from swooper_rt.control.contract import (
     ACT_DIM,
+    DESIRED_FRAME,
     GRAVITY,
+    HANDOVER_FRAME,
     ActionScaling,
     build_observation,
     clip_action,
@@ -156,6 +158,9 @@ class FlightCore:
         self.fc_status: FcStatus | None = None
         self._pilot_active = False
         self.policy_frame_yaw = 0.0
+        """Hand-over heading (rad): the observation frame of a ``handover`` policy."""
+        self.obs_frame: str = getattr(pilot, "obs_frame", HANDOVER_FRAME)
+        """Frame of the observation's ``p - p_d`` and ``v``: the policy file's ``obs_frame``."""
         self._blind_t: float | None = None
         self._blind_start = 0.0
         self._blind_rest = 0.0
@@ -230,9 +235,10 @@ class FlightCore:
         if landed_after_fault and (self.supervisor.level < Level.DISARM or not flying):
             self.supervisor.reset(t)
 
-        if not self._pilot_active and np.isfinite(est.euler[2]):
+        if not self._pilot_active and math.isfinite(float(est.euler[2])):
             self.policy_frame_yaw = float(est.euler[2])
-        obs = build_observation(est, out.position, out.yaw, self.prev_action, self.policy_frame_yaw)
+        frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
+        obs = build_observation(est, out.position, out.yaw, self.prev_action, frame_yaw)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
         if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
             cmd, action, pilot_name = self._blind_descent(t, est)

@@ -21,6 +21,8 @@ CLI (``python -m swooper_rt.training.demos``)::
     collect --samples N --out FILE.npz [--seed S]          expert demonstrations
     bc      --data FILE.npz [--data ...] --out DIR [--epochs E]   BC -> DIR/policy.npz
     dagger  --model DIR --data FILE.npz --out DIR [--rounds K] [--samples N]
+    pipeline --out DIR [--seed S]                          the bundled policy's recipe:
+                                                           collect, BC, DAgger, PPO fine-tune
     stage1  --model DIR --out TRAINDIR [--log-std X]       BC model as TRAINDIR/stage1 so
                                                            ``swooper-rt train --stage 2``
                                                            fine-tunes it with PPO
@@ -469,8 +471,10 @@ def save_bc(
     out: str | Path,
     provenance: dict[str, Any],
     log_std: float | None = None,
+    obs_frame: str = "handover",
 ) -> Path:
-    """``out/model.zip``, ``out/vecnormalize.pkl`` and the exported ``out/policy.npz``;
+    """``out/model.zip``, ``out/vecnormalize.pkl`` and the exported ``out/policy.npz``
+    (its manifest's ``obs_frame`` says which observation frame the model was trained on);
     ``log_std`` (if given) sets the policy's exploration before saving (for PPO)."""
     import torch
 
@@ -484,7 +488,9 @@ def save_bc(
     model.save(out / "model.zip")
     vn.save(str(out / "vecnormalize.pkl"))
     prov = {"tool": "swooper_rt.training.demos (behaviour cloning)", **provenance}
-    return export_model(model, out / "policy.npz", action_scaling(cfg), vn, prov, cfg.control_hz)
+    return export_model(
+        model, out / "policy.npz", action_scaling(cfg), vn, prov, cfg.control_hz, obs_frame
+    )
 
 
 def load_bc(folder: str | Path, cfg: TrainingConfig) -> tuple[Any, Any]:
@@ -580,8 +586,95 @@ def finetune(
     write_curve(out / "curve.csv", rows)
     prov = {"finetune": {"from": str(model_dir), "steps": steps, "critic_steps": critic_steps,
                          "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)}}  # fmt: skip
-    save_bc(model, vn, cfg, out, prov)
+    save_bc(model, vn, cfg, out, prov, obs_frame=frame)
     return {"wall_s": round(wall, 1), "last_rows": rows[-3:]}
+
+
+@dataclass(frozen=True)
+class DaggerSpec:
+    """DAgger rounds: ``rounds`` of ``samples`` visited states each, the expert flying with
+    probability ``beta``, then a refit of ``epochs`` at ``lr`` on all data so far."""
+
+    rounds: int
+    samples: int
+    beta: float
+    epochs: int
+    lr: float = 5e-4
+    seed: int = 200
+
+
+def dagger(
+    model: Any,
+    vn: Any,
+    cfg: TrainingConfig,
+    obs: np.ndarray,
+    act: np.ndarray,
+    spec: DaggerSpec,
+    frame: str,
+    pilot_kwargs: dict[str, float],
+    out: Path | None = None,
+) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """Run ``spec``'s rounds on ``model`` in place; returns the aggregated data and a
+    report per round. With ``out`` each round's labelled states go to ``dagger_K.npz``."""
+    report = []
+    for k in range(spec.rounds):
+        env = make_env(cfg, cfg.n_envs, spec.seed + k, frame)
+        actor = torch_actor(model, vn)
+        steps = math.ceil(spec.samples / cfg.n_envs)
+        r = rollout(env, steps, actor, spec.beta, pilot_kwargs=pilot_kwargs)
+        stats = episode_stats([ep for ep in r.episodes if not ep["expert"]])
+        _log(f"round {k + 1}: learner {json.dumps(stats)}")
+        obs, act = np.concatenate([obs, r.obs]), np.concatenate([act, r.act])
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(out / f"dagger_{k + 1}.npz", obs=r.obs, act=r.act)
+        fit = bc_fit(model, vn, obs, act, spec.epochs, lr=spec.lr, seed=spec.seed + k, log=_log)
+        report.append({"round": k + 1, "learner_rollout": stats, "fit": fit})
+    return obs, act, report
+
+
+PIPELINE_PILOT = {"settle_max_s": 0.3}
+"""Expert overrides of the recipe: a 0.3 s hold at the pre-grasp point (the default 1.5 s
+hold left 84 % of the cloned policy's episodes at rest there until the approach timed out)."""
+
+
+def pipeline(
+    cfg: TrainingConfig,
+    out: str | Path,
+    frame: str = "desired",
+    pilot_kwargs: dict[str, float] | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """The bundled policy's recipe (docs/training.md): 1 M clean + 1 M DART (noise 0.15)
+    expert samples, BC (15 epochs), DAgger 3 rounds x 250 k at beta 0.2 (8 epochs), 3 more
+    at beta 0.1 (6 epochs), then PPO fine-tuning (0.5 M critic-only + 3 M steps, log std
+    -2). ``out`` receives ``bc/``, ``dagger/`` and ``finetune/`` (each with ``policy.npz``)
+    and ``pipeline.json``; ``out/finetune/policy.npz`` is the result."""
+    pk = dict(PIPELINE_PILOT if pilot_kwargs is None or not pilot_kwargs else pilot_kwargs)
+    out = Path(out)
+    t0 = time.monotonic()
+    summary: dict[str, Any] = {"frame": frame, "pilot": pk, "seed": seed}
+    o1, a1, s1 = collect(cfg, 1_000_000, 800 + seed, noise=0.0, pilot_kwargs=pk, frame=frame)
+    o2, a2, s2 = collect(cfg, 1_000_000, 900 + seed, noise=0.15, pilot_kwargs=pk, frame=frame)
+    summary["expert"] = {"clean": s1, "dart": s2}
+    obs, act = np.concatenate([o1, o2]), np.concatenate([a1, a2])
+    model, vn = make_model(cfg, obs, seed)
+    fit = bc_fit(model, vn, obs, act, 15, 4096, 1e-3, seed=seed, log=_log)
+    summary["bc"] = {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}
+    save_bc(model, vn, cfg, out / "bc", {"bc": summary["bc"]}, obs_frame=frame)
+    rounds = []
+    for spec in (DaggerSpec(3, 250_000, 0.2, 8, seed=200 + seed),
+                 DaggerSpec(3, 250_000, 0.1, 6, seed=300 + seed)):  # fmt: skip
+        obs, act, rep = dagger(model, vn, cfg, obs, act, spec, frame, pk)
+        rounds += [{"round": len(rounds) + 1, **r["learner_rollout"]} for r in rep]
+    summary["dagger"] = rounds
+    save_bc(model, vn, cfg, out / "dagger", {"dagger": rounds}, obs_frame=frame)
+    summary["finetune"] = finetune(
+        out / "dagger", cfg, out / "finetune", 3_000_000, frame, -2.0, 500_000, None, seed
+    )
+    summary["wall_s"] = round(time.monotonic() - t0, 1)
+    (out / "pipeline.json").write_text(json.dumps(summary, indent=1, default=str))
+    return summary
 
 
 # ---------------------------------------------------------------------------- CLI
@@ -647,6 +740,9 @@ def main(argv: list[str] | None = None) -> int:
     f.add_argument("--log-std", type=float, default=-2.0)
     f.add_argument("--lr", type=float, default=None, help="default: stage2.learning_rate")
     f.add_argument("--seed", type=int, default=0)
+    q = sub.add_parser("pipeline", help="the bundled policy's recipe, end to end (see below)")
+    q.add_argument("--out", required=True)
+    q.add_argument("--seed", type=int, default=0, help="offset of every stage's seed")
     s = sub.add_parser("stage1", help="a BC model as TRAINDIR/stage1 for `train --stage 2`")
     s.add_argument("--model", required=True)
     s.add_argument("--out", required=True)
@@ -675,7 +771,7 @@ def main(argv: list[str] | None = None) -> int:
         model, vn = make_model(cfg, obs, a.seed)
         fit = bc_fit(model, vn, obs, act, a.epochs, a.batch, a.lr, seed=a.seed, log=_log)
         prov = {"bc": {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}}
-        save_bc(model, vn, cfg, a.out, prov)
+        save_bc(model, vn, cfg, a.out, prov, obs_frame=a.frame)
         (Path(a.out) / "bc.json").write_text(json.dumps(fit, indent=1))
         print(json.dumps(fit, indent=1))
         return 0
@@ -683,23 +779,16 @@ def main(argv: list[str] | None = None) -> int:
         obs, act = load_data(a.data)
         model, vn = load_bc(a.model, cfg)
         out = Path(a.out)
-        report = []
-        for k in range(a.rounds):
-            env = make_env(cfg, cfg.n_envs, a.seed + k, a.frame)
-            actor = torch_actor(model, vn)
-            r = rollout(env, math.ceil(a.samples / cfg.n_envs), actor, a.beta, pilot_kwargs=pk)
-            learner = [ep for ep in r.episodes if not ep["expert"]]
-            stats = episode_stats(learner)
-            _log(f"round {k + 1}: learner {json.dumps(stats)}")
-            obs, act = np.concatenate([obs, r.obs]), np.concatenate([act, r.act])
-            out.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(out / f"dagger_{k + 1}.npz", obs=r.obs, act=r.act)
-            fit = bc_fit(model, vn, obs, act, a.epochs, lr=a.lr, seed=a.seed + k, log=_log)
-            report.append({"round": k + 1, "learner_rollout": stats, "fit": fit})
+        d = DaggerSpec(a.rounds, a.samples, a.beta, a.epochs, a.lr, a.seed)
+        obs, act, report = dagger(model, vn, cfg, obs, act, d, a.frame, pk, out)
         prov = {"dagger": [{"round": r["round"], "samples": r["fit"]["samples"]} for r in report]}
-        save_bc(model, vn, cfg, out, prov)
+        save_bc(model, vn, cfg, out, prov, obs_frame=a.frame)
         (out / "dagger.json").write_text(json.dumps(report, indent=1))
         print(json.dumps(report[-1], indent=1))
+        return 0
+    if a.cmd == "pipeline":
+        r = pipeline(cfg, a.out, a.frame, pk, a.seed)
+        print(json.dumps(r, indent=1, default=str))
         return 0
     if a.cmd == "finetune":
         r = finetune(a.model, cfg, a.out, a.steps, a.frame, a.log_std, a.critic_steps, a.lr, a.seed)
@@ -708,7 +797,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.cmd == "stage1":
         model, vn = load_bc(a.model, cfg)
         dst = Path(a.out) / "stage1"
-        save_bc(model, vn, cfg, dst, {"source": str(a.model)}, log_std=a.log_std)
+        save_bc(model, vn, cfg, dst, {"source": str(a.model)}, a.log_std, a.frame)
         (dst / "stage.json").write_text(json.dumps({"steps": 0, "wall_time_s": 0.0}))
         shutil.rmtree(dst / "checkpoints", ignore_errors=True)
         print(str(dst))
