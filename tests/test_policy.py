@@ -121,6 +121,10 @@ def _no_manifest_key(a, m):
     del m["provenance"]
 
 
+def _frame(a, m):
+    m["obs_frame"] = "world"
+
+
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
@@ -132,6 +136,7 @@ def _no_manifest_key(a, m):
         (_layout, "obs_layout"),
         (_scaling, "action_scaling invalid"),
         (_no_manifest_key, "lacks 'provenance'"),
+        (_frame, "unknown obs_frame 'world'"),
     ],
 )
 def test_bad_files_are_refused(policy_file: Path, tmp_path: Path, mutate, message: str) -> None:
@@ -155,3 +160,16 @@ def test_mlp_without_normalisation_copies_input() -> None:
     x = np.ones(17)
     mlp.forward(x)
     np.testing.assert_array_equal(x, np.ones(17))
+
+
+def test_observation_frame_is_declared_and_files_without_it_are_hand_over(
+    policy_file: Path, tmp_path: Path
+) -> None:
+    assert load_policy(policy_file).obs_frame == "handover"
+    ws, bs = random_net(2)
+    p = save_policy(tmp_path / "d.npz", ws, bs, ActionScaling(), {}, obs_frame="desired")
+    assert load_policy(p).obs_frame == "desired"
+    old = rewrite(p, tmp_path / "old.npz", lambda a, m: m.pop("obs_frame"))
+    assert load_policy(old).obs_frame == "handover"  # files from before the key existed
+    with pytest.raises(ValueError, match="obs_frame"):
+        save_policy(tmp_path / "x.npz", ws, bs, ActionScaling(), {}, obs_frame="world")
