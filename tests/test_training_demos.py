@@ -108,3 +108,26 @@ def test_stage1_cli_writes_a_stage_for_train(cfg, tmp_path):
     for name in ("model.zip", "vecnormalize.pkl", "policy.npz", "stage.json"):
         assert (stage / name).is_file()
     load_policy(stage / "policy.npz")
+
+
+def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
+    """The bundled recipe end to end at toy sizes: every stage's policy file loads, declares
+    the desired frame, and the fine-tune wrote its learning curve and plot."""
+    import dataclasses
+
+    from swooper_rt.training.demos import DaggerSpec, PipelineSpec, pipeline
+
+    small = dataclasses.replace(cfg, n_envs=8)
+    spec = PipelineSpec(
+        samples=800, bc_epochs=2, dagger=(DaggerSpec(1, 400, 0.5, 1),),
+        finetune_steps=1024, critic_steps=1024,
+    )  # fmt: skip
+    out = tmp_path / "run"
+    summary = pipeline(small, out, "desired", seed=1, spec=spec)
+    for stage in ("bc", "dagger", "finetune"):
+        pol = load_policy(out / stage / "policy.npz")
+        assert pol.obs_frame == "desired"
+    assert summary["expert"]["clean"]["episodes"] >= 0 and len(summary["dagger"]) == 1
+    assert summary["bc"]["val_loss_after"] < summary["bc"]["val_loss_before"]
+    assert (out / "curves.png").stat().st_size > 1000
+    assert (out / "pipeline.json").is_file()

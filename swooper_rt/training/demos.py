@@ -33,6 +33,7 @@ Units: times s, positions m, speeds m/s; actions normalised.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import shutil
@@ -546,8 +547,6 @@ def finetune(
     network learns the cloned policy's returns first), then ``steps`` of ordinary PPO with
     the action std set to ``exp(log_std)``. Writes ``out/model.zip``, ``vecnormalize.pkl``,
     ``policy.npz`` and ``curve.csv`` (the training learning-curve rows)."""
-    import dataclasses
-
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -638,43 +637,75 @@ PIPELINE_PILOT = {"settle_max_s": 0.3}
 hold left 84 % of the cloned policy's episodes at rest there until the approach timed out)."""
 
 
+@dataclass(frozen=True)
+class PipelineSpec:
+    """The bundled policy's recipe (defaults); smaller values make the test's tiny run."""
+
+    samples: int = 1_000_000
+    """Expert samples, clean and again with DART noise."""
+    dart_noise: float = 0.15
+    bc_epochs: int = 15
+    dagger: tuple[DaggerSpec, ...] = (
+        DaggerSpec(3, 250_000, 0.2, 8, seed=200),
+        DaggerSpec(3, 250_000, 0.1, 6, seed=300),
+    )
+    finetune_steps: int = 3_000_000
+    critic_steps: int = 500_000
+    log_std: float = -2.0
+
+
 def pipeline(
     cfg: TrainingConfig,
     out: str | Path,
     frame: str = "desired",
     pilot_kwargs: dict[str, float] | None = None,
     seed: int = 0,
+    spec: PipelineSpec = PipelineSpec(),
 ) -> dict[str, Any]:
-    """The bundled policy's recipe (docs/training.md): 1 M clean + 1 M DART (noise 0.15)
-    expert samples, BC (15 epochs), DAgger 3 rounds x 250 k at beta 0.2 (8 epochs), 3 more
-    at beta 0.1 (6 epochs), then PPO fine-tuning (0.5 M critic-only + 3 M steps, log std
-    -2). ``out`` receives ``bc/``, ``dagger/`` and ``finetune/`` (each with ``policy.npz``)
-    and ``pipeline.json``; ``out/finetune/policy.npz`` is the result."""
-    pk = dict(PIPELINE_PILOT if pilot_kwargs is None or not pilot_kwargs else pilot_kwargs)
+    """The bundled policy's recipe (docs/training.md, :class:`PipelineSpec`): expert samples
+    clean and with DART noise, BC, DAgger rounds, then PPO fine-tuning (critic-only warm-up,
+    then PPO at a fixed log std). ``out`` receives ``bc/``, ``dagger/`` and ``finetune/``
+    (each with ``policy.npz``), ``pipeline.json`` and ``curves.png``;
+    ``out/finetune/policy.npz`` is the result."""
+    pk = dict(pilot_kwargs or PIPELINE_PILOT)
     out = Path(out)
     t0 = time.monotonic()
     summary: dict[str, Any] = {"frame": frame, "pilot": pk, "seed": seed}
-    o1, a1, s1 = collect(cfg, 1_000_000, 800 + seed, noise=0.0, pilot_kwargs=pk, frame=frame)
-    o2, a2, s2 = collect(cfg, 1_000_000, 900 + seed, noise=0.15, pilot_kwargs=pk, frame=frame)
+    o1, a1, s1 = collect(cfg, spec.samples, 800 + seed, noise=0.0, pilot_kwargs=pk, frame=frame)
+    o2, a2, s2 = collect(
+        cfg, spec.samples, 900 + seed, noise=spec.dart_noise, pilot_kwargs=pk, frame=frame
+    )
     summary["expert"] = {"clean": s1, "dart": s2}
     obs, act = np.concatenate([o1, o2]), np.concatenate([a1, a2])
     model, vn = make_model(cfg, obs, seed)
-    fit = bc_fit(model, vn, obs, act, 15, 4096, 1e-3, seed=seed, log=_log)
+    fit = bc_fit(model, vn, obs, act, spec.bc_epochs, 4096, 1e-3, seed=seed, log=_log)
     summary["bc"] = {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}
     save_bc(model, vn, cfg, out / "bc", {"bc": summary["bc"]}, obs_frame=frame)
-    rounds = []
-    for spec in (DaggerSpec(3, 250_000, 0.2, 8, seed=200 + seed),
-                 DaggerSpec(3, 250_000, 0.1, 6, seed=300 + seed)):  # fmt: skip
-        obs, act, rep = dagger(model, vn, cfg, obs, act, spec, frame, pk)
+    rounds: list[dict[str, Any]] = []
+    for d in spec.dagger:
+        d = dataclasses.replace(d, seed=d.seed + seed)
+        obs, act, rep = dagger(model, vn, cfg, obs, act, d, frame, pk)
         rounds += [{"round": len(rounds) + 1, **r["learner_rollout"]} for r in rep]
     summary["dagger"] = rounds
     save_bc(model, vn, cfg, out / "dagger", {"dagger": rounds}, obs_frame=frame)
     summary["finetune"] = finetune(
-        out / "dagger", cfg, out / "finetune", 3_000_000, frame, -2.0, 500_000, None, seed
-    )
+        out / "dagger", cfg, out / "finetune", spec.finetune_steps, frame, spec.log_std,
+        spec.critic_steps, None, seed,
+    )  # fmt: skip
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     (out / "pipeline.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_pipeline_curves(out)
     return summary
+
+
+def write_pipeline_curves(out: str | Path) -> None:
+    """``out/curves.png`` from the PPO fine-tune's learning curve (``finetune/curve.csv``:
+    success rate and return vs environment steps, the critic warm-up then PPO)."""
+    from swooper_rt.training.train import plot_curves, read_curve
+
+    rows = read_curve(Path(out) / "finetune" / "curve.csv")
+    if rows:
+        plot_curves(rows, Path(out) / "curves.png", "demos pipeline: PPO fine-tune of the clone")
 
 
 # ---------------------------------------------------------------------------- CLI
