@@ -131,3 +131,16 @@ def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
     assert summary["bc"]["val_loss_after"] < summary["bc"]["val_loss_before"]
     assert (out / "curves.png").stat().st_size > 1000
     assert (out / "pipeline.json").is_file()
+
+
+def test_train_cli_offers_the_demos_recipe():
+    import argparse
+
+    from swooper_rt.training.cli import add_train_parser
+
+    ap = argparse.ArgumentParser()
+    add_train_parser(ap.add_subparsers(dest="command"))
+    a = ap.parse_args(["train", "--stage", "demos", "--seed", "0", "--out", "x"])
+    assert (a.stage, a.seed, a.out) == ("demos", 0, "x")
+    with pytest.raises(SystemExit):
+        ap.parse_args(["train", "--stage", "bc", "--out", "x"])

@@ -13,7 +13,13 @@ from typing import Any
 def add_train_parser(sub: Any) -> argparse.ArgumentParser:
     """Register the ``train`` subcommand on an argparse subparsers object."""
     t = sub.add_parser("train", help="train the policy (PPO, Learning-to-fly + Learning-to-grasp)")
-    t.add_argument("--stage", choices=["1", "2", "both", "scratch"], default="both")
+    t.add_argument(
+        "--stage",
+        choices=["1", "2", "both", "scratch", "demos"],
+        default="both",
+        help="PPO stages, or demos: the bundled policy's recipe (classical-pilot demonstrations,"
+        " behaviour cloning, DAgger, PPO fine-tune; docs/training.md)",
+    )
     t.add_argument(
         "--config",
         dest="train_config",
@@ -37,6 +43,12 @@ def cmd_train(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         cfg = dataclasses.replace(cfg, seed=args.seed)
     words = argv if argv is not None else sys.argv[1:]
     command = " ".join(shlex.quote(w) for w in ["swooper-rt", *words])
+    if args.stage == "demos":
+        from swooper_rt.training.demos import pipeline
+
+        summary = pipeline(cfg, args.out, "desired", seed=cfg.seed)
+        print(json.dumps({"command": command, **summary}, indent=2, default=str))
+        return 0
     summary = train(cfg, args.stage, args.out, not args.no_progress, args.steps, command)
     print(json.dumps(summary, indent=2, default=str))
     return 0
