@@ -2,9 +2,10 @@
 # Every key is documented in swooper_rt/config.py; SI units throughout.
 control:
   rate_hz: 30
-  # The learned policy is the product, but the bundled swooper-v2 does not grasp yet
-  # (docs/training.md): fly the classical grasp pilot until a trained policy succeeds
-  # in the HIL twin. Switch with `controller: policy` (policy_file: bundled or a path).
+  # The learned policy is the product, but the bundled swooper-v3 grasps slowly and
+  # completes no mission yet (docs/training.md): fly the classical grasp pilot until a
+  # trained policy succeeds in the HIL twin. Switch with `controller: policy`
+  # (policy_file: bundled or a path).
   controller: classical
   policy_file: bundled
 

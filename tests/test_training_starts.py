@@ -159,7 +159,9 @@ def test_soft_contacts_cost_a_penalty_and_the_episode_goes_on() -> None:
 
 def test_yaw_precision_ramp_follows_training_progress() -> None:
     cfg = load_training_config()
-    w = dataclasses.replace(cfg.reward, yaw_precision_w=3.0, yaw_precision_ramp=(0.4, 0.8))
+    w = dataclasses.replace(
+        cfg.reward, yaw_precision_w=3.0, yaw_precision_ramp=(0.4, 0.8), grasp_precision_scale=1.0
+    )
     cfg = dataclasses.replace(cfg, reward=w)
     fly = SwoopVecEnv(cfg, "fly", n_envs=2, seed=0)
     got = []
