@@ -2,11 +2,11 @@
 # Every key is documented in swooper_rt/config.py; SI units throughout.
 control:
   rate_hz: 30
-  # The learned policy is the product, but the bundled swooper-v3 grasps slowly and
-  # completes no mission yet (docs/training.md): fly the classical grasp pilot until a
-  # trained policy succeeds in the HIL twin. Switch with `controller: policy`
-  # (policy_file: bundled or a path).
-  controller: classical
+  # The bundled learned policy (swooper-v4: cloned from the classical pilot, fine-tuned
+  # with PPO; docs/training.md) flies the grasp: 95/100 Table I missions in the HIL twin at
+  # ~0.75 m/s. `controller: classical` flies the trajectory controller instead (93/100 at
+  # 1.28 m/s). Nothing has flown on hardware yet.
+  controller: policy
   policy_file: bundled
 
 drivers:

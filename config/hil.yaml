@@ -1,7 +1,7 @@
 # swooper-rt --hil: the same daemon against the embedded pybullet twin.
 base: drone.yaml
 control:
-  controller: classical
+  controller: policy
 drivers:
   mocap:
     kind: twin
