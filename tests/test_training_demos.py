@@ -119,7 +119,7 @@ def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
 
     small = dataclasses.replace(cfg, n_envs=8)
     spec = PipelineSpec(
-        samples=800, bc_epochs=2, dagger=(DaggerSpec(1, 400, 0.5, 1),),
+        samples=800, bc_epochs=2, dagger=(DaggerSpec(1, 400, 0.5, 1), DaggerSpec(1, 400, 0.5, 1)),
         finetune_steps=1024, critic_steps=1024,
     )  # fmt: skip
     out = tmp_path / "run"
@@ -127,7 +127,7 @@ def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
     for stage in ("bc", "dagger", "finetune"):
         pol = load_policy(out / stage / "policy.npz")
         assert pol.obs_frame == "desired"
-    assert summary["expert"]["clean"]["episodes"] >= 0 and len(summary["dagger"]) == 1
+    assert [r["round"] for r in summary["dagger"]] == [1, 2]
     assert summary["bc"]["val_loss_after"] < summary["bc"]["val_loss_before"]
     assert (out / "curves.png").stat().st_size > 1000
     assert (out / "pipeline.json").is_file()

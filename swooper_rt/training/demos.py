@@ -685,7 +685,8 @@ def pipeline(
     for d in spec.dagger:
         d = dataclasses.replace(d, seed=d.seed + seed)
         obs, act, rep = dagger(model, vn, cfg, obs, act, d, frame, pk)
-        rounds += [{"round": len(rounds) + 1, **r["learner_rollout"]} for r in rep]
+        for r in rep:
+            rounds.append({"round": len(rounds) + 1, **r["learner_rollout"]})
     summary["dagger"] = rounds
     save_bc(model, vn, cfg, out / "dagger", {"dagger": rounds}, obs_frame=frame)
     summary["finetune"] = finetune(
