@@ -53,7 +53,7 @@ def fly(cfg, sinks, until: float = 25.0):
 def recorded(tmp_path_factory):
     cfg = fake_config(CONFIG_DIR)
     path = tmp_path_factory.mktemp("rec") / "flight"
-    rec = FlightRecorder.open_dir(path, cfg)
+    rec = FlightRecorder.open_dir(path, cfg, controller="classical")  # what fly() flies
     results = fly(cfg, [rec])
     rec.close()
     return path, results, rec
