@@ -44,9 +44,11 @@ def limit_tilt(acc: np.ndarray, max_tilt: float) -> np.ndarray:
     return np.array([ax, ay, az])
 
 
-def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
-    """Rotation matrix whose z axis is ``thrust_dir`` (unit) and whose heading is ``yaw``."""
-    zx, zy, zz = float(thrust_dir[0]), float(thrust_dir[1]), float(thrust_dir[2])
+def desired_axes(
+    zx: float, zy: float, zz: float, yaw: float
+) -> tuple[float, float, float, float, float, float]:
+    """Body x and y axes (world, unit) of the attitude whose z axis is the unit vector
+    ``(zx, zy, zz)`` and whose heading is ``yaw`` (rad): ``(xx, xy, xz, yx, yy, yz)``."""
     cx, cy = math.cos(yaw), math.sin(yaw)
     # y = z x x_c with x_c = (cx, cy, 0)
     yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
@@ -56,7 +58,13 @@ def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
     else:
         yx, yy, yz = yx / ny, yy / ny, yz / ny
     # x = y x z
-    xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+    return yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx, yx, yy, yz
+
+
+def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
+    """Rotation matrix whose z axis is ``thrust_dir`` (unit) and whose heading is ``yaw``."""
+    zx, zy, zz = float(thrust_dir[0]), float(thrust_dir[1]), float(thrust_dir[2])
+    xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, yaw)
     return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
@@ -130,14 +138,7 @@ class FallbackController:
         # desired_rotation: z along the acceleration, heading sp.yaw
         inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
         zx, zy, zz = ax * inv, ay * inv, az * inv
-        cx, cy = math.cos(sp.yaw), math.sin(sp.yaw)
-        yx, yy, yz = -zz * cy, zz * cx, zx * cy - zy * cx
-        ny = math.sqrt(yx * yx + yy * yy + yz * yz)
-        if ny < 1e-6:
-            yx, yy, yz = -cy, cx, 0.0
-        else:
-            yx, yy, yz = yx / ny, yy / ny, yz / ny
-        xx, xy, xz = yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx
+        xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, sp.yaw)
         # attitude_error: 0.5 vee(R_d^T R - R^T R_d); (R_d^T R)[i, j] = col_i(R_d) . col_j(R)
         e0 = 0.5 * ((zx * r01 + zy * r11 + zz * r21) - (r02 * yx + r12 * yy + r22 * yz))
         e1 = 0.5 * ((xx * r02 + xy * r12 + xz * r22) - (r00 * zx + r10 * zy + r20 * zz))

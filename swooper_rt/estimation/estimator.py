@@ -100,19 +100,7 @@ class Estimator:
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
         cfg = self.cfg
-        g, a = sample.gyro, sample.accel
-        if (
-            type(g) is np.ndarray
-            and type(a) is np.ndarray
-            and g.shape == (3,)
-            and a.shape == (3,)
-            and g.dtype.kind == "f"
-            and a.dtype.kind == "f"
-        ):
-            gyro: list[float] | None = g.tolist()
-            accel: list[float] | None = a.tolist()
-        else:
-            gyro, accel = gates.as_floats(g, 3), gates.as_floats(a, 3)
+        gyro, accel = _two_vectors(sample.gyro, 3, sample.accel, 3)
         t = sample.t if type(sample.t) is float else _as_float(sample.t)
         reason: str | None
         if gyro is None or accel is None or t is None:
@@ -139,22 +127,10 @@ class Estimator:
     ) -> tuple[str | None, list[float], list[float], float, float]:
         """Form, finiteness and quaternion checks shared by both bodies; an accepted
         quaternion comes back canonical (unit, ``w >= 0``)."""
-        p, q = sample.position, sample.quaternion
-        if (
-            type(p) is np.ndarray
-            and type(q) is np.ndarray
-            and p.shape == (3,)
-            and q.shape == (4,)
-            and p.dtype.kind == "f"
-            and q.dtype.kind == "f"
-        ):
-            pos, quat = p.tolist(), q.tolist()
-        else:
-            pos_or_none = gates.as_floats(p, 3)
-            quat_or_none = gates.as_floats(q, 4)
-            if pos_or_none is None or quat_or_none is None:
-                return gates.MALFORMED, [], [], 0.0, 0.0
-            pos, quat = pos_or_none, quat_or_none
+        pos_or_none, quat_or_none = _two_vectors(sample.position, 3, sample.quaternion, 4)
+        if pos_or_none is None or quat_or_none is None:
+            return gates.MALFORMED, [], [], 0.0, 0.0
+        pos, quat = pos_or_none, quat_or_none
         t, ts = sample.t, sample.t_source
         if type(t) is not float or type(ts) is not float:
             t_or_none, ts_or_none = _as_float(t), _as_float(ts)
@@ -345,6 +321,23 @@ class Estimator:
             age=age,
             valid=age <= self.cfg.object_timeout_s,
         )
+
+
+def _two_vectors(
+    a: object, na: int, b: object, nb: int
+) -> tuple[list[float] | None, list[float] | None]:
+    """``a`` and ``b`` as lists of ``na`` / ``nb`` Python floats (None where not that shape);
+    float arrays of the right shape, what every driver sends, take the fast path."""
+    if (
+        type(a) is np.ndarray
+        and type(b) is np.ndarray
+        and a.shape == (na,)
+        and b.shape == (nb,)
+        and a.dtype.kind == "f"
+        and b.dtype.kind == "f"
+    ):
+        return a.tolist(), b.tolist()
+    return gates.as_floats(a, na), gates.as_floats(b, nb)
 
 
 def _as_float(x: object) -> float | None:
