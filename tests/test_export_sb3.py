@@ -50,7 +50,15 @@ def test_numpy_equals_sb3_predict(tmp_path: Path) -> None:
     out = export_model(model, tmp_path / "p.npz", ActionScaling(), provenance={"seed": 3})
     pol = load_policy(out)
     obs = np.random.default_rng(0).standard_normal((200, 17)).astype(np.float32) * 2
-    expected, _ = model.predict(obs, deterministic=True)
+    # one torch thread, as the runtime comparison (tools/bench.py) runs it: with two, on this
+    # AMX-capable host, the second thread's half of the batch came out up to 1e-4 off in 2
+    # of 10 runs (0 of 10 with one thread)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        expected, _ = model.predict(obs, deterministic=True)
+    finally:
+        torch.set_num_threads(threads)
     got = np.array([clip_action(pol(o.astype(np.float64))) for o in obs])
     np.testing.assert_allclose(got, expected, atol=1e-6)
     assert np.any(np.abs(expected) >= 1.0)  # clipping is exercised
