@@ -1,8 +1,8 @@
-"""3-vector norms on Python floats for the control tick.
+"""Small-vector helpers on Python floats for the control tick.
 
-``np.linalg.norm`` of a 3-vector costs a few microseconds of call overhead; these
-take arrays (via ``tolist``) or sequences and give the same Euclidean value (NaN
-in, NaN out).
+A NumPy call on a 3-vector costs a few microseconds of overhead, more than the
+arithmetic; these take arrays (via ``tolist``) or sequences. Norms give the same
+Euclidean value as NumPy (NaN in, NaN out).
 """
 
 from __future__ import annotations
@@ -11,6 +11,27 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+
+
+def as_floats(values: object, n: int) -> list[float] | None:
+    """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
+    if type(values) is np.ndarray and values.dtype.kind == "f" and values.shape == (n,):
+        return values.tolist()
+    try:
+        out = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[attr-defined]
+    except TypeError:
+        return None
+    if not isinstance(out, list) or len(out) != n:
+        return None
+    try:
+        return [float(x) for x in out]
+    except (TypeError, ValueError):
+        return None
+
+
+def clamp(v: float, lo: float, hi: float) -> float:
+    """``v`` limited to [lo, hi] (NaN stays NaN)."""
+    return lo if v < lo else hi if v > hi else v
 
 
 def floats3(v: np.ndarray | Sequence[float]) -> list[float]:

@@ -20,6 +20,7 @@ import numpy as np
 
 from swooper_rt.estimation.rotations import wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
+from swooper_rt.vecmath import clamp
 
 GRAVITY = 9.80665
 
@@ -81,10 +82,6 @@ def clip_action(a: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
-def _clip1(x: float) -> float:
-    return -1.0 if x < -1.0 else 1.0 if x > 1.0 else x
-
-
 def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
     """Normalised action (already clipped) -> SI collective thrust, body rates, gripper width."""
     a0, a1, a2, a3, a4 = (a.tolist() if isinstance(a, np.ndarray) else [float(x) for x in a])[:5]
@@ -102,10 +99,8 @@ def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
     r0, r1, r2 = r.tolist() if isinstance(r, np.ndarray) else (float(x) for x in r)
     rs = scaling.rate_scale
     thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
-    return np.array(
-        [_clip1(thrust), _clip1(r0 / rs[0]), _clip1(r1 / rs[1]), _clip1(r2 / rs[2]),
-         _clip1(float(cmd.gripper))]
-    )  # fmt: skip
+    a = (thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper))
+    return np.array([clamp(x, -1.0, 1.0) for x in a])
 
 
 def build_observation(

@@ -59,6 +59,7 @@ from swooper_rt.estimation.rotations import (
     quat_integrate_body_rates,
     quat_to_euler_zyx,
     quat_to_rotmat,
+    rotmat_entries,
 )
 from swooper_rt.samples import (
     CtbrCommand,
@@ -307,14 +308,10 @@ class FlightCore:
         """Feed the tick's samples to the estimator merged in time order (each mocap update
         is predicted with the IMU sample current at its time); returns the IMU samples the
         estimator accepted, the only ones OTE and the inertial tracker may use."""
-        inf = math.inf
         merged: list[tuple[float, int, PoseSample | ImuSample]] = [
-            (s.t if type(s.t) is float and -inf < s.t < inf else _time_key(s.t), 0, s)
-            for s in mocap
+            (_time_key(s.t), 0, s) for s in mocap
         ]
-        merged.extend(
-            (s.t if type(s.t) is float and -inf < s.t < inf else _time_key(s.t), 1, s) for s in imu
-        )
+        merged.extend((_time_key(s.t), 1, s) for s in imu)
         merged.sort(key=_TIME_KIND)
         add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
         accepted: list[ImuSample] = []
@@ -398,9 +395,7 @@ class FlightCore:
             alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
             airborne = float(est.position[2]) - float(self.mission.home[2]) > 0.2
             if imu and ((grounded and still) or airborne):
-                w, x, y, z = self._ins_q.tolist()
-                # world z row of R (body -> world)
-                r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+                r20, r21, r22 = rotmat_entries(*self._ins_q.tolist())[6:]  # world z row of R
                 bias = self._bias_z
                 for s in imu:
                     f = s.accel
@@ -496,6 +491,8 @@ _TIME_KIND = itemgetter(0, 1)
 
 def _time_key(t: object) -> float:
     """Sort key of a sample time; malformed times sort last (the estimator rejects them)."""
+    if type(t) is float:
+        return t if -math.inf < t < math.inf else math.inf
     try:
         f = float(t)  # type: ignore[arg-type]
     except (TypeError, ValueError):

@@ -10,14 +10,16 @@ on SO(3)) to body rates. All in SI, world z-up, body FLU.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import GRAVITY
-from swooper_rt.estimation.rotations import quat_to_rotmat
+from swooper_rt.estimation.rotations import quat_to_rotmat, rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
+from swooper_rt.vecmath import clamp
 
 E_Z = np.array([0.0, 0.0, 1.0])
 
@@ -32,16 +34,20 @@ class Setpoint:
     acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def limit_tilt(acc: np.ndarray, max_tilt: float) -> np.ndarray:
-    """Desired acceleration (incl. gravity compensation) with its direction limited to
-    ``max_tilt`` rad from world z, keeping the vertical component."""
-    ax, ay = float(acc[0]), float(acc[1])
-    az = max(float(acc[2]), 0.1 * GRAVITY)
-    max_h = az * math.tan(max_tilt)
+def limit_tilt_xyz(ax: float, ay: float, az: float, tan_max_tilt: float) -> tuple[float, ...]:
+    """:func:`limit_tilt` on floats, with the tangent of the tilt limit precomputed."""
+    az = max(az, 0.1 * GRAVITY)
+    max_h = az * tan_max_tilt
     n = math.hypot(ax, ay)
     if n > max_h:
         ax, ay = ax * (max_h / n), ay * (max_h / n)
-    return np.array([ax, ay, az])
+    return ax, ay, az
+
+
+def limit_tilt(acc: np.ndarray, max_tilt: float) -> np.ndarray:
+    """Desired acceleration (incl. gravity compensation) with its direction limited to
+    ``max_tilt`` rad from world z, keeping the vertical component."""
+    return np.array(limit_tilt_xyz(float(acc[0]), float(acc[1]), float(acc[2]), math.tan(max_tilt)))
 
 
 def desired_axes(
@@ -68,10 +74,21 @@ def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
     return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
 
 
+def attitude_error_entries(r: Sequence[float], d: Sequence[float]) -> tuple[float, float, float]:
+    """:func:`attitude_error` of two rotations given row-major (9 floats each):
+    ``(R_d^T R)[i, j]`` is column i of R_d dotted with column j of R."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+    d00, d01, d02, d10, d11, d12, d20, d21, d22 = d
+    return (
+        0.5 * ((d02 * r01 + d12 * r11 + d22 * r21) - (r02 * d01 + r12 * d11 + r22 * d21)),
+        0.5 * ((d00 * r02 + d10 * r12 + d20 * r22) - (r00 * d02 + r10 * d12 + r20 * d22)),
+        0.5 * ((d01 * r00 + d11 * r10 + d21 * r20) - (r01 * d00 + r11 * d10 + r21 * d20)),
+    )
+
+
 def attitude_error(r: np.ndarray, r_des: np.ndarray) -> np.ndarray:
     """Geometric attitude error e_R = 0.5 vee(R_d^T R - R^T R_d), body frame (rad)."""
-    m = r_des.T @ r - r.T @ r_des
-    return 0.5 * np.array([m[2, 1], m[0, 2], m[1, 0]])
+    return np.array(attitude_error_entries(r.ravel().tolist(), r_des.ravel().tolist()))
 
 
 class FallbackController:
@@ -98,10 +115,9 @@ class FallbackController:
             self.integral_z = float(np.clip(vertical, -3.0, 3.0))
 
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
-        """CTBR command flying toward ``sp`` at time ``t`` (s).
-
-        The same equations as :func:`limit_tilt`, :func:`desired_rotation` and
-        :func:`attitude_error`, written out on Python floats (this runs every tick)."""
+        """CTBR command flying toward ``sp`` at time ``t`` (s), on Python floats (this runs
+        every tick) through the float forms of :func:`limit_tilt`, :func:`desired_rotation`
+        and :func:`attitude_error`."""
         cfg = self.cfg
         dt = 0.0 if self._t_last is None else max(0.0, min(t - self._t_last, 0.1))
         self._t_last = t
@@ -122,38 +138,13 @@ class FallbackController:
         if n > cfg.max_accel_mps2:
             f = cfg.max_accel_mps2 / n
             ax, ay, az = ax * f, ay * f, az * f
-        az += GRAVITY + self.integral_z
-        # limit_tilt
-        az = max(az, 0.1 * GRAVITY)
-        max_h = az * self._tan_max_tilt
-        h = math.hypot(ax, ay)
-        if h > max_h:
-            ax, ay = ax * (max_h / h), ay * (max_h / h)
-        # body axes of the estimate (columns of R, body -> world)
-        w, x, y, z = est.quaternion.tolist()
-        r00, r10, r20 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
-        r01, r11, r21 = 2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)
-        r02, r12, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
-        thrust = min(max(ax * r02 + ay * r12 + az * r22, 0.0), cfg.max_thrust_mps2)
-        # desired_rotation: z along the acceleration, heading sp.yaw
+        ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
+        r = rotmat_entries(*est.quaternion.tolist())
+        thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
         inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
         zx, zy, zz = ax * inv, ay * inv, az * inv
         xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, sp.yaw)
-        # attitude_error: 0.5 vee(R_d^T R - R^T R_d); (R_d^T R)[i, j] = col_i(R_d) . col_j(R)
-        e0 = 0.5 * ((zx * r01 + zy * r11 + zz * r21) - (r02 * yx + r12 * yy + r22 * yz))
-        e1 = 0.5 * ((xx * r02 + xy * r12 + xz * r22) - (r00 * zx + r10 * zy + r20 * zz))
-        e2 = 0.5 * ((yx * r00 + yy * r10 + yz * r20) - (r01 * xx + r11 * xy + r21 * xz))
+        e = attitude_error_entries(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
         g, m = self._gains_f, self._max_rate_f
-        rates = np.array(
-            [
-                _clamp(-g[0] * e0, m[0]),
-                _clamp(-g[1] * e1, m[1]),
-                _clamp(-g[2] * e2, m[2]),
-            ]
-        )
+        rates = np.array([clamp(-g[i] * e[i], -m[i], m[i]) for i in range(3)])
         return CtbrCommand(thrust=thrust, rates=rates, gripper=gripper)
-
-
-def _clamp(v: float, limit: float) -> float:
-    """``v`` limited to [-limit, limit]."""
-    return -limit if v < -limit else limit if v > limit else v

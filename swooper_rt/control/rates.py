@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from swooper_rt.config import RateProfileConfig
+from swooper_rt.vecmath import clamp
 
 RatesType = Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"]
 
@@ -34,10 +35,6 @@ RC_RATE_INCREMENTAL = 14.54
 SUPER_FACTOR_MIN = 0.01
 """Lower clamp of the ``1 - a*S`` denominator in the BETAFLIGHT, KISS and QUICK curves."""
 _BISECTION_STEPS = 45
-
-
-def _clamp(v: float, lo: float, hi: float) -> float:
-    return lo if v < lo else hi if v > hi else v
 
 
 # --------------------------------------------------------------------------- curves
@@ -63,7 +60,7 @@ def betaflight_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float
         r += RC_RATE_INCREMENTAL * (r - 2.0)
     w = 200.0 * r * x
     if super_rate:
-        w /= _clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
+        w /= clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
     return w
 
 
@@ -78,10 +75,10 @@ def kiss_rate_dps(x: float, rc_rate: float, expo: float, super_rate: float) -> f
     """KISS rates: RC rate, RC curve (expo) and rate, clamped to +-1998 deg/s."""
     a = abs(x)
     curve = expo / 100.0
-    use_rates = 1.0 / _clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
+    use_rates = 1.0 / clamp(1.0 - a * super_rate / 100.0, SUPER_FACTOR_MIN, 1.0)
     command = (x**3 * curve + x * (1.0 - curve)) * (rc_rate / 1000.0)
     w = 2000.0 * use_rates * command
-    return _clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
+    return clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
 
 
 def quick_rate_dps(
@@ -102,11 +99,11 @@ def quick_rate_dps(
     k = (max_dps / centre - 1.0) / (max_dps / centre)
     if rc_expo:
         curve = x**3 * e + x * (1.0 - e)
-        w = curve * centre / _clamp(1.0 - a * k, SUPER_FACTOR_MIN, 1.0)
+        w = curve * centre / clamp(1.0 - a * k, SUPER_FACTOR_MIN, 1.0)
     else:
         curve = a**3 * e + a * (1.0 - e)
-        w = x * centre / _clamp(1.0 - curve * k, SUPER_FACTOR_MIN, 1.0)
-    return _clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
+        w = x * centre / clamp(1.0 - curve * k, SUPER_FACTOR_MIN, 1.0)
+    return clamp(w, -SETPOINT_RATE_LIMIT_DPS, SETPOINT_RATE_LIMIT_DPS)
 
 
 # --------------------------------------------------------------------------- closed-form inverses
@@ -170,8 +167,8 @@ class AxisRates:
 
     def rate_dps(self, x: float) -> float:
         """Betaflight's rate setpoint (deg/s) for stick ``x`` (clamped to [-1, 1])."""
-        w = self.curve_dps(_clamp(x, -1.0, 1.0))
-        return _clamp(w, -self.rate_limit, self.rate_limit)
+        w = self.curve_dps(clamp(x, -1.0, 1.0))
+        return clamp(w, -self.rate_limit, self.rate_limit)
 
     @property
     def max_rate_dps(self) -> float:
@@ -192,7 +189,7 @@ class AxisRates:
         if w_max <= 0.0:
             return 0.0, w > 0.0
         w = min(w, w_max)
-        a = _clamp(self._stick_abs(w), 0.0, 1.0)
+        a = clamp(self._stick_abs(w), 0.0, 1.0)
         return math.copysign(a, rate_dps) if a else 0.0, clamped
 
     def _stick_abs(self, w: float) -> float:
@@ -270,7 +267,7 @@ def axis_rates_from_profile(
 
 def stick_from_us(us: float, deadband_us: float = 0.0) -> float:
     """Normalised stick in [-1, 1] Betaflight computes from a channel value (µs)."""
-    rc = _clamp(us - RC_MID_US, -RC_HALF_RANGE_US, RC_HALF_RANGE_US)
+    rc = clamp(us - RC_MID_US, -RC_HALF_RANGE_US, RC_HALF_RANGE_US)
     if abs(rc) < deadband_us:
         return 0.0
     rc = rc - deadband_us if rc >= 0 else rc + deadband_us
@@ -281,7 +278,7 @@ def us_from_stick(x: float, deadband_us: float = 0.0) -> int:
     """Channel value (whole µs, 1000..2000) whose stick is nearest ``x`` (clamped to [-1, 1])."""
     if not math.isfinite(x):
         raise ValueError(f"stick must be finite, got {x}")
-    offset = _clamp(x, -1.0, 1.0) * (RC_HALF_RANGE_US - deadband_us)
+    offset = clamp(x, -1.0, 1.0) * (RC_HALF_RANGE_US - deadband_us)
     if offset > 0.0:
         offset += deadband_us
     elif offset < 0.0:

@@ -52,6 +52,7 @@ from swooper_rt.control.rates import (
     us_from_stick,
 )
 from swooper_rt.control.throttle import PWM_RANGE_MIN_US, ThrottleCurve
+from swooper_rt.vecmath import as_floats
 
 BF_SETPOINT_SIGN_FROM_FLU: Final[tuple[float, float, float]] = (1.0, 1.0, 1.0)
 """Betaflight (roll, pitch, yaw) rate setpoint = sign * FLU body rate (x, y, z). See module doc."""
@@ -171,7 +172,7 @@ class RcEncoder:
         AUX channels by index. Non-finite commands raise ValueError (counted).
         """
         m = self._map
-        rates = _three_floats(rates_flu)
+        rates = as_floats(rates_flu, 3)
         if rates is None or not math.isfinite(throttle + rates[0] + rates[1] + rates[2]):
             self.stats["rejected"] += 1
             raise ValueError(f"bad command: throttle={throttle!r}, rates_flu={rates_flu!r}")
@@ -213,17 +214,6 @@ class RcEncoder:
                 self.stats[f"rate_clamped_{_AXIS_NAMES[axis]}"] += 1
             sticks.append(us_from_stick(m.stick_sign(axis) * x, m.deadbands[axis]))
         return sticks
-
-
-def _three_floats(values: object) -> list[float] | None:
-    """``values`` (array or sequence) as three Python floats, or None if it is not that."""
-    try:
-        out = values.tolist() if isinstance(values, np.ndarray) else list(values)  # type: ignore[call-overload]
-        if len(out) != 3:
-            return None
-        return [float(out[0]), float(out[1]), float(out[2])]
-    except (TypeError, ValueError):
-        return None
 
 
 class RcDecoder:

@@ -20,6 +20,7 @@ from swooper_rt.estimation.kalman import ConstantVelocityKF
 from swooper_rt.estimation.rotations import (
     body_rates_from_quats,
     quat_to_euler_zyx,
+    rotmat_entries,
     tilt_angle,
     yaw_of_quat,
 )
@@ -100,7 +101,7 @@ class Estimator:
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
         cfg = self.cfg
-        gyro, accel = _two_vectors(sample.gyro, 3, sample.accel, 3)
+        gyro, accel = gates.as_floats(sample.gyro, 3), gates.as_floats(sample.accel, 3)
         t = sample.t if type(sample.t) is float else _as_float(sample.t)
         reason: str | None
         if gyro is None or accel is None or t is None:
@@ -127,7 +128,8 @@ class Estimator:
     ) -> tuple[str | None, list[float], list[float], float, float]:
         """Form, finiteness and quaternion checks shared by both bodies; an accepted
         quaternion comes back canonical (unit, ``w >= 0``)."""
-        pos_or_none, quat_or_none = _two_vectors(sample.position, 3, sample.quaternion, 4)
+        pos_or_none = gates.as_floats(sample.position, 3)
+        quat_or_none = gates.as_floats(sample.quaternion, 4)
         if pos_or_none is None or quat_or_none is None:
             return gates.MALFORMED, [], [], 0.0, 0.0
         pos, quat = pos_or_none, quat_or_none
@@ -214,24 +216,13 @@ class Estimator:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
         if not self.cfg.imu_aided or t - self._i_t > self.cfg.imu_timeout_s:
             return None
-        w, x, y, z = self._m_q
-        f = self._accel
-        ax = (
-            (1 - 2 * (y * y + z * z)) * f[0]
-            + 2 * (x * y - w * z) * f[1]
-            + 2 * (x * z + w * y) * f[2]
-        )
-        ay = (
-            2 * (x * y + w * z) * f[0]
-            + (1 - 2 * (x * x + z * z)) * f[1]
-            + 2 * (y * z - w * x) * f[2]
-        )
-        az = (
-            2 * (x * z - w * y) * f[0]
-            + 2 * (y * z + w * x) * f[1]
-            + (1 - 2 * (x * x + y * y)) * f[2]
-        )
-        return [ax, ay, az - GRAVITY]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(*self._m_q)
+        f0, f1, f2 = self._accel
+        return [
+            r00 * f0 + r01 * f1 + r02 * f2,
+            r10 * f0 + r11 * f1 + r12 * f2,
+            r20 * f0 + r21 * f1 + r22 * f2 - GRAVITY,
+        ]
 
     # ------------------------------------------------------------------ outputs
 
@@ -321,23 +312,6 @@ class Estimator:
             age=age,
             valid=age <= self.cfg.object_timeout_s,
         )
-
-
-def _two_vectors(
-    a: object, na: int, b: object, nb: int
-) -> tuple[list[float] | None, list[float] | None]:
-    """``a`` and ``b`` as lists of ``na`` / ``nb`` Python floats (None where not that shape);
-    float arrays of the right shape, what every driver sends, take the fast path."""
-    if (
-        type(a) is np.ndarray
-        and type(b) is np.ndarray
-        and a.shape == (na,)
-        and b.shape == (nb,)
-        and a.dtype.kind == "f"
-        and b.dtype.kind == "f"
-    ):
-        return a.tolist(), b.tolist()
-    return gates.as_floats(a, na), gates.as_floats(b, nb)
 
 
 def _as_float(x: object) -> float | None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-import numpy as np
+from swooper_rt.vecmath import as_floats  # noqa: F401 -- the gates' form check
 
 MALFORMED = "malformed"
 NON_FINITE = "non_finite"
@@ -36,22 +36,6 @@ IMU_REASONS = (MALFORMED, NON_FINITE, OUT_OF_ORDER, GYRO_RANGE, ACCEL_RANGE)
 
 NOISE_ALLOWANCE_SIGMAS = 3.0 * math.sqrt(2.0)
 """Distance between two noisy fixes (in position-noise sigmas) not charged to motion."""
-
-
-def as_floats(values: object, n: int) -> list[float] | None:
-    """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
-    if type(values) is np.ndarray and values.dtype.kind == "f" and values.shape == (n,):
-        return values.tolist()
-    try:
-        out = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[attr-defined]
-    except TypeError:
-        return None
-    if not isinstance(out, list) or len(out) != n:
-        return None
-    try:
-        return [float(x) for x in out]
-    except (TypeError, ValueError):
-        return None
 
 
 def quaternion_gate(q: list[float], tolerance: float) -> tuple[str | None, list[float]]:

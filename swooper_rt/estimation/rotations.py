@@ -35,16 +35,20 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0 else q
 
 
+def rotmat_entries(
+    w: float, x: float, y: float, z: float
+) -> tuple[float, float, float, float, float, float, float, float, float]:
+    """Entries of :func:`quat_to_rotmat`, row-major ``(r00, r01, ..., r22)``, as floats."""
+    return (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+
+
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """Rotation matrix R (3x3) with v_world = R @ v_body for a unit quaternion (w, x, y, z)."""
-    w, x, y, z = _floats4(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return np.array(rotmat_entries(*_floats4(q))).reshape(3, 3)
 
 
 def rotmat_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
