@@ -58,6 +58,10 @@ def test_expert_overrides_and_noise(cfg):
     assert parse_pilot_kwargs(["settle_max_s=0.3"]) == {"settle_max_s": 0.3}
     with pytest.raises(ValueError):
         parse_pilot_kwargs(["settle_max_s"])
+    with pytest.raises(ValueError, match="unknown parameter"):
+        parse_pilot_kwargs(["setle_max_s=0.3"])
+    with pytest.raises(ValueError, match="not a number"):
+        parse_pilot_kwargs(["settle_max_s=fast"])
     env = make_env(cfg, 4, seed=2)
     fleet = ExpertFleet(env, pilot_kwargs={"settle_max_s": 0.3})
     assert all(p.settle_max_s == 0.3 for p in fleet.pilots)

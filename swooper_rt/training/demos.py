@@ -718,12 +718,23 @@ def _log(msg: str) -> None:
 
 def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
     """``["settle_max_s=0", ...]`` -> ``{"settle_max_s": 0.0}`` (ClassicalPilot parameters)."""
+    import inspect
+
+    known = set(inspect.signature(ClassicalPilot.__init__).parameters) - {
+        "self", "fallback_cfg", "scaling",
+    }  # fmt: skip
     out: dict[str, float] = {}
     for it in items:
         key, sep, val = it.partition("=")
+        key = key.strip()
         if not sep:
             raise ValueError(f"--pilot {it!r}: expected NAME=VALUE")
-        out[key.strip()] = float(val)
+        if key not in known:
+            raise ValueError(f"--pilot {it!r}: unknown parameter (known: {sorted(known)})")
+        try:
+            out[key] = float(val)
+        except ValueError:
+            raise ValueError(f"--pilot {it!r}: {val!r} is not a number") from None
     return out
 
 
@@ -781,7 +792,10 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--log-std", type=float, default=-2.0)
     a = ap.parse_args(argv)
     cfg = load_training_config(a.config)
-    pk = parse_pilot_kwargs(a.pilot)
+    try:
+        pk = parse_pilot_kwargs(a.pilot)
+    except ValueError as exc:
+        ap.error(str(exc))
 
     if a.cmd == "expert":
         print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk, a.frame), indent=1))
