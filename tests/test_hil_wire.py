@@ -280,11 +280,10 @@ def test_mocap_publisher_sends_schema_poses_at_the_mocap_rate(twin: Twin) -> Non
         twin.step_to(1.0)
         pub.publish_due(1.0)
         poses = []
-        while True:
-            try:
-                poses.append(decode_pose(sub.recv_multipart(flags=zmq.NOBLOCK)))
-            except zmq.Again:
-                break
+        # the messages cross a TCP socket: drain until it stays quiet for 0.5 s (a NOBLOCK
+        # drain straight after publishing saw 1 of 150 poses once in a CI run)
+        while sub.poll(500):
+            poses.append(decode_pose(sub.recv_multipart()))
         drone = [p for p in poses if p.body == cfg.drivers.mocap.drone_body]
         assert len(drone) == pytest.approx(cfg.hil.mocap_rate_hz * 1.0, abs=2)
         assert {p.body for p in poses} == {"drone", "object"}
