@@ -148,3 +148,30 @@ def test_train_cli_offers_the_demos_recipe():
     assert (a.stage, a.seed, a.out) == ("demos", 0, "x")
     with pytest.raises(SystemExit):
         ap.parse_args(["train", "--stage", "bc", "--out", "x"])
+
+
+def test_grasp_speed_term_pays_at_the_grasp_event(cfg):
+    import dataclasses
+
+    fast = dataclasses.replace(
+        cfg, reward=dataclasses.replace(cfg.reward, grasp_speed_w=100.0, grasp_speed_cap_mps=1.0)
+    )
+    plain_env, fast_env = make_env(cfg, 8, seed=5), make_env(fast, 8, seed=5)
+    obs, _ = plain_env.reset(), fast_env.reset()
+    fleet = ExpertFleet(plain_env, pilot_kwargs={"settle_max_s": 0.3})
+    paid = []
+    for _ in range(200):
+        act = fleet.act(obs)
+        before = plain_env.attached.copy()
+        obs, r_plain, _, _ = plain_env.step_actions(act)
+        _, r_fast, _, _ = fast_env.step_actions(act)
+        extra = r_fast.astype(float) - r_plain.astype(float)
+        grasped = plain_env.attached & ~before
+        for i in np.flatnonzero(grasped):
+            paid.append((extra[i], 100.0 * min(float(plain_env.grasp_speed[i]), 1.0)))
+        # nothing on any other step: the same flight, the same reward
+        assert np.allclose(extra[~grasped], 0.0, atol=1e-3)
+    assert len(paid) >= 4  # the expert grasps in most of the 8 episodes
+    for got, want in paid:
+        assert got == pytest.approx(want, rel=1e-4)
+        assert want > 50.0  # a swoop, not a creep: the term pays for speed

@@ -24,7 +24,12 @@ from swooper_rt.training.dynamics import (
     rotmat_batch,
     rotmat_from_euler_batch,
 )
-from swooper_rt.training.rewards import fly_reward, gripper_reward, phase_reward
+from swooper_rt.training.rewards import (
+    fly_reward,
+    grasp_speed_reward,
+    gripper_reward,
+    phase_reward,
+)
 
 W = RewardConfig()
 
@@ -118,6 +123,15 @@ def test_phase_rewards_are_powers_of_l5() -> None:
     assert list(phase_reward(hit, 1, W)) == [10.0, 0.0]
     assert phase_reward(hit, 2, W)[0] == 100.0
     assert phase_reward(hit, 3, W)[0] == 1000.0
+
+
+def test_grasp_speed_reward_hand_computed() -> None:
+    w = dataclasses.replace(W, grasp_speed_w=100.0, grasp_speed_cap_mps=1.5)
+    now = np.array([True, True, False, True])
+    speed = np.array([0.8, 2.0, 1.0, np.nan])
+    # paid on the grasp step only, capped at 1.5 m/s; a grasp without a speed pays nothing
+    np.testing.assert_allclose(grasp_speed_reward(now, speed, w), [80.0, 150.0, 0.0, 0.0])
+    assert not grasp_speed_reward(now, speed, W).any()  # weight 0 (the default): off
 
 
 def test_gripper_reward_hand_computed() -> None:

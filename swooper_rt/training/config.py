@@ -57,6 +57,12 @@ class RewardConfig:
     episode than the grasp reward, and stage 2 unlearned its first grasps."""
     table_contact: float = rng(-2.0, -1000.0, 0.0)
     """Penalty per step on the table (``grasp.contact_ends_episode: false`` only)."""
+    grasp_speed_w: float = rng(0.0, 0.0, 10000.0)
+    """Stage 2: reward per m/s of the drone's speed at the grasp event, up to
+    ``grasp_speed_cap_mps`` (not in the paper; 0: off). Without it the PPO fine-tune of the
+    cloned policy traded the expert's 1.2 m/s swoop for a 0.75 m/s one."""
+    grasp_speed_cap_mps: float = rng(1.5, 0.1, 10.0)
+    """Speed (m/s) above which the grasp-speed term pays no more."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
 

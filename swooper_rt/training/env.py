@@ -51,7 +51,12 @@ from swooper_rt.training.dynamics import (
 )
 from swooper_rt.training.grasp import GripperBoxes, grasp_and_hits, object_half_extents
 from swooper_rt.training.phases import ABORT, GRASP, LIFT, TERMINAL, BatchMission
-from swooper_rt.training.rewards import fly_reward, gripper_reward, phase_reward
+from swooper_rt.training.rewards import (
+    fly_reward,
+    grasp_speed_reward,
+    gripper_reward,
+    phase_reward,
+)
 
 Task = Literal["fly", "grasp"]
 ABORT_REASONS = ("", "approach timeout", "grasp timeout", "lift timeout")
@@ -526,6 +531,7 @@ class SwoopVecEnv(VecEnv):
         self.done_phase[:, 3] |= lift_now
         r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
         r += phase_reward(lift_now, 3, w)
+        r += grasp_speed_reward(grasp_now, self.grasp_speed, w)
         r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
         success |= m.phase == TERMINAL
         ended |= m.phase == ABORT

@@ -10,7 +10,8 @@ Stage 1, Learning-to-fly::
 Stage 2, Learning-to-grasp: ``l5^i`` on the first completion of phase i
 (1 approach, 2 grasp, 3 lift), gripper instruction
 ``l6 a_gp (0.5 - I{approach done})``, gripper smoothness
-``-l7 |a_gp - a_gp_prev|``, -10 on a crash. Norms are Euclidean; yaw errors
+``-l7 |a_gp - a_gp_prev|``, -10 on a crash; optionally (not in the paper)
+``grasp_speed_w min(|v|, grasp_speed_cap_mps)`` at the grasp event. Norms are Euclidean; yaw errors
 are wrapped to [-pi, pi).
 """
 
@@ -63,3 +64,12 @@ def gripper_reward(
     """Gripper instruction plus smoothness (N,): ``gripper`` in [-1, 1] (-1 closed)."""
     instruction = w.l6 * gripper * (0.5 - approach_done.astype(float))
     return instruction - w.l7 * np.abs(gripper - prev_gripper)
+
+
+def grasp_speed_reward(newly_grasped: np.ndarray, speed: np.ndarray, w: RewardConfig) -> np.ndarray:
+    """``grasp_speed_w min(speed, grasp_speed_cap_mps)`` (N,) where the grasp happened this
+    step, else 0: ``speed`` (N,) m/s, the drone's speed at the grasp event (NaN elsewhere)."""
+    if w.grasp_speed_w == 0.0:
+        return np.zeros(len(newly_grasped))
+    capped = np.minimum(np.nan_to_num(speed, nan=0.0), w.grasp_speed_cap_mps)
+    return np.where(newly_grasped, w.grasp_speed_w * capped, 0.0)
