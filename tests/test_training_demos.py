@@ -150,6 +150,32 @@ def test_train_cli_offers_the_demos_recipe():
         ap.parse_args(["train", "--stage", "bc", "--out", "x"])
 
 
+def test_train_cli_demos_steps_set_the_finetune_budget(monkeypatch, capsys):
+    import argparse
+
+    from swooper_rt.training import demos
+    from swooper_rt.training.cli import add_train_parser, cmd_train
+
+    seen = []
+
+    def fake_pipeline(cfg, out, frame, seed, spec):
+        seen.append(spec)
+        return {"frame": frame}
+
+    monkeypatch.setattr(demos, "pipeline", fake_pipeline)
+    ap = argparse.ArgumentParser()
+    add_train_parser(ap.add_subparsers(dest="command"))
+    for words in (["--steps", "6000000"], []):
+        argv = ["train", "--stage", "demos", "--out", "x", *words]
+        assert cmd_train(ap.parse_args(argv), argv) == 0
+    assert seen[0].finetune_steps == 6_000_000
+    assert seen[1] == demos.PipelineSpec()  # without --steps: the recipe as committed
+    assert (
+        '"command": "swooper-rt train --stage demos --out x --steps 6000000"'
+        in capsys.readouterr().out
+    )
+
+
 def test_grasp_speed_term_pays_at_the_grasp_event(cfg):
     import dataclasses
 

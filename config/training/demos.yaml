@@ -1,6 +1,8 @@
 # Training config of the demonstration recipe (swooper-rt train --stage demos, docs/training.md):
-# the bundled policy's. Frozen copy of the PPO config as it was when the recipe was run, so
-# that tuning config/training/swooper.yaml does not change what reproduces the bundled file.
+# the bundled policy's (swooper-v5; swooper-v5-fast with --steps 6000000). A frozen copy of
+# the PPO config as it was when the recipe was first run, so that tuning
+# config/training/swooper.yaml does not change what reproduces the bundled file; swooper-v4
+# was built from this file without the two grasp_speed keys (commit 5c2d7d4).
 # The recipe uses: n_envs, control_hz, action, randomization, grasp, reward (PPO fine-tune)
 # and stage2 (its PPO hyper-parameters); keys: swooper_rt/training/config.py.
 seed: 0
@@ -13,7 +15,8 @@ normalize_reward: true
 checkpoint_every_steps: 2000000
 action: {thrust_offset: 9.80665, thrust_scale: 9.80665, rate_scale: [3.0, 3.0, 2.0]}
 reward: {l1: 1.0, l2: 0.5, l3: 0.1, l4: 0.4, l5: 10.0, l6: 4.0, l7: 5.0, crash: -10.0,
-         alive_bonus: 2.0, grasp_alive_bonus: 0.5, fly_terms_in_grasp: true}
+         alive_bonus: 2.0, grasp_alive_bonus: 0.5, fly_terms_in_grasp: true,
+         grasp_speed_w: 300.0, grasp_speed_cap_mps: 1.5}
 randomization:
   enabled: true
   mass_frac: 0.2

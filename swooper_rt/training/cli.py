@@ -27,7 +27,12 @@ def add_train_parser(sub: Any) -> argparse.ArgumentParser:
         help="training config (default config/training/swooper.yaml)",
     )
     t.add_argument("--out", required=True, help="output folder (models, curves, policy.npz)")
-    t.add_argument("--steps", type=int, default=None, help="override each stage's step budget")
+    t.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="override each stage's step budget (demos: the PPO fine-tune's)",
+    )
     t.add_argument("--seed", type=int, default=None, help="override the config's seed")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)
@@ -44,9 +49,12 @@ def cmd_train(args: argparse.Namespace, argv: list[str] | None = None) -> int:
     words = argv if argv is not None else sys.argv[1:]
     command = " ".join(shlex.quote(w) for w in ["swooper-rt", *words])
     if args.stage == "demos":
-        from swooper_rt.training.demos import pipeline
+        from swooper_rt.training import demos
 
-        summary = pipeline(cfg, args.out, "desired", seed=cfg.seed)
+        spec = demos.PipelineSpec()
+        if args.steps is not None:
+            spec = dataclasses.replace(spec, finetune_steps=args.steps)
+        summary = demos.pipeline(cfg, args.out, "desired", seed=cfg.seed, spec=spec)
         print(json.dumps({"command": command, **summary}, indent=2, default=str))
         return 0
     summary = train(cfg, args.stage, args.out, not args.no_progress, args.steps, command)
