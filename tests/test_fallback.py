@@ -80,6 +80,25 @@ def test_bumpless_reset_matches_last_thrust() -> None:
     assert cmd.thrust == pytest.approx(GRAVITY + 2.0)
 
 
+def test_bumpless_reset_integrates_only_what_the_state_does_not_explain() -> None:
+    """Hand-back from a policy braking a climb (0.6 m/s up, 3 cm below the set-point) at
+    thrust 7.76 m/s^2: the velocity term already asks for that much less than hover, so the
+    integrator starts near zero, not at 7.76 - g (which held the drone 20 cm low for
+    seconds in a HIL mission), and the thrust still does not step."""
+    cfg = FallbackConfig(kp_pos=(4.0, 4.0, 10.0), kd_vel=(3.0, 3.0, 5.0), ki_pos_z=3.0)
+    c = FallbackController(cfg)
+    e = est(pos=(0.0, 0.0, 1.12), vel=(0.0, 0.0, 0.6))
+    c.reset(last_thrust=7.76, est=e)
+    cmd = c.compute(e, Setpoint(np.array([0, 0, 1.15]), 0.0), 0.0, 1.0)
+    assert cmd.thrust == pytest.approx(7.76)
+    # 7.76 - g - (10 * 0.03 - 5 * 0.6) = 0.65
+    assert c.integral_z == pytest.approx(7.76 - GRAVITY - (10.0 * 0.03 - 5.0 * 0.6))
+    # settled at the set-point, it commands hover plus that small integral (not 2 m/s^2 less)
+    c2 = c.compute(est(pos=(0.0, 0.0, 1.15)), Setpoint(np.array([0, 0, 1.15]), 0.0), 0.01, 1.0)
+    assert c2.thrust == pytest.approx(GRAVITY + c.integral_z)
+    assert abs(c2.thrust - GRAVITY) < 1.0
+
+
 def reference_compute(cfg: FallbackConfig, e: StateEstimate, sp: Setpoint, integral_z: float):
     """The controller's equations on NumPy arrays, from the module's helper functions."""
     acc = np.asarray(cfg.kp_pos) * (sp.position - e.position)

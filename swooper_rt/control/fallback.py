@@ -104,15 +104,19 @@ class FallbackController:
         self._tan_max_tilt = math.tan(self._max_tilt)
         self.integral_z = 0.0
         self._t_last: float | None = None
+        self._bumpless_vertical: float | None = None
 
     def reset(self, last_thrust: float | None = None, est: StateEstimate | None = None) -> None:
-        """Restart the integrator; with the last applied thrust, start without a thrust step."""
+        """Restart the integrator; with the last applied thrust (m/s^2) and the state it was
+        applied in, start without a thrust step: the first :meth:`compute` sets the
+        integrator to the part of that thrust's vertical component which its own position,
+        velocity and feed-forward terms do not explain."""
         self._t_last = None
         self.integral_z = 0.0
+        self._bumpless_vertical = None
         if last_thrust is not None and est is not None:
             r = quat_to_rotmat(est.quaternion)
-            vertical = last_thrust * float(r[2, 2]) - GRAVITY
-            self.integral_z = float(np.clip(vertical, -3.0, 3.0))
+            self._bumpless_vertical = last_thrust * float(r[2, 2])
 
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
         """CTBR command flying toward ``sp`` at time ``t`` (s), on Python floats (this runs
@@ -138,6 +142,10 @@ class FallbackController:
         if n > cfg.max_accel_mps2:
             f = cfg.max_accel_mps2 / n
             ax, ay, az = ax * f, ay * f, az * f
+        if self._bumpless_vertical is not None:
+            iz = self._bumpless_vertical - GRAVITY - az
+            self.integral_z = -3.0 if iz < -3.0 else 3.0 if iz > 3.0 else iz
+            self._bumpless_vertical = None
         ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
         r = rotmat_entries(*est.quaternion.tolist())
         thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
