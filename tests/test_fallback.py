@@ -10,6 +10,7 @@ import pytest
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import GRAVITY
 from swooper_rt.control.fallback import (
+    BUMPLESS_FADE_S,
     FallbackController,
     Setpoint,
     attitude_error,
@@ -80,23 +81,27 @@ def test_bumpless_reset_matches_last_thrust() -> None:
     assert cmd.thrust == pytest.approx(GRAVITY + 2.0)
 
 
-def test_bumpless_reset_integrates_only_what_the_state_does_not_explain() -> None:
-    """Hand-back from a policy braking a climb (0.6 m/s up, 3 cm below the set-point) at
-    thrust 7.76 m/s^2: the velocity term already asks for that much less than hover, so the
-    integrator starts near zero, not at 7.76 - g (which held the drone 20 cm low for
-    seconds in a HIL mission), and the thrust still does not step."""
+def test_bumpless_start_fades_out_and_leaves_the_integrator_alone() -> None:
+    """Hand-back from a policy at thrust 7.76 m/s^2 (climbing at 0.6 m/s, 3 cm low): the
+    first command is that thrust, the difference fades out (time constant BUMPLESS_FADE_S)
+    to what a fresh controller commands in the same states, and the integrator does not
+    take it as a bias (seeding it with 7.76 - g held a HIL mission 20 cm low until it hit
+    the table)."""
     cfg = FallbackConfig(kp_pos=(4.0, 4.0, 10.0), kd_vel=(3.0, 3.0, 5.0), ki_pos_z=3.0)
-    c = FallbackController(cfg)
+    handed, fresh = FallbackController(cfg), FallbackController(cfg)
     e = est(pos=(0.0, 0.0, 1.12), vel=(0.0, 0.0, 0.6))
-    c.reset(last_thrust=7.76, est=e)
-    cmd = c.compute(e, Setpoint(np.array([0, 0, 1.15]), 0.0), 0.0, 1.0)
-    assert cmd.thrust == pytest.approx(7.76)
-    # 7.76 - g - (10 * 0.03 - 5 * 0.6) = 0.65
-    assert c.integral_z == pytest.approx(7.76 - GRAVITY - (10.0 * 0.03 - 5.0 * 0.6))
-    # settled at the set-point, it commands hover plus that small integral (not 2 m/s^2 less)
-    c2 = c.compute(est(pos=(0.0, 0.0, 1.15)), Setpoint(np.array([0, 0, 1.15]), 0.0), 0.01, 1.0)
-    assert c2.thrust == pytest.approx(GRAVITY + c.integral_z)
-    assert abs(c2.thrust - GRAVITY) < 1.0
+    handed.reset(last_thrust=7.76, est=e)
+    fresh.reset()
+    sp = Setpoint(np.array([0, 0, 1.15]), 0.0)
+    first = handed.compute(e, sp, 0.0, 1.0).thrust
+    gap0 = first - fresh.compute(e, sp, 0.0, 1.0).thrust
+    assert first == pytest.approx(7.76)
+    assert abs(gap0) > 0.5
+    for t in (0.1, 0.2, 0.4, 1.5):
+        gap = handed.compute(e, sp, t, 1.0).thrust - fresh.compute(e, sp, t, 1.0).thrust
+        want = 0.0 if t == 1.5 else gap0 * math.exp(-t / BUMPLESS_FADE_S)
+        assert gap == pytest.approx(want, abs=1e-9)
+        assert handed.integral_z == fresh.integral_z
 
 
 def reference_compute(cfg: FallbackConfig, e: StateEstimate, sp: Setpoint, integral_z: float):

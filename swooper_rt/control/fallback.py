@@ -21,6 +21,9 @@ from swooper_rt.estimation.rotations import quat_to_rotmat, rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp
 
+BUMPLESS_FADE_S = 0.2
+"""Time constant (s) over which a hand-over's thrust difference fades out."""
+
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
@@ -105,14 +108,19 @@ class FallbackController:
         self.integral_z = 0.0
         self._t_last: float | None = None
         self._bumpless_vertical: float | None = None
+        self._fade = 0.0
+        """Vertical acceleration (m/s^2) added at ``_fade_t0``, fading out (bumpless start)."""
+        self._fade_t0 = 0.0
 
     def reset(self, last_thrust: float | None = None, est: StateEstimate | None = None) -> None:
-        """Restart the integrator; with the last applied thrust (m/s^2) and the state it was
-        applied in, start without a thrust step: the first :meth:`compute` sets the
-        integrator to the part of that thrust's vertical component which its own position,
-        velocity and feed-forward terms do not explain."""
+        """Restart the integrator at zero. With the last applied thrust (m/s^2) and the state
+        it was applied in, start without a thrust step: the difference between that
+        thrust's vertical component and the first command fades out with time constant
+        :data:`BUMPLESS_FADE_S`. (Seeding the integrator with it instead kept a pilot's
+        braking thrust as a bias: a HIL mission held 20 cm low and hit the table.)"""
         self._t_last = None
         self.integral_z = 0.0
+        self._fade = 0.0
         self._bumpless_vertical = None
         if last_thrust is not None and est is not None:
             r = quat_to_rotmat(est.quaternion)
@@ -143,9 +151,15 @@ class FallbackController:
             f = cfg.max_accel_mps2 / n
             ax, ay, az = ax * f, ay * f, az * f
         if self._bumpless_vertical is not None:
-            iz = self._bumpless_vertical - GRAVITY - az
-            self.integral_z = -3.0 if iz < -3.0 else 3.0 if iz > 3.0 else iz
+            self._fade = self._bumpless_vertical - (az + GRAVITY + self.integral_z)
+            self._fade_t0 = t
             self._bumpless_vertical = None
+        if self._fade != 0.0:
+            k = math.exp(-(t - self._fade_t0) / BUMPLESS_FADE_S)
+            if k < 0.01:
+                self._fade = 0.0
+            else:
+                az += self._fade * k
         ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
         r = rotmat_entries(*est.quaternion.tolist())
         thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
