@@ -122,3 +122,44 @@ def test_eval_cli_json_on_a_tiny_run(capsys: pytest.CaptureFixture[str], tmp_pat
     assert len(rows) == 4
     assert sum(r["success"] == "True" for r in rows) == d["successes"]
     assert len({r["mass_factor"] for r in rows}) == 4  # randomised per trial
+
+
+def test_speed_curve_tool_pools_runs_by_label(tmp_path: Path, capsys) -> None:
+    """tools/speed_curve.py: results.csv files written by the eval read back, each run's
+    chosen controller under its own label, binned by measured speed; bad sources exit 2."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import speed_curve
+
+    from swooper_rt.evaluation.report import read_speed_records, write_csv
+
+    slow = [record("a", True, 0.74, "policy"), record("a", False, None, "policy"),
+            record("a", True, 1.31, "classical")]  # fmt: skip
+    fast = [record("a", True, 1.72, "policy"), record("a", False, 1.77, "policy")]
+    write_csv(slow, tmp_path / "slow.csv")
+    write_csv(fast, tmp_path / "fast.csv")
+    back = read_speed_records(tmp_path / "slow.csv", "v4", "policy")
+    assert back == [
+        {"controller": "v4", "success": True, "grasp_speed_mps": 0.74},
+        {"controller": "v4", "success": False, "grasp_speed_mps": None},
+    ]
+    png = tmp_path / "curve.png"
+    args = [
+        f"v4={tmp_path / 'slow.csv'}:policy",
+        f"fast={tmp_path / 'fast.csv'}",
+        "--out",
+        str(png),
+    ]
+    assert speed_curve.main(args) == 0
+    table = capsys.readouterr().out
+    assert "| v4 | 0.75 | 1/1" in table and "| fast | 1.75 | 1/2" in table
+    assert "1.35" not in table  # the classical row of the first run was not asked for
+    assert png.stat().st_size > 1000
+    for bad in (
+        ["nolabel.csv", "--out", str(png)],
+        [f"x={tmp_path / 'none.csv'}", "--out", str(png)],
+    ):
+        with pytest.raises(SystemExit) as exc:
+            speed_curve.main(bad)
+        assert exc.value.code == 2

@@ -120,6 +120,28 @@ def write_csv(records: Sequence[dict[str, Any]], path: Path) -> None:
             w.writerow(row)
 
 
+def read_speed_records(
+    path: Path, label: str, controller: str | None = None
+) -> list[dict[str, Any]]:
+    """The trials of a ``results.csv`` as records for :func:`grasp_speed_bins`: ``success``
+    (bool), ``grasp_speed_mps`` (float, None without a grasp) and ``controller`` set to
+    ``label``; only the rows of ``controller`` when given."""
+    out: list[dict[str, Any]] = []
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            if controller is not None and row["controller"] != controller:
+                continue
+            speed = row.get("grasp_speed_mps") or ""
+            out.append(
+                {
+                    "controller": label,
+                    "success": row["success"] == "True",
+                    "grasp_speed_mps": float(speed) if speed else None,
+                }
+            )
+    return out
+
+
 # --------------------------------------------------------------------------- plots
 
 
