@@ -127,10 +127,17 @@ def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
         finetune_steps=1024, critic_steps=1024,
     )  # fmt: skip
     out = tmp_path / "run"
-    summary = pipeline(small, out, "desired", seed=1, spec=spec)
+    summary = pipeline(
+        small, out, "desired", seed=1, spec=spec, command="swooper-rt train --stage demos (test)"
+    )
     for stage in ("bc", "dagger", "finetune"):
         pol = load_policy(out / stage / "policy.npz")
         assert pol.obs_frame == "desired"
+    prov = load_policy(out / "finetune" / "policy.npz").manifest["provenance"]
+    assert prov["command"] == "swooper-rt train --stage demos (test)"
+    assert prov["recipe"]["finetune_steps"] == 1024 and prov["finetune"]["from"] == "dagger"
+    assert prov["config"]["reward"]["grasp_speed_w"] == small.reward.grasp_speed_w
+    assert [r["round"] for r in prov["dagger"]] == [1, 2] and prov["seed"] == 1
     assert [r["round"] for r in summary["dagger"]] == [1, 2]
     assert summary["bc"]["val_loss_after"] < summary["bc"]["val_loss_before"]
     assert (out / "curves.png").stat().st_size > 1000
@@ -158,8 +165,9 @@ def test_train_cli_demos_steps_set_the_finetune_budget(monkeypatch, capsys):
 
     seen = []
 
-    def fake_pipeline(cfg, out, frame, seed, spec):
+    def fake_pipeline(cfg, out, frame, seed, spec, command):
         seen.append(spec)
+        assert command.startswith("swooper-rt train --stage demos")
         return {"frame": frame}
 
     monkeypatch.setattr(demos, "pipeline", fake_pipeline)

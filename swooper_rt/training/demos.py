@@ -541,12 +541,14 @@ def finetune(
     critic_steps: int = 0,
     learning_rate: float | None = None,
     seed: int = 0,
+    provenance: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """PPO (the config's ``stage2`` hyper-parameters, its r_grasp reward) from a BC model
     in :func:`make_env`'s environment: ``critic_steps`` with the actor frozen (the value
     network learns the cloned policy's returns first), then ``steps`` of ordinary PPO with
     the action std set to ``exp(log_std)``. Writes ``out/model.zip``, ``vecnormalize.pkl``,
-    ``policy.npz`` and ``curve.csv`` (the training learning-curve rows)."""
+    ``policy.npz`` and ``curve.csv`` (the training learning-curve rows). The policy's
+    provenance holds the fine-tune's settings, the training config and ``provenance``."""
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -583,8 +585,17 @@ def finetune(
     from swooper_rt.training.train import write_curve
 
     write_curve(out / "curve.csv", rows)
-    prov = {"finetune": {"from": str(model_dir), "steps": steps, "critic_steps": critic_steps,
-                         "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)}}  # fmt: skip
+    from swooper_rt.training.train import config_dict
+
+    prov = {
+        "seed": seed,
+        **(provenance or {}),
+        "finetune": {"from": Path(model_dir).name, "steps": steps, "critic_steps": critic_steps,
+                     "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)},
+        "config": config_dict(cfg),
+        "config_file": Path(cfg.source).name if cfg.source else "",
+        "final_curve_row": rows[-1] if rows else {},
+    }  # fmt: skip
     save_bc(model, vn, cfg, out, prov, obs_frame=frame)
     return {"wall_s": round(wall, 1), "last_rows": rows[-3:]}
 
@@ -661,12 +672,14 @@ def pipeline(
     pilot_kwargs: dict[str, float] | None = None,
     seed: int = 0,
     spec: PipelineSpec = PipelineSpec(),
+    command: str = "",
 ) -> dict[str, Any]:
     """The bundled policy's recipe (docs/training.md, :class:`PipelineSpec`): expert samples
     clean and with DART noise, BC, DAgger rounds, then PPO fine-tuning (critic-only warm-up,
     then PPO at a fixed log std). ``out`` receives ``bc/``, ``dagger/`` and ``finetune/``
     (each with ``policy.npz``), ``pipeline.json`` and ``curves.png``;
-    ``out/finetune/policy.npz`` is the result."""
+    ``out/finetune/policy.npz`` is the result; its provenance adds ``command``, the recipe,
+    the expert's overrides and each stage's figures."""
     pk = dict(pilot_kwargs or PIPELINE_PILOT)
     out = Path(out)
     t0 = time.monotonic()
@@ -692,6 +705,12 @@ def pipeline(
     summary["finetune"] = finetune(
         out / "dagger", cfg, out / "finetune", spec.finetune_steps, frame, spec.log_std,
         spec.critic_steps, None, seed,
+        {"tool": "swooper-rt train --stage demos", "command": command,
+         "recipe": dataclasses.asdict(spec), "pilot": pk,
+         "expert": {k: {"success_rate": v.get("success_rate"),
+                        "grasp_speed_mps_mean": v.get("grasp_speed_mps_mean")}
+                    for k, v in summary["expert"].items()},
+         "bc": summary["bc"], "dagger": rounds},
     )  # fmt: skip
     summary["wall_s"] = round(time.monotonic() - t0, 1)
     (out / "pipeline.json").write_text(json.dumps(summary, indent=1, default=str))
