@@ -13,6 +13,7 @@ import logging
 import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from swooper_rt.clock import Clock, WallClock
@@ -42,10 +43,21 @@ class PilotChoice:
 
 
 def policy_path(cfg: Config, override: str | None = None) -> str:
-    name = override or cfg.control.policy_file
-    if name == "bundled":
+    """The policy file to fly: ``override`` (a command-line path, relative to the working
+    directory; a bare file name not found there names a policy shipped in the package, e.g.
+    ``swooper-v5-fast.npz``) or the config's ``control.policy_file`` (relative to the config
+    file); ``bundled`` in either is the package's default policy."""
+    if not override:
+        name = cfg.control.policy_file
+        return str(bundled_policy_path() if name == "bundled" else cfg.resolve(name))
+    if override == "bundled":
         return str(bundled_policy_path())
-    return str(cfg.resolve(name))
+    path = Path(override)
+    if not path.exists() and path.name == override:
+        shipped = bundled_policy_path().parent / override
+        if shipped.is_file():
+            return str(shipped)
+    return str(path.resolve())
 
 
 def choose_pilot(

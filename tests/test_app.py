@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swooper_rt.app import build_hardware_drivers, choose_pilot, daemon_sinks
+from swooper_rt.app import build_hardware_drivers, choose_pilot, daemon_sinks, policy_path
 from swooper_rt.config import load_config
 from swooper_rt.control.contract import ActionScaling
-from swooper_rt.control.policy import save_policy
+from swooper_rt.control.policy import bundled_policy_path, save_policy
 from swooper_rt.drivers.base import DriverError
 
 
@@ -35,6 +35,28 @@ def test_good_policy_and_classical(tmp_path: Path, config_dir: Path) -> None:
     assert choice.scaling.thrust_scale == 5.0
     classical = choose_pilot(cfg, "classical")
     assert classical.pilot is not None and classical.pilot.name == "classical"
+
+
+def test_policy_path_command_line_is_cwd_relative_config_is_file_relative(
+    tmp_path: Path, config_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = load_config(config_dir / "hil.yaml")
+    (tmp_path / "runs").mkdir()
+    mine = tmp_path / "runs" / "mine.npz"
+    mine.write_bytes(b"x")
+    monkeypatch.chdir(tmp_path)
+    assert policy_path(cfg, "runs/mine.npz") == str(mine)  # --policy: where the user stands
+    assert policy_path(cfg, "bundled") == str(bundled_policy_path())
+    assert policy_path(cfg) == str(bundled_policy_path())  # the config's `bundled`
+    # a bare name not in the working directory: a policy shipped in the package
+    shipped = policy_path(cfg, "swooper-v5-fast.npz")
+    assert Path(shipped).parent == bundled_policy_path().parent and Path(shipped).is_file()
+    # a missing path stays the user's (the loader then names it), not the package's
+    assert policy_path(cfg, "runs/none.npz") == str(tmp_path / "runs" / "none.npz")
+    relative = dataclasses.replace(
+        cfg, control=dataclasses.replace(cfg.control, policy_file="p.npz")
+    )
+    assert policy_path(relative) == str(cfg.resolve("p.npz"))  # config values: next to the file
 
 
 def test_hardware_run_refuses_twin_drivers(config_dir: Path) -> None:

@@ -51,7 +51,7 @@ from swooper_rt.control.contract import (
 
 FORMAT = "swooper-policy"
 FORMAT_VERSION = 1
-BUNDLED_NAME = "swooper-v4.npz"
+BUNDLED_NAME = "swooper-v5.npz"
 
 
 class PolicyError(ValueError):
