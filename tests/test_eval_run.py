@@ -132,7 +132,7 @@ def test_speed_curve_tool_pools_runs_by_label(tmp_path: Path, capsys) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
     import speed_curve
 
-    from swooper_rt.evaluation.report import read_speed_records, write_csv
+    from swooper_rt.evaluation.report import read_speed_records, speed_points, write_csv
 
     slow = [record("a", True, 0.74, "policy"), record("a", False, None, "policy"),
             record("a", True, 1.31, "classical")]  # fmt: skip
@@ -141,25 +141,32 @@ def test_speed_curve_tool_pools_runs_by_label(tmp_path: Path, capsys) -> None:
     write_csv(fast, tmp_path / "fast.csv")
     back = read_speed_records(tmp_path / "slow.csv", "v4", "policy")
     assert back == [
-        {"controller": "v4", "success": True, "grasp_speed_mps": 0.74},
-        {"controller": "v4", "success": False, "grasp_speed_mps": None},
+        {"controller": "v4", "success": True, "grasp_speed_mps": 0.74, "group": ""},
+        {"controller": "v4", "success": False, "grasp_speed_mps": None, "group": ""},
     ]
     png = tmp_path / "curve.png"
-    args = [
-        f"v4={tmp_path / 'slow.csv'}:policy",
-        f"fast={tmp_path / 'fast.csv'}",
-        "--out",
-        str(png),
-    ]
-    assert speed_curve.main(args) == 0
+    out = ["--out", str(png)]
+    assert (
+        speed_curve.main(
+            [f"v4={tmp_path / 'slow.csv'}:policy", f"fast={tmp_path / 'fast.csv'}", *out]
+        )
+        == 0
+    )
     table = capsys.readouterr().out
     assert "| v4 | 0.75 | 1/1" in table and "| fast | 1.75 | 1/2" in table
     assert "1.35" not in table  # the classical row of the first run was not asked for
     assert png.stat().st_size > 1000
-    for bad in (
-        ["nolabel.csv", "--out", str(png)],
-        [f"x={tmp_path / 'none.csv'}", "--out", str(png)],
-    ):
+    # --per-run: one point per run at the mean speed of its grasps, all its trials counted
+    assert speed_curve.main([f"v4={tmp_path / 'slow.csv'}:policy", "--per-run", *out]) == 0
+    assert "| v4 | 0.74 | 1/2" in capsys.readouterr().out
+    swept = [
+        record("a", True, 0.6, group="0.6"),
+        record("a", True, 0.7, group="0.6"),
+        record("a", False, 1.9, group="1.8"),
+        record("a", False, None, group="1.8"),
+    ]
+    assert speed_points(swept) == {"classical": [(pytest.approx(0.65), 2, 2), (1.9, 0, 2)]}
+    for bad in (["nolabel.csv", *out], [f"x={tmp_path / 'none.csv'}", *out]):
         with pytest.raises(SystemExit) as exc:
             speed_curve.main(bad)
         assert exc.value.code == 2

@@ -8,7 +8,10 @@ comes from several runs::
         classical=RUN3/results.csv:classical --out success_vs_grasp_speed.png
 
 Each argument is ``LABEL=PATH[:CONTROLLER]`` (without a controller every row counts).
-Prints a Markdown table (label, speed bin, successes / trials) and writes the PNG.
+By default the trials are binned by measured grasp speed (success among the trials that
+grasped at that speed); ``--per-run`` gives one point per run (per swept swoop speed of
+the classical pilot) instead: the success of all its trials at the mean speed of its
+grasps. Prints a Markdown table and writes the PNG.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from swooper_rt.evaluation.report import (
     plot_rate,
     rate_cell,
     read_speed_records,
+    speed_points,
 )
 
 
@@ -41,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--bin", type=float, default=0.1, help="speed bin width (m/s)")
     ap.add_argument("--title", default="success vs measured grasp speed")
+    ap.add_argument("--per-run", action="store_true", help="one point per run (and swoop speed)")
     a = ap.parse_args(argv)
     records = []
     for text in a.sources:
@@ -51,12 +56,19 @@ def main(argv: list[str] | None = None) -> int:
         if not path.is_file():
             ap.error(f"{path}: no such file")
         records += read_speed_records(path, label, controller)
-    curves = grasp_speed_bins(records, a.bin)
+    if a.per_run:
+        curves = speed_points(records)
+        header = ("source", "mean grasp speed (m/s)", "success (all trials)")
+        xlabel = "mean measured grasp speed (m/s)"
+    else:
+        curves = grasp_speed_bins(records, a.bin)
+        header = ("source", "grasp speed bin (m/s)", "success (trials that grasped)")
+        xlabel = f"measured grasp speed (m/s, {a.bin:g} m/s bins)"
     rows = [
         [label, f"{x:.2f}", rate_cell(k, n)] for label, pts in curves.items() for x, k, n in pts
     ]
-    print(markdown_table(("source", "grasp speed bin (m/s)", "success"), rows))
-    plot_rate(curves, Path(a.out), f"measured grasp speed (m/s, {a.bin:g} m/s bins)", a.title)
+    print(markdown_table(header, rows))
+    plot_rate(curves, Path(a.out), xlabel, a.title)
     return 0
 
 

@@ -124,8 +124,9 @@ def read_speed_records(
     path: Path, label: str, controller: str | None = None
 ) -> list[dict[str, Any]]:
     """The trials of a ``results.csv`` as records for :func:`grasp_speed_bins`: ``success``
-    (bool), ``grasp_speed_mps`` (float, None without a grasp) and ``controller`` set to
-    ``label``; only the rows of ``controller`` when given."""
+    (bool), ``grasp_speed_mps`` (float, None without a grasp), ``group`` (the swept swoop
+    speed, "" if none) and ``controller`` set to ``label``; only the rows of ``controller``
+    when given."""
     out: list[dict[str, Any]] = []
     with path.open(newline="") as f:
         for row in csv.DictReader(f):
@@ -137,6 +138,7 @@ def read_speed_records(
                     "controller": label,
                     "success": row["success"] == "True",
                     "grasp_speed_mps": float(speed) if speed else None,
+                    "group": row.get("group") or "",
                 }
             )
     return out
@@ -174,6 +176,19 @@ def grasp_speed_bins(
         cell[0] += int(bool(r["success"]))
         cell[1] += 1
     return {c: sorted((x, k, n) for x, (k, n) in d.items()) for c, d in out.items()}
+
+
+def speed_points(records: Sequence[dict[str, Any]]) -> dict[str, list[tuple[float, int, int]]]:
+    """Per controller, one (mean grasp speed m/s, successes, trials) per ``group`` (a swept
+    swoop speed, or the whole run): the success of *all* its trials, grasped or not, at the
+    speed its grasps had. Groups without a grasp are left out."""
+    out: dict[str, list[tuple[float, int, int]]] = {}
+    for (controller, _), rs in group_by(records, "controller", "group").items():
+        speeds = [r["grasp_speed_mps"] for r in rs if r.get("grasp_speed_mps") is not None]
+        if speeds:
+            point = (sum(speeds) / len(speeds), sum(1 for r in rs if r["success"]), len(rs))
+            out.setdefault(controller, []).append(point)
+    return {c: sorted(v) for c, v in out.items()}
 
 
 def plot_rate(
