@@ -104,6 +104,21 @@ def test_bumpless_start_fades_out_and_leaves_the_integrator_alone() -> None:
         assert handed.integral_z == fresh.integral_z
 
 
+def test_steady_reset_keeps_the_hover_bias() -> None:
+    """From a settled hover the last thrust is the bias that held the drone: the pilot's
+    controller starts with it in the integrator (no thrust step, no bias step)."""
+    c = FallbackController(FallbackConfig())
+    tilted = est(euler=(0.1, 0.0, 0.0))
+    c.reset_steady(10.5, tilted)
+    assert c.integral_z == pytest.approx(10.5 * math.cos(0.1) - GRAVITY)
+    c.reset_steady(10.5, est())
+    assert c.integral_z == pytest.approx(10.5 - GRAVITY)
+    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    assert cmd.thrust == pytest.approx(10.5)
+    later = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 1.0, 1.0)
+    assert later.thrust == pytest.approx(cmd.thrust)  # held, not faded out
+
+
 def reference_compute(cfg: FallbackConfig, e: StateEstimate, sp: Setpoint, integral_z: float):
     """The controller's equations on NumPy arrays, from the module's helper functions."""
     acc = np.asarray(cfg.kp_pos) * (sp.position - e.position)

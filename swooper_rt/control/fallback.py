@@ -126,6 +126,17 @@ class FallbackController:
             r = quat_to_rotmat(est.quaternion)
             self._bumpless_vertical = last_thrust * float(r[2, 2])
 
+    def reset_steady(self, last_thrust: float, est: StateEstimate) -> None:
+        """Restart from a settled hover (the pilot hand-over envelope): the integrator starts
+        at the last thrust's vertical component minus g, the bias that held the drone there,
+        so neither the thrust nor the bias steps. For a hand-over from a transient (a pilot
+        braking) use :meth:`reset`, which does not take the thrust as a bias."""
+        r = quat_to_rotmat(est.quaternion)
+        self._t_last = None
+        self._fade = 0.0
+        self._bumpless_vertical = None
+        self.integral_z = float(np.clip(last_thrust * float(r[2, 2]) - GRAVITY, -3.0, 3.0))
+
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
         """CTBR command flying toward ``sp`` at time ``t`` (s), on Python floats (this runs
         every tick) through the float forms of :func:`limit_tilt`, :func:`desired_rotation`

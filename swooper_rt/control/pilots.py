@@ -114,7 +114,8 @@ class ClassicalPilot:
         self._closing = False
 
     def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
-        self.ctrl.reset(last_thrust, est)
+        """Take over from the stable hover the mission hands over in (its envelope)."""
+        self.ctrl.reset_steady(last_thrust, est)
         self._plan = None
         self._lift_plan = None
         self._closing = False
