@@ -4,8 +4,8 @@ control:
   rate_hz: 30
   # The bundled learned policy (swooper-v5: cloned from the classical pilot, fine-tuned
   # with PPO; docs/training.md) flies the grasp: 98/100 Table I missions in the HIL twin at
-  # 1.36 m/s. `controller: classical` flies the trajectory controller instead (96/100 at
-  # 1.29 m/s). Nothing has flown on hardware yet.
+  # 1.36 m/s. `controller: classical` flies the trajectory controller instead (93/100 at
+  # 1.28 m/s). Nothing has flown on hardware yet.
   controller: policy
   policy_file: bundled
 

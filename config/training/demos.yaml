@@ -1,6 +1,5 @@
 # Training config of the demonstration recipe (swooper-rt train --stage demos, docs/training.md):
-# the bundled policy's (swooper-v5; swooper-v5-fast with --steps 6000000; both built at commit
-# 98cdb8a: later commits changed the classical expert, see docs/training.md). A frozen copy of
+# the bundled policy's (swooper-v5; swooper-v5-fast with --steps 6000000). A frozen copy of
 # the PPO config as it was when the recipe was first run, so that tuning
 # config/training/swooper.yaml does not change what reproduces the bundled file; swooper-v4
 # was built from this file without the two grasp_speed keys (commit 5c2d7d4).
