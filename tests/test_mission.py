@@ -304,3 +304,29 @@ def test_abort_low_climbs_before_flying_home() -> None:
     m.step(6.5, high, OBJ, 1)
     out = m.step(6.6, high, OBJ, 1)
     _assert_travels_home(out, np.array([0.9, 0.0, 1.0]), CFG.hover_height_m)  # then home
+
+
+def test_safety_land_during_an_abort_next_to_the_table_flies_home() -> None:
+    """A safety LAND while the mission holds an abort begun in the grasp run (e.g. the
+    object lost during the lift, then a geofence breach) lands at home like the mission's
+    own abort landing, not straight down where the drone is: next to the table."""
+    m = Mission(CFG)
+    _to_approach(m)
+    low = est([0.9, 0.0, 0.75])
+    m.step(3.2, low, obj([1, 0, 0.7], tilt=math.radians(80)), 1)
+    assert m.phase == Phase.ABORT
+    m.land_now(3.3, low, "safety: land")
+    assert m.phase == Phase.LAND
+    out = m.step(3.4, low, OBJ, 1)
+    np.testing.assert_allclose(out.position, [0.9, 0.0, CFG.hover_height_m])  # up, not down
+    # an abort before the grasp run (from the hover over home) still lands where it is
+    m2 = Mission(CFG)
+    m2.command(OperatorCommand("arm"))
+    m2.step(0, est([0, 0, 0]), OBJ, 1)
+    m2.command(OperatorCommand("takeoff"))
+    m2.step(0.1, est([0, 0, 0]), OBJ, 1)
+    m2.step(3, est([0.1, 0, 1]), OBJ, 1)
+    assert m2.phase == Phase.HOVER
+    m2.land_now(3.1, est([0.1, 0, 1]), "safety: land")
+    out = m2.step(3.2, est([0.1, 0, 1]), OBJ, 1)
+    np.testing.assert_allclose(out.position[:2], [0.1, 0.0])

@@ -119,6 +119,8 @@ class Mission:
         self._close_since: float | None = None
         self._events: list[str] = []
         self._land_from = np.zeros(3)
+        self.run_began = False
+        """The grasp run (APPROACH) has begun this flight: the drone may be by the table."""
         self._climb_xy: np.ndarray | None = None
         self._descent_t0: float | None = None
         self._still_since: float | None = None
@@ -194,6 +196,8 @@ class Mission:
     # ------------------------------------------------------------------ step
 
     def _enter(self, phase: Phase, t: float, reason: str) -> None:
+        if phase == Phase.APPROACH:
+            self.run_began = True
         if phase != self.phase:
             self._events.append(f"phase {self.phase.value} -> {phase.value}: {reason}")
             self.phase = phase
@@ -210,9 +214,13 @@ class Mission:
     def land_now(self, t: float, est: StateEstimate, reason: str) -> None:
         """Land from any flying phase (safety LAND). Once the grasp run has begun the
         drone is next to the table and the object: it lands back at home (climbing to
-        hover height first), never straight down onto them."""
+        hover height first), never straight down onto them; so does an abort begun then."""
         if self.phase in FLYING_PHASES and self.phase != Phase.LAND:
-            near_table = self.phase in PILOT_PHASES or self.phase == Phase.TERMINAL
+            near_table = (
+                self.phase in PILOT_PHASES
+                or self.phase == Phase.TERMINAL
+                or (self.phase == Phase.ABORT and self.run_began)
+            )
             self._start_land(t, est, reason, self.home[:2] if near_table else None)
 
     def kill(self, t: float, reason: str) -> None:
