@@ -123,11 +123,7 @@ def test_gripper_open_but_near_is_not_a_grasp() -> None:
 def test_timed_grasp_when_object_not_tracked() -> None:
     cfg = MissionConfig(grasp_detection="timed", timed_grasp_s=0.3)
     m = Mission(cfg)
-    m.command(OperatorCommand("arm"))
-    m.step(0, est([0, 0, 0]), OBJ, 1)
-    m.command(OperatorCommand("takeoff"))
-    m.step(0.1, est([0, 0, 0]), OBJ, 1)
-    m.step(3, est([0, 0, 1]), OBJ, 1)
+    _to_hover(m)
     m.command(OperatorCommand("grasp"))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     gp = np.array([1.0, 0, 0.7]) + np.array(cfg.grasp_offset_m)
@@ -139,12 +135,17 @@ def test_timed_grasp_when_object_not_tracked() -> None:
     assert m.phase == Phase.LIFT
 
 
-def _to_approach(m: Mission) -> None:
+def _to_hover(m: Mission, at=(0, 0, 1)) -> None:
+    """Arm, take off and reach the hover (at ``at``) by t = 3 s."""
     m.command(OperatorCommand("arm"))
     m.step(0, est([0, 0, 0]), OBJ, 1)
     m.command(OperatorCommand("takeoff"))
     m.step(0.1, est([0, 0, 0]), OBJ, 1)
-    m.step(3, est([0, 0, 1]), OBJ, 1)
+    m.step(3, est(at), OBJ, 1)
+
+
+def _to_approach(m: Mission) -> None:
+    _to_hover(m)
     m.command(OperatorCommand("grasp"))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.APPROACH
@@ -319,13 +320,9 @@ def test_safety_land_during_an_abort_next_to_the_table_flies_home() -> None:
     assert m.phase == Phase.LAND
     out = m.step(3.4, low, OBJ, 1)
     np.testing.assert_allclose(out.position, [0.9, 0.0, CFG.hover_height_m])  # up, not down
-    # an abort before the grasp run (from the hover over home) still lands where it is
+    # a safety LAND from the hover, before any grasp run, still lands where it is
     m2 = Mission(CFG)
-    m2.command(OperatorCommand("arm"))
-    m2.step(0, est([0, 0, 0]), OBJ, 1)
-    m2.command(OperatorCommand("takeoff"))
-    m2.step(0.1, est([0, 0, 0]), OBJ, 1)
-    m2.step(3, est([0.1, 0, 1]), OBJ, 1)
+    _to_hover(m2, (0.1, 0, 1))
     assert m2.phase == Phase.HOVER
     m2.land_now(3.1, est([0.1, 0, 1]), "safety: land")
     out = m2.step(3.2, est([0.1, 0, 1]), OBJ, 1)
