@@ -94,6 +94,11 @@ def attitude_error(r: np.ndarray, r_des: np.ndarray) -> np.ndarray:
     return np.array(attitude_error_entries(r.ravel().tolist(), r_des.ravel().tolist()))
 
 
+def _vertical(thrust: float, est: StateEstimate) -> float:
+    """World-vertical component (m/s^2) of a collective thrust applied at attitude ``est``."""
+    return thrust * float(quat_to_rotmat(est.quaternion)[2, 2])
+
+
 class FallbackController:
     """Cascaded controller with a z integrator (anti-windup) and bumpless start."""
 
@@ -123,19 +128,15 @@ class FallbackController:
         self._fade = 0.0
         self._bumpless_vertical = None
         if last_thrust is not None and est is not None:
-            r = quat_to_rotmat(est.quaternion)
-            self._bumpless_vertical = last_thrust * float(r[2, 2])
+            self._bumpless_vertical = _vertical(last_thrust, est)
 
     def reset_steady(self, last_thrust: float, est: StateEstimate) -> None:
         """Restart from a settled hover (the pilot hand-over envelope): the integrator starts
         at the last thrust's vertical component minus g, the bias that held the drone there,
         so neither the thrust nor the bias steps. For a hand-over from a transient (a pilot
         braking) use :meth:`reset`, which does not take the thrust as a bias."""
-        r = quat_to_rotmat(est.quaternion)
-        self._t_last = None
-        self._fade = 0.0
-        self._bumpless_vertical = None
-        self.integral_z = float(np.clip(last_thrust * float(r[2, 2]) - GRAVITY, -3.0, 3.0))
+        self.reset()
+        self.integral_z = clamp(_vertical(last_thrust, est) - GRAVITY, -3.0, 3.0)
 
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
         """CTBR command flying toward ``sp`` at time ``t`` (s), on Python floats (this runs

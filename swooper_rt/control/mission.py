@@ -119,8 +119,6 @@ class Mission:
         self._close_since: float | None = None
         self._events: list[str] = []
         self._land_from = np.zeros(3)
-        self.run_began = False
-        """The grasp run (APPROACH) has begun this flight: the drone may be by the table."""
         self._climb_xy: np.ndarray | None = None
         self._descent_t0: float | None = None
         self._still_since: float | None = None
@@ -196,8 +194,6 @@ class Mission:
     # ------------------------------------------------------------------ step
 
     def _enter(self, phase: Phase, t: float, reason: str) -> None:
-        if phase == Phase.APPROACH:
-            self.run_began = True
         if phase != self.phase:
             self._events.append(f"phase {self.phase.value} -> {phase.value}: {reason}")
             self.phase = phase
@@ -219,7 +215,8 @@ class Mission:
             near_table = (
                 self.phase in PILOT_PHASES
                 or self.phase == Phase.TERMINAL
-                or (self.phase == Phase.ABORT and self.run_began)
+                # a grasp point exists once the grasp run has begun
+                or (self.phase == Phase.ABORT and self.targets.grasp_point is not None)
             )
             self._start_land(t, est, reason, self.home[:2] if near_table else None)
 

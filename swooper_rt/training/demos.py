@@ -552,7 +552,12 @@ def finetune(
     import torch
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from swooper_rt.training.train import _callback_class, make_ppo
+    from swooper_rt.training.train import (
+        _callback_class,
+        config_provenance,
+        make_ppo,
+        write_curve,
+    )
 
     torch.set_num_threads(1)
     out = Path(out)
@@ -582,19 +587,13 @@ def finetune(
     model.learn(total_timesteps=steps, callback=cb, reset_num_timesteps=False)
     rows += cb.rows
     wall = time.monotonic() - t0
-    from swooper_rt.training.train import write_curve
-
     write_curve(out / "curve.csv", rows)
-    from swooper_rt.training.train import config_dict
-
     prov = {
         "seed": seed,
         **(provenance or {}),
         "finetune": {"from": Path(model_dir).name, "steps": steps, "critic_steps": critic_steps,
                      "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)},
-        "config": config_dict(cfg),
-        "config_file": Path(cfg.source).name if cfg.source else "",
-        "final_curve_row": rows[-1] if rows else {},
+        **config_provenance(cfg, rows),
     }  # fmt: skip
     save_bc(model, vn, cfg, out, prov, obs_frame=frame)
     return {"wall_s": round(wall, 1), "last_rows": rows[-3:]}

@@ -286,6 +286,16 @@ def config_dict(cfg: TrainingConfig) -> dict[str, Any]:
     return d
 
 
+def config_provenance(cfg: TrainingConfig, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The manifest's record of what trained a policy: the whole training config, its
+    file's name and the last learning-curve row."""
+    return {
+        "config": config_dict(cfg),
+        "config_file": Path(cfg.source).name if cfg.source else "",
+        "final_curve_row": rows[-1] if rows else {},
+    }
+
+
 STAGE_DIRS = {"1": "stage1", "2": "stage2", "scratch": "scratch"}
 STAGES_OF = {"1": ("1",), "2": ("1", "2"), "both": ("1", "2"), "scratch": ("scratch",)}
 
@@ -358,9 +368,7 @@ def finish(
         "steps": steps,
         "wall_time_s": walls,
         "wall_time_total_s": round(sum(walls.values()), 1),
-        "config": config_dict(cfg),
-        "config_file": Path(cfg.source).name if cfg.source else "",
-        "final_curve_row": rows[-1] if rows else {},
+        **config_provenance(cfg, rows),
     }
     scaling = action_scaling(cfg)
     policy = export_model(model, out / "policy.npz", scaling, vn, provenance, cfg.control_hz)
