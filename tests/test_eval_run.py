@@ -166,7 +166,12 @@ def test_speed_curve_tool_pools_runs_by_label(tmp_path: Path, capsys) -> None:
         record("a", False, None, group="1.8"),
     ]
     assert speed_points(swept) == {"classical": [(pytest.approx(0.65), 2, 2), (1.9, 0, 2)]}
-    for bad in (["nolabel.csv", *out], [f"x={tmp_path / 'none.csv'}", *out]):
+    (tmp_path / "other.csv").write_text("a,b\n1,2\n")
+    for bad in (
+        ["nolabel.csv", *out],
+        [f"x={tmp_path / 'none.csv'}", *out],
+        [f"x={tmp_path / 'other.csv'}", *out],  # not an eval results file
+    ):
         with pytest.raises(SystemExit) as exc:
             speed_curve.main(bad)
         assert exc.value.code == 2

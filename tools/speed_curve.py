@@ -55,7 +55,10 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(str(exc))
         if not path.is_file():
             ap.error(f"{path}: no such file")
-        records += read_speed_records(path, label, controller)
+        try:
+            records += read_speed_records(path, label, controller)
+        except (KeyError, ValueError) as exc:
+            ap.error(f"{path}: not a results.csv of swooper-rt eval ({exc!r})")
     if a.per_run:
         curves = speed_points(records)
         header = ("source", "mean grasp speed (m/s)", "success (all trials)")
