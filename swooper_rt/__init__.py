@@ -1,3 +1,68 @@
-"""swooper-rt: the onboard runtime of the Swooper aerial-grasping drone."""
+"""swooper-rt: the onboard runtime of the Swooper aerial-grasping drone.
+
+The control tick's modules may be compiled by mypyc at install time (``setup.py``). This
+module decides, before any of them is imported, whether the compiled ones are used:
+``COMPILED`` says which runs and ``COMPILED_WHY`` why.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.abc
+import importlib.util
+import json
+import os
+import sys
+from pathlib import Path
 
 __version__ = "0.1.0"
+
+_HERE = Path(__file__).resolve().parent
+_MANIFEST = _HERE / "_compiled.json"
+
+
+def _source(module: str) -> Path:
+    return _HERE.parent.joinpath(*module.split(".")).with_suffix(".py")
+
+
+def _compiled_status() -> tuple[bool, str, list[str]]:
+    """(use the compiled modules, why, the names the build compiled)."""
+    try:
+        manifest = json.loads(_MANIFEST.read_text())
+        modules: dict[str, str] = manifest["modules"]
+        group = manifest["group"]
+    except FileNotFoundError:
+        return False, "pure Python (not compiled at install)", []
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        return False, f"pure Python ({_MANIFEST.name} unreadable: {e})", []
+    names = list(modules)
+    if os.environ.get("SWOOPER_RT_PURE", "") not in ("", "0"):
+        return False, "pure Python (SWOOPER_RT_PURE is set)", names
+    for name, sha in modules.items():
+        try:
+            now = hashlib.sha256(_source(name).read_bytes()).hexdigest()
+        except OSError:
+            now = ""
+        if now != sha:
+            why = f"pure Python ({name} changed since it was compiled: pip install -e . again)"
+            return False, why, names
+    if importlib.util.find_spec(f"{group}__mypyc") is None:
+        return False, "pure Python (the compiled library is missing: the C build failed)", names
+    return True, f"compiled with mypyc ({len(names)} modules)", names
+
+
+class _SourceFinder(importlib.abc.MetaPathFinder):
+    """Imports the named modules from their ``.py`` files, past any compiled extension."""
+
+    def __init__(self, names: list[str]) -> None:
+        self.names = set(names)
+
+    def find_spec(self, fullname, path=None, target=None):  # type: ignore[no-untyped-def]
+        if fullname not in self.names:
+            return None
+        return importlib.util.spec_from_file_location(fullname, _source(fullname))
+
+
+COMPILED, COMPILED_WHY, _names = _compiled_status()
+if not COMPILED and _names:
+    sys.meta_path.insert(0, _SourceFinder(_names))

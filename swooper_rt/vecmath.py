@@ -18,7 +18,8 @@ def as_floats(values: object, n: int) -> list[float] | None:
     if type(values) is np.ndarray and values.dtype.kind == "f" and values.shape == (n,):
         return values.tolist()
     try:
-        out = values.tolist() if hasattr(values, "tolist") else list(values)  # type: ignore[attr-defined]
+        tolist = getattr(values, "tolist", None)
+        out = tolist() if tolist is not None else list(values)  # type: ignore[call-overload]
     except TypeError:
         return None
     if not isinstance(out, list) or len(out) != n:

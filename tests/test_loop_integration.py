@@ -128,10 +128,19 @@ def test_step_exception_is_contained(config_dir) -> None:
         choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
     )  # fmt: skip
 
-    def boom(*a, **k):
-        raise RuntimeError("injected")
+    class Exploding:
+        """The core, except that its step raises (the core may be compiled: no patching)."""
 
-    rt.core.estimator.estimate = boom  # type: ignore[method-assign]
+        def __init__(self, core) -> None:
+            self._core = core
+
+        def step(self, *a, **k):
+            raise RuntimeError("injected")
+
+        def __getattr__(self, name: str):
+            return getattr(self._core, name)
+
+    rt.loop.core = Exploding(rt.core)  # type: ignore[assignment]
     out = rt.loop.tick(0.0)
     assert out is None and rt.loop.stats.step_errors == 1
     # the FC still got a complete, disarmed channel set

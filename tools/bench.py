@@ -144,14 +144,21 @@ def record_mission_inputs(cfg: Any) -> tuple[list[tuple], Any]:
 
     calls: list[tuple] = []
 
-    def setup(rt: Any, twin: Any) -> None:
-        step = rt.core.step
+    class Recording:
+        """The loop's core, recording each step's inputs (a compiled core cannot be patched)."""
 
-        def recording(t, mocap, imu, status, width, overrun=False):  # type: ignore[no-untyped-def]
+        def __init__(self, core: Any) -> None:
+            self._core = core
+
+        def step(self, t, mocap, imu, status, width, overrun=False):  # type: ignore[no-untyped-def]
             calls.append((t, list(mocap), list(imu), status, width, overrun))
-            return step(t, mocap, imu, status, width, overrun)
+            return self._core.step(t, mocap, imu, status, width, overrun)
 
-        rt.core.step = recording
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._core, name)
+
+    def setup(rt: Any, twin: Any) -> None:
+        rt.loop.core = Recording(rt.core)
 
     result = run_mission(cfg, load_scenario(find_scenario("table1_a")), 0, "classical", setup=setup)
     return calls, result
@@ -223,7 +230,8 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     """Mean microseconds per tick spent in each stage of ``FlightCore.step`` (classical
     pilot, same replay as :func:`bench_ticks`), and the rest of ``step`` (observation,
     command assembly, result record). Each stage is wrapped in a timer, which adds
-    ~0.1-0.3 us per call: the stages add up to a little more than the plain tick."""
+    ~0.1-0.3 us per call: the stages add up to a little more than the plain tick. Needs the
+    pure-Python modules (compiled methods cannot be wrapped): see :func:`pure_ticks`."""
     clock = time.perf_counter
     spent: dict[str, float] = {label: 0.0 for label, _, _ in TICK_STAGES}
     total = 0.0
@@ -254,6 +262,34 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     out["rest of step"] = 1e6 * total / ticks - sum(out.values())
     out["whole step (timed stages)"] = 1e6 * total / ticks
     return out
+
+
+def pure_ticks(calls: list[tuple], quick: bool) -> dict[str, Any]:
+    """Tick compute and stage breakdown of the pure-Python modules, the compiled tick's
+    baseline: the same replay in a child process started with ``SWOOPER_RT_PURE=1`` (the
+    choice is made at import), or in this one when it already runs pure Python."""
+    import pickle
+    import subprocess
+
+    import swooper_rt
+
+    if not swooper_rt.COMPILED:
+        return _ticks_and_stages(calls, quick)
+    with tempfile.TemporaryDirectory() as tmp:
+        inputs = Path(tmp) / "calls.pickle"
+        inputs.write_bytes(pickle.dumps(calls))
+        env = {**os.environ, "SWOOPER_RT_PURE": "1"}
+        argv = [sys.executable, __file__, "--pure-ticks", str(inputs)] + ["--quick"] * quick
+        out = subprocess.run(argv, env=env, capture_output=True, text=True, check=True)
+    return json.loads(out.stdout)
+
+
+def _ticks_and_stages(calls: list[tuple], quick: bool) -> dict[str, Any]:
+    cfg = load_config(default_config_path(True))
+    return {
+        "tick_bench": bench_ticks(cfg, calls, 1 if quick else 5),
+        "tick_stages_us": bench_tick_stages(cfg, calls, 1 if quick else 3),
+    }
 
 
 def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
@@ -439,8 +475,13 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
     calls, mission = record_mission_inputs(cfg)
     if quick:
         calls = calls[:: max(1, len(calls) // 60)]
+    import swooper_rt
+
+    res["compiled"] = {"compiled": swooper_rt.COMPILED, "why": swooper_rt.COMPILED_WHY}
     res["tick_bench"] = bench_ticks(cfg, calls, 1 if quick else 5)
-    res["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
+    pure = pure_ticks(calls, quick)
+    res["tick_bench_pure"] = pure["tick_bench"]
+    res["tick_stages_us"] = pure["tick_stages_us"]
     res["tick_to_wire_bench"] = bench_tick_to_wire(cfg, calls, 1 if quick else 5)
     res["realtime_bench"] = bench_realtime(cfg, 2.0 if quick else realtime_s)
     res["lockstep_bench"] = (
@@ -471,6 +512,8 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_us_max=res["tick_bench"]["classical"]["max"],
         tick_policy_us_p50=res["tick_bench"]["policy"]["median"],
         tick_policy_us_p99=res["tick_bench"]["policy"]["p99"],
+        tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
+        tick_pure_us_p99=res["tick_bench_pure"]["classical"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
         tick_to_wire_us_p99=res["tick_to_wire_bench"]["p99"],
         period_jitter_ms_p99=rt["period_jitter_ms_p99"],
@@ -502,6 +545,8 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", "<= 100 us p99"),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
          f"{f(res['tick_policy_us_p99'])}", ""),
+        ("tick compute, pure-Python modules p50 / p99 (us)", f"{f(res['tick_pure_us_p50'])} / "
+         f"{f(res['tick_pure_us_p99'])}", ""),
         ("tick-to-wire p50 / p99 (us)", f"{f(res['tick_to_wire_us_p50'])} / "
          f"{f(res['tick_to_wire_us_p99'])}", ""),
         ("period jitter p99 (ms)", f(res["period_jitter_ms_p99"], 3), "<= 1 ms"),
@@ -516,7 +561,8 @@ def table(res: dict[str, Any]) -> str:
     ]  # fmt: skip
     lines = ["| benchmark | result | target |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
-    lines += ["", "| tick stage (classical pilot) | mean us per tick |", "|---|---|"]
+    lines += ["", f"Tick modules: {res['compiled']['why']}."]
+    lines += ["", "| tick stage (classical pilot, pure Python) | mean us per tick |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in res["tick_stages_us"].items()]
     return "\n".join(lines)
 
@@ -526,10 +572,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="small iteration counts (CI smoke)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--realtime-s", type=float, default=12.0, help="realtime HIL run length (s)")
+    p.add_argument("--pure-ticks", metavar="FILE", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     import logging
 
     logging.disable(logging.WARNING)
+    if a.pure_ticks:  # the child of pure_ticks: replay the pickled inputs, print JSON
+        import pickle
+
+        calls = pickle.loads(Path(a.pure_ticks).read_bytes())
+        print(json.dumps(_ticks_and_stages(calls, a.quick)))
+        return 0
     res = run(a.quick, a.realtime_s)
     print(json.dumps(res) if a.json else table(res))
     return 0

@@ -18,6 +18,7 @@ result to the drivers and the telemetry.
 from __future__ import annotations
 
 import math
+from typing import Any
 from dataclasses import dataclass, field
 from operator import itemgetter
 
@@ -308,10 +309,12 @@ class FlightCore:
         """Feed the tick's samples to the estimator merged in time order (each mocap update
         is predicted with the IMU sample current at its time); returns the IMU samples the
         estimator accepted, the only ones OTE and the inertial tracker may use."""
+        untrusted: list[Any] = mocap  # any field may hold anything until the estimator gates it
         merged: list[tuple[float, int, PoseSample | ImuSample]] = [
-            (_time_key(s.t), 0, s) for s in mocap
+            (_time_key(s.t), 0, s) for s in untrusted
         ]
-        merged.extend((_time_key(s.t), 1, s) for s in imu)
+        untrusted = imu
+        merged.extend((_time_key(s.t), 1, s) for s in untrusted)
         merged.sort(key=_TIME_KIND)
         add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
         accepted: list[ImuSample] = []

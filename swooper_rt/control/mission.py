@@ -229,7 +229,7 @@ class Mission:
     ) -> None:
         """Land: first fly level to ``xy`` (default: straight down), then descend."""
         self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
-        self._climb_xy: np.ndarray | None = None
+        self._climb_xy = None
         if xy is not None and dist2(est.position, xy) > 0.15:
             # travel to the landing point at hover height at least: low, it would sweep
             # through whatever is near (the table, the object)
@@ -237,8 +237,8 @@ class Mission:
             safe_z = self.cfg.ground_height_m + self.cfg.hover_height_m
             self._land_from[2] = max(float(est.position[2]), safe_z)
             self._climb_xy = est.position[:2].copy()
-        self._descent_t0: float | None = None
-        self._still_since: float | None = None
+        self._descent_t0 = None
+        self._still_since = None
         self.hold_yaw = float(est.euler[2])
         self._enter(Phase.LAND, t, reason)
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from swooper_rt.config import RateProfileConfig
@@ -138,11 +138,15 @@ class AxisRates:
     """
 
     rates_type: RatesType = "ACTUAL"
-    rc_rate: int = 7
-    expo: int = 0
-    super_rate: int = 67
+    rc_rate: float = 7
+    expo: float = 0
+    super_rate: float = 67
     rate_limit: float = SETPOINT_RATE_LIMIT_DPS
     quick_rc_expo: bool = False
+    _w_max: float = field(default=0.0, init=False, repr=False, compare=False)
+    _closed: tuple[bool, float, float] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
 
     def __post_init__(self) -> None:
         if self.rates_type not in _CURVES:
@@ -173,7 +177,7 @@ class AxisRates:
     @property
     def max_rate_dps(self) -> float:
         """The largest setpoint magnitude this axis can command (deg/s)."""
-        return self._w_max  # type: ignore[attr-defined]
+        return self._w_max
 
     def stick(self, rate_dps: float) -> tuple[float, bool]:
         """Stick ``x`` in [-1, 1] whose setpoint is ``rate_dps``, and whether it was clamped.
@@ -183,7 +187,7 @@ class AxisRates:
         """
         if not math.isfinite(rate_dps):
             raise ValueError(f"rate command must be finite, got {rate_dps}")
-        w_max = self._w_max  # type: ignore[attr-defined]
+        w_max = self._w_max
         w = abs(rate_dps)
         clamped = w > w_max * (1.0 + 1e-12)
         if w_max <= 0.0:
@@ -207,7 +211,7 @@ class AxisRates:
 
     def _closed_form_abs(self, w: float) -> float | None:
         """Exact inverse for ``expo == 0`` (``w`` within the curve's range), else None."""
-        closed = self._closed  # type: ignore[attr-defined]
+        closed = self._closed
         if closed is None:
             return None
         quadratic, a, b = closed

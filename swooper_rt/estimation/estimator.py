@@ -11,6 +11,7 @@ an argument: ``t`` of a sample is the runtime clock at which it was valid,
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -91,9 +92,10 @@ class Estimator:
 
     def add_mocap(self, sample: PoseSample) -> bool:
         """Gate one pose and route it by body name; True when accepted."""
-        if sample.body == self.drone_body:
+        body = _untrusted(sample).body
+        if body == self.drone_body:
             return self._add_drone(sample)
-        if sample.body == self.object_body:
+        if body == self.object_body:
             return self._add_object(sample)
         self._counts["unknown_body"] += 1
         return False
@@ -101,39 +103,42 @@ class Estimator:
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
         cfg = self.cfg
-        gyro, accel = gates.as_floats(sample.gyro, 3), gates.as_floats(sample.accel, 3)
-        t = sample.t if type(sample.t) is float else _as_float(sample.t)
-        reason: str | None
+        raw = _untrusted(sample)
+        gyro, accel = gates.as_floats(raw.gyro, 3), gates.as_floats(raw.accel, 3)
+        t = raw.t if type(raw.t) is float else _as_float(raw.t)
         if gyro is None or accel is None or t is None:
-            reason = gates.MALFORMED
-        elif not math.isfinite(sum(gyro) + sum(accel) + t):
-            reason = gates.NON_FINITE
-        elif t < self._i_t:
-            reason = gates.OUT_OF_ORDER
-        else:
-            reason = gates.range_gate(gyro, cfg.max_gyro_radps, gates.GYRO_RANGE) or (
-                gates.range_gate(accel, cfg.max_accel_mps2, gates.ACCEL_RANGE)
-            )
+            return self._reject_imu(gates.MALFORMED)
+        if not math.isfinite(gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2] + t):
+            return self._reject_imu(gates.NON_FINITE)
+        if t < self._i_t:
+            return self._reject_imu(gates.OUT_OF_ORDER)
+        reason = gates.range_gate(gyro, cfg.max_gyro_radps, gates.GYRO_RANGE) or (
+            gates.range_gate(accel, cfg.max_accel_mps2, gates.ACCEL_RANGE)
+        )
         if reason is not None:
-            self._counts["imu.rejected." + reason] += 1
-            return False
+            return self._reject_imu(reason)
         self._i_t = t
-        self._gyro = gyro  # type: ignore[assignment]
-        self._accel = accel  # type: ignore[assignment]
+        self._gyro = gyro
+        self._accel = accel
         self._counts["imu.accepted"] += 1
         return True
+
+    def _reject_imu(self, reason: str) -> bool:
+        self._counts["imu.rejected." + reason] += 1
+        return False
 
     def _static_pose_gate(
         self, sample: PoseSample
     ) -> tuple[str | None, list[float], list[float], float, float]:
         """Form, finiteness and quaternion checks shared by both bodies; an accepted
         quaternion comes back canonical (unit, ``w >= 0``)."""
-        pos_or_none = gates.as_floats(sample.position, 3)
-        quat_or_none = gates.as_floats(sample.quaternion, 4)
+        raw = _untrusted(sample)
+        pos_or_none = gates.as_floats(raw.position, 3)
+        quat_or_none = gates.as_floats(raw.quaternion, 4)
         if pos_or_none is None or quat_or_none is None:
             return gates.MALFORMED, [], [], 0.0, 0.0
         pos, quat = pos_or_none, quat_or_none
-        t, ts = sample.t, sample.t_source
+        t, ts = raw.t, raw.t_source
         if type(t) is not float or type(ts) is not float:
             t_or_none, ts_or_none = _as_float(t), _as_float(ts)
             if t_or_none is None or ts_or_none is None:
@@ -312,6 +317,13 @@ class Estimator:
             age=age,
             valid=age <= self.cfg.object_timeout_s,
         )
+
+
+def _untrusted(sample: PoseSample | ImuSample) -> Any:
+    """The sample as it came off the wire: any field may hold anything until it is gated.
+
+    (Typed ``Any`` so that compiled code reads its fields without assuming their types.)"""
+    return sample
 
 
 def _as_float(x: object) -> float | None:
