@@ -35,6 +35,7 @@ COMPILED = (
     "swooper_rt/control/fallback.py",
     "swooper_rt/control/mission.py",
     "swooper_rt/control/ote.py",
+    "swooper_rt/control/pilots.py",
     "swooper_rt/control/rates.py",
     "swooper_rt/control/rc.py",
     "swooper_rt/control/safety.py",

@@ -21,26 +21,34 @@ _HERE = Path(__file__).resolve().parent
 _MANIFEST = _HERE / "_compiled.json"
 
 
-def _source(module: str) -> Path:
-    return _HERE.parent.joinpath(*module.split(".")).with_suffix(".py")
+def _source(module: str, root: Path = _HERE.parent) -> Path:
+    return root.joinpath(*module.split(".")).with_suffix(".py")
 
 
-def _compiled_status() -> tuple[bool, str, list[str]]:
-    """(use the compiled modules, why, the names the build compiled)."""
+def compiled_status(
+    manifest_path: Path = _MANIFEST, root: Path = _HERE.parent, env: dict | None = None
+) -> tuple[bool, str, list[str]]:
+    """(use the compiled modules, why, the module names the build compiled).
+
+    Compiled only when ``manifest_path`` (written by ``setup.py``) is readable, the source
+    of every compiled module under ``root`` still has the sha256 it was compiled from,
+    ``SWOOPER_RT_PURE`` is unset (or 0) in ``env`` and the shared library is importable.
+    """
+    env = os.environ if env is None else env
     try:
-        manifest = json.loads(_MANIFEST.read_text())
+        manifest = json.loads(manifest_path.read_text())
         modules: dict[str, str] = manifest["modules"]
         group = manifest["group"]
     except FileNotFoundError:
         return False, "pure Python (not compiled at install)", []
     except (OSError, ValueError, KeyError, TypeError) as e:
-        return False, f"pure Python ({_MANIFEST.name} unreadable: {e})", []
+        return False, f"pure Python ({manifest_path.name} unreadable: {e})", []
     names = list(modules)
-    if os.environ.get("SWOOPER_RT_PURE", "") not in ("", "0"):
+    if env.get("SWOOPER_RT_PURE", "") not in ("", "0"):
         return False, "pure Python (SWOOPER_RT_PURE is set)", names
     for name, sha in modules.items():
         try:
-            now = hashlib.sha256(_source(name).read_bytes()).hexdigest()
+            now = hashlib.sha256(_source(name, root).read_bytes()).hexdigest()
         except OSError:
             now = ""
         if now != sha:
@@ -63,6 +71,6 @@ class _SourceFinder(importlib.abc.MetaPathFinder):
         return importlib.util.spec_from_file_location(fullname, _source(fullname))
 
 
-COMPILED, COMPILED_WHY, _names = _compiled_status()
+COMPILED, COMPILED_WHY, _names = compiled_status()
 if not COMPILED and _names:
     sys.meta_path.insert(0, _SourceFinder(_names))

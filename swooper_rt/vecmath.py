@@ -15,15 +15,21 @@ import numpy as np
 
 def as_floats(values: object, n: int) -> list[float] | None:
     """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
-    if type(values) is np.ndarray and values.dtype.kind == "f" and values.shape == (n,):
-        return values.tolist()
-    try:
-        tolist = getattr(values, "tolist", None)
-        out = tolist() if tolist is not None else list(values)  # type: ignore[call-overload]
-    except TypeError:
-        return None
+    if type(values) is np.ndarray:
+        out: object = values.tolist()
+    else:
+        try:
+            tolist = getattr(values, "tolist", None)
+            out = tolist() if tolist is not None else list(values)  # type: ignore[call-overload]
+        except TypeError:
+            return None
     if not isinstance(out, list) or len(out) != n:
         return None
+    for x in out:
+        if type(x) is not float:
+            break
+    else:
+        return out
     try:
         return [float(x) for x in out]
     except (TypeError, ValueError):

@@ -70,6 +70,17 @@ def test_expert_overrides_and_noise(cfg):
     assert not np.allclose(r.obs[4:, 12:16], r.act[:-4, 0:4], atol=1e-4)
 
 
+def test_classical_pilot_parameters_are_its_keyword_arguments(cfg):
+    from swooper_rt.control.contract import ActionScaling
+    from swooper_rt.control.pilots import ClassicalPilot
+
+    fb = make_env(cfg, 1, seed=0).rt.fallback
+    for name in ClassicalPilot.PARAMETERS:
+        ClassicalPilot(fb, ActionScaling(), **{name: 0.5})
+    with pytest.raises(TypeError):
+        ClassicalPilot(fb, ActionScaling(), no_such_parameter=0.5)
+
+
 def test_bc_reduces_loss_and_exports(cfg, tmp_path):
     env = make_env(cfg, 16, seed=4)
     r = rollout(env, 40)

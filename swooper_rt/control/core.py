@@ -18,9 +18,8 @@ result to the drivers and the telemetry.
 from __future__ import annotations
 
 import math
-from typing import Any
 from dataclasses import dataclass, field
-from operator import itemgetter
+from typing import Any
 
 import numpy as np
 
@@ -310,20 +309,17 @@ class FlightCore:
         is predicted with the IMU sample current at its time); returns the IMU samples the
         estimator accepted, the only ones OTE and the inertial tracker may use."""
         untrusted: list[Any] = mocap  # any field may hold anything until the estimator gates it
-        merged: list[tuple[float, int, PoseSample | ImuSample]] = [
-            (_time_key(s.t), 0, s) for s in untrusted
-        ]
+        t_mocap = [_time_key(s.t) for s in untrusted]
         untrusted = imu
-        merged.extend((_time_key(s.t), 1, s) for s in untrusted)
-        merged.sort(key=_TIME_KIND)
-        add_mocap, add_imu = self.estimator.add_mocap, self.estimator.add_imu
+        t_imu = [_time_key(s.t) for s in untrusted]
+        estimator = self.estimator
         accepted: list[ImuSample] = []
-        for _, kind, s in merged:
-            if kind:
-                if add_imu(s):  # type: ignore[arg-type]
-                    accepted.append(s)  # type: ignore[arg-type]
+        for is_imu, k in time_order(t_mocap, t_imu):
+            if is_imu:
+                if estimator.add_imu(imu[k]):
+                    accepted.append(imu[k])
             else:
-                add_mocap(s)  # type: ignore[arg-type]
+                estimator.add_mocap(mocap[k])
         return accepted
 
     def _apply_safety(self, t: float, est: StateEstimate, safety: SafetyState) -> None:
@@ -398,7 +394,8 @@ class FlightCore:
             alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
             airborne = float(est.position[2]) - float(self.mission.home[2]) > 0.2
             if imu and ((grounded and still) or airborne):
-                r20, r21, r22 = rotmat_entries(*self._ins_q.tolist())[6:]  # world z row of R
+                w, x, y, z = self._ins_q.tolist()
+                r20, r21, r22 = rotmat_entries(w, x, y, z)[6:]  # world z row of R
                 bias = self._bias_z
                 for s in imu:
                     f = s.accel
@@ -489,7 +486,30 @@ class FlightCore:
             return list(self._last_channels)
 
 
-_TIME_KIND = itemgetter(0, 1)
+def time_order(t_a: list[float], t_b: list[float]) -> list[tuple[bool, int]]:
+    """Merge order of two sample lists by time: ``(from_b, index)`` pairs, ties to ``a``,
+    each list's own order kept for equal times (a stable sort of both by ``(t, list)``).
+    Each list is normally already in time order: then a linear merge."""
+    if not (_ascending(t_a) and _ascending(t_b)):
+        keyed = [(t, False, k) for k, t in enumerate(t_a)]
+        keyed.extend((t, True, k) for k, t in enumerate(t_b))
+        keyed.sort()
+        return [(b, k) for _, b, k in keyed]
+    out: list[tuple[bool, int]] = []
+    i = j = 0
+    n_a, n_b = len(t_a), len(t_b)
+    while i < n_a or j < n_b:
+        if j >= n_b or (i < n_a and t_a[i] <= t_b[j]):
+            out.append((False, i))
+            i += 1
+        else:
+            out.append((True, j))
+            j += 1
+    return out
+
+
+def _ascending(ts: list[float]) -> bool:
+    return all(ts[k] >= ts[k - 1] for k in range(1, len(ts)))
 
 
 def _time_key(t: object) -> float:

@@ -173,7 +173,8 @@ class FallbackController:
             else:
                 az += self._fade * k
         ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
-        r = rotmat_entries(*est.quaternion.tolist())
+        w, x, y, z = est.quaternion.tolist()
+        r = rotmat_entries(w, x, y, z)
         thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
         inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
         zx, zy, zz = ax * inv, ay * inv, az * inv

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -83,6 +83,11 @@ class ClassicalPilot:
     """
 
     name = "classical"
+    PARAMETERS: ClassVar[tuple[str, ...]] = (
+        "speed_mps", "lead_m", "close_lead_s", "overshoot_m", "brake_m", "settle_m",
+        "settle_max_s", "pregrasp_speed_mps", "carry_speed_mps",
+    )  # fmt: skip
+    """The tuning keyword arguments of ``__init__`` (compiled: no signature to inspect)."""
 
     def __init__(
         self,

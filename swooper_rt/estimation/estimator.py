@@ -221,7 +221,8 @@ class Estimator:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
         if not self.cfg.imu_aided or t - self._i_t > self.cfg.imu_timeout_s:
             return None
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(*self._m_q)
+        w, x, y, z = self._m_q
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
         f0, f1, f2 = self._accel
         return [
             r00 * f0 + r01 * f1 + r02 * f2,

@@ -736,11 +736,7 @@ def _log(msg: str) -> None:
 
 def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
     """``["settle_max_s=0", ...]`` -> ``{"settle_max_s": 0.0}`` (ClassicalPilot parameters)."""
-    import inspect
-
-    known = set(inspect.signature(ClassicalPilot.__init__).parameters) - {
-        "self", "fallback_cfg", "scaling",
-    }  # fmt: skip
+    known = set(ClassicalPilot.PARAMETERS)
     out: dict[str, float] = {}
     for it in items:
         key, sep, val = it.partition("=")
