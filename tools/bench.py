@@ -264,32 +264,36 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     return out
 
 
-def pure_ticks(calls: list[tuple], quick: bool) -> dict[str, Any]:
-    """Tick compute and stage breakdown of the pure-Python modules, the compiled tick's
-    baseline: the same replay in a child process started with ``SWOOPER_RT_PURE=1`` (the
-    choice is made at import), or in this one when it already runs pure Python."""
+def child_ticks(calls: list[tuple], quick: bool, pure: bool) -> dict[str, Any]:
+    """Tick compute of the installed tick (compiled when it is) or of the pure-Python
+    modules (``pure``; with the stage breakdown, whose timers cannot wrap compiled
+    methods): the same replay in a fresh child process, started with ``SWOOPER_RT_PURE``
+    set accordingly (the choice is made at import). Both builds are measured the same
+    way, away from this process's torch and pybullet."""
     import pickle
     import subprocess
 
-    import swooper_rt
-
-    if not swooper_rt.COMPILED:
-        return _ticks_and_stages(calls, quick)
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "calls.pickle"
         inputs.write_bytes(pickle.dumps(calls))
-        env = {**os.environ, "SWOOPER_RT_PURE": "1"}
-        argv = [sys.executable, __file__, "--pure-ticks", str(inputs)] + ["--quick"] * quick
+        env = {**os.environ, "SWOOPER_RT_PURE": "1" if pure else "0"}
+        argv = [sys.executable, __file__, "--replay-ticks", str(inputs)]
+        argv += ["--quick"] * quick + ["--stages"] * pure
         out = subprocess.run(argv, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
 
 
-def _ticks_and_stages(calls: list[tuple], quick: bool) -> dict[str, Any]:
+def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, Any]:
+    import swooper_rt
+
     cfg = load_config(default_config_path(True))
-    return {
+    out: dict[str, Any] = {
+        "compiled": {"compiled": swooper_rt.COMPILED, "why": swooper_rt.COMPILED_WHY},
         "tick_bench": bench_ticks(cfg, calls, 1 if quick else 5),
-        "tick_stages_us": bench_tick_stages(cfg, calls, 1 if quick else 3),
     }
+    if stages:
+        out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
+    return out
 
 
 def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
@@ -471,18 +475,17 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
     cfg = load_config(default_config_path(True))
     n = 2000 if quick else 20000
     res: dict[str, Any] = {"machine": machine(), "quick": quick}
-    res["policy_bench"] = bench_policy(n)
     calls, mission = record_mission_inputs(cfg)
     if quick:
         calls = calls[:: max(1, len(calls) // 60)]
-    import swooper_rt
-
-    res["compiled"] = {"compiled": swooper_rt.COMPILED, "why": swooper_rt.COMPILED_WHY}
-    res["tick_bench"] = bench_ticks(cfg, calls, 1 if quick else 5)
-    pure = pure_ticks(calls, quick)
+    installed = child_ticks(calls, quick, pure=False)
+    pure = child_ticks(calls, quick, pure=True)
+    res["compiled"] = installed["compiled"]
+    res["tick_bench"] = installed["tick_bench"]
     res["tick_bench_pure"] = pure["tick_bench"]
     res["tick_stages_us"] = pure["tick_stages_us"]
     res["tick_to_wire_bench"] = bench_tick_to_wire(cfg, calls, 1 if quick else 5)
+    res["policy_bench"] = bench_policy(n)
     res["realtime_bench"] = bench_realtime(cfg, 2.0 if quick else realtime_s)
     res["lockstep_bench"] = (
         {"missions": 1, "rtf": mission.mission_time_s / mission.wall_time_s}
@@ -572,16 +575,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help="small iteration counts (CI smoke)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--realtime-s", type=float, default=12.0, help="realtime HIL run length (s)")
-    p.add_argument("--pure-ticks", metavar="FILE", help=argparse.SUPPRESS)
+    p.add_argument("--replay-ticks", metavar="FILE", help=argparse.SUPPRESS)
+    p.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     import logging
 
     logging.disable(logging.WARNING)
-    if a.pure_ticks:  # the child of pure_ticks: replay the pickled inputs, print JSON
+    if a.replay_ticks:  # the child of child_ticks: replay the pickled inputs, print JSON
         import pickle
 
-        calls = pickle.loads(Path(a.pure_ticks).read_bytes())
-        print(json.dumps(_ticks_and_stages(calls, a.quick)))
+        calls = pickle.loads(Path(a.replay_ticks).read_bytes())
+        print(json.dumps(_replay_child(calls, a.quick, a.stages)))
         return 0
     res = run(a.quick, a.realtime_s)
     print(json.dumps(res) if a.json else table(res))

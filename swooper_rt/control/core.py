@@ -18,7 +18,7 @@ result to the drivers and the telemetry.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -95,9 +95,10 @@ or for at most ``BLIND_BRAKE_MAX_S``."""
 BLIND_BRAKE_MAX_S = 1.5
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class TickResult:
-    """Everything one tick decided, for the drivers, telemetry and the flight recorder."""
+    """Everything one tick decided, for the drivers, telemetry and the flight recorder.
+    (``__init__`` written out so that it is compiled; the generated one ran interpreted.)"""
 
     t: float
     channels: list[int]
@@ -114,20 +115,82 @@ class TickResult:
     ote_gain: float
     desired_position: np.ndarray
     desired_yaw: float
-    reasons: list[str] = field(default_factory=list)
-    events: list[str] = field(default_factory=list)
-    armed: bool = False
-    mocap: list[PoseSample] = field(default_factory=list)
-    imu: list[ImuSample] = field(default_factory=list)
-    object: ObjectEstimate | None = None
-    gripper_width: float = float("nan")  # measured width the tick saw (-1 closed, +1 open)
-    battery_v: float | None = None
-    grasp_point: np.ndarray | None = None  # mission target, m, world
-    terminal: np.ndarray | None = None  # mission target, m, world
-    ote_hover_throttle: float = float("nan")
-    ote_valid: bool = False
-    period_s: float = float("nan")  # filled by the loop: since the previous tick start
-    compute_s: float = float("nan")  # filled by the loop: this tick's wall compute time
+    reasons: list[str]
+    events: list[str]
+    armed: bool
+    mocap: list[PoseSample]
+    imu: list[ImuSample]
+    object: ObjectEstimate | None
+    gripper_width: float  # measured width the tick saw (-1 closed, +1 open)
+    battery_v: float | None
+    grasp_point: np.ndarray | None  # mission target, m, world
+    terminal: np.ndarray | None  # mission target, m, world
+    ote_hover_throttle: float
+    ote_valid: bool
+    period_s: float  # filled by the loop: since the previous tick start
+    compute_s: float  # filled by the loop: this tick's wall compute time
+
+    def __init__(
+        self,
+        t: float,
+        channels: list[int],
+        gripper: float,
+        phase: Phase,
+        level: Level,
+        pilot: str,
+        estimate: StateEstimate,
+        observation: np.ndarray,
+        raw_action: np.ndarray,
+        action: np.ndarray,
+        command: CtbrCommand,
+        throttle: float,
+        ote_gain: float,
+        desired_position: np.ndarray,
+        desired_yaw: float,
+        reasons: list[str] | None = None,
+        events: list[str] | None = None,
+        armed: bool = False,
+        mocap: list[PoseSample] | None = None,
+        imu: list[ImuSample] | None = None,
+        object: ObjectEstimate | None = None,
+        gripper_width: float = math.nan,
+        battery_v: float | None = None,
+        grasp_point: np.ndarray | None = None,
+        terminal: np.ndarray | None = None,
+        ote_hover_throttle: float = math.nan,
+        ote_valid: bool = False,
+        period_s: float = math.nan,
+        compute_s: float = math.nan,
+    ) -> None:
+        self.t = t
+        self.channels = channels
+        self.gripper = gripper
+        self.phase = phase
+        self.level = level
+        self.pilot = pilot
+        self.estimate = estimate
+        self.observation = observation
+        self.raw_action = raw_action
+        self.action = action
+        self.command = command
+        self.throttle = throttle
+        self.ote_gain = ote_gain
+        self.desired_position = desired_position
+        self.desired_yaw = desired_yaw
+        self.reasons = [] if reasons is None else reasons
+        self.events = [] if events is None else events
+        self.armed = armed
+        self.mocap = [] if mocap is None else mocap
+        self.imu = [] if imu is None else imu
+        self.object = object
+        self.gripper_width = gripper_width
+        self.battery_v = battery_v
+        self.grasp_point = grasp_point
+        self.terminal = terminal
+        self.ote_hover_throttle = ote_hover_throttle
+        self.ote_valid = ote_valid
+        self.period_s = period_s
+        self.compute_s = compute_s
 
 
 class FlightCore:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,14 +27,33 @@ BUMPLESS_FADE_S = 0.2
 E_Z = np.array([0.0, 0.0, 1.0])
 
 
-@dataclass(frozen=True, slots=True)
+ZERO3 = np.zeros(3)
+ZERO3.setflags(write=False)
+"""A read-only zero 3-vector: the default feed-forward (shared, so it must never change)."""
+
+
+@dataclass(slots=True, init=False)
 class Setpoint:
-    """Desired position (m, world), yaw (rad) and optional feed-forward velocity/acceleration."""
+    """Desired position (m, world), yaw (rad) and optional feed-forward velocity (m/s) and
+    acceleration (m/s^2), world. (``__init__`` written out: a compiled module compiles it;
+    the dataclass-generated one would run interpreted, per tick.)"""
 
     position: np.ndarray
     yaw: float
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    acceleration: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    velocity: np.ndarray
+    acceleration: np.ndarray
+
+    def __init__(
+        self,
+        position: np.ndarray,
+        yaw: float,
+        velocity: np.ndarray | None = None,
+        acceleration: np.ndarray | None = None,
+    ) -> None:
+        self.position = position
+        self.yaw = yaw
+        self.velocity = ZERO3 if velocity is None else velocity
+        self.acceleration = ZERO3 if acceleration is None else acceleration
 
 
 def limit_tilt_xyz(ax: float, ay: float, az: float, tan_max_tilt: float) -> tuple[float, ...]:

@@ -16,7 +16,7 @@ Each is accepted or rejected with a reason given the current phase.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -70,9 +70,10 @@ class CommandReply:
     phase: str
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class MissionOutput:
-    """What the mission asks of the pilots this tick."""
+    """What the mission asks of the pilots this tick. (``__init__`` written out so that it
+    is compiled.)"""
 
     phase: Phase
     position: np.ndarray  # desired body position, m, world
@@ -81,10 +82,36 @@ class MissionOutput:
     use_pilot: bool  # policy/classical pilot flies (else fallback)
     armed: bool  # arm switch requested
     gripper: float  # gripper width when the fallback flies (-1 closed, +1 open)
-    object_position: np.ndarray | None = None
-    object_yaw: float = 0.0
-    terminal: np.ndarray | None = None
-    events: list[str] = field(default_factory=list)
+    object_position: np.ndarray | None
+    object_yaw: float
+    terminal: np.ndarray | None
+    events: list[str]
+
+    def __init__(
+        self,
+        phase: Phase,
+        position: np.ndarray,
+        yaw: float,
+        velocity: np.ndarray,
+        use_pilot: bool,
+        armed: bool,
+        gripper: float,
+        object_position: np.ndarray | None = None,
+        object_yaw: float = 0.0,
+        terminal: np.ndarray | None = None,
+        events: list[str] | None = None,
+    ) -> None:
+        self.phase = phase
+        self.position = position
+        self.yaw = yaw
+        self.velocity = velocity
+        self.use_pilot = use_pilot
+        self.armed = armed
+        self.gripper = gripper
+        self.object_position = object_position
+        self.object_yaw = object_yaw
+        self.terminal = terminal
+        self.events = [] if events is None else events
 
 
 @dataclass(slots=True)

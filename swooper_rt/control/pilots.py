@@ -22,14 +22,32 @@ from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist3, norm3
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True, init=False)
 class PilotInput:
+    """What a pilot sees in one tick. (``__init__`` written out so that it is compiled.)"""
+
     t: float
     est: StateEstimate
     obj: ObjectEstimate
     mission: MissionOutput
     observation: np.ndarray
     prev_action: np.ndarray
+
+    def __init__(
+        self,
+        t: float,
+        est: StateEstimate,
+        obj: ObjectEstimate,
+        mission: MissionOutput,
+        observation: np.ndarray,
+        prev_action: np.ndarray,
+    ) -> None:
+        self.t = t
+        self.est = est
+        self.obj = obj
+        self.mission = mission
+        self.observation = observation
+        self.prev_action = prev_action
 
 
 class Pilot(Protocol):

@@ -20,7 +20,7 @@ sample. Every transition is reported with its reasons.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
@@ -38,14 +38,28 @@ class Level(IntEnum):
     DISARM = 4
 
 
-@dataclass(slots=True)
+@dataclass(slots=True, init=False)
 class SafetyState:
+    """One tick's assessment. (``__init__`` written out so that it is compiled.)"""
+
     level: Level
-    reasons: list[str] = field(default_factory=list)
+    reasons: list[str]
     """Faults seen this tick (empty when all is well)."""
-    transitions: list[str] = field(default_factory=list)
+    transitions: list[str]
     """Level changes this tick, with reasons, for the log."""
-    score: float = 0.0
+    score: float
+
+    def __init__(
+        self,
+        level: Level,
+        reasons: list[str] | None = None,
+        transitions: list[str] | None = None,
+        score: float = 0.0,
+    ) -> None:
+        self.level = level
+        self.reasons = [] if reasons is None else reasons
+        self.transitions = [] if transitions is None else transitions
+        self.score = score
 
 
 def arming_check(
