@@ -193,6 +193,10 @@ class TickResult:
         self.compute_s = compute_s
 
 
+_NO_RAW = np.full(ACT_DIM, np.nan)
+"""The raw action of a tick the fallback flew (no pilot output): copied per tick."""
+
+
 class FlightCore:
     """The whole onboard decision chain for one tick (see module docstring)."""
 
@@ -413,7 +417,7 @@ class FlightCore:
                 self._pilot_active = True
                 self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
             raw = np.asarray(self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action)))
-            if raw.shape == (ACT_DIM,) and bool(np.all(np.isfinite(raw))):
+            if raw.shape == (ACT_DIM,) and bool(np.isfinite(raw).all()):
                 action = clip_action(raw)
                 return raw, action, decode_action(action, self.scaling), self.pilot.name
             self.nonfinite_actions += 1
@@ -434,7 +438,7 @@ class FlightCore:
             out.gripper,
         )
         action = encode_action(cmd, self.scaling)
-        return np.full(ACT_DIM, np.nan), action, decode_action(action, self.scaling), "fallback"
+        return _NO_RAW.copy(), action, decode_action(action, self.scaling), "fallback"
 
     def _track_inertial(self, imu: list[ImuSample], est: StateEstimate) -> None:
         """Keep an attitude and velocity that survive a mocap loss.

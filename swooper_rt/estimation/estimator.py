@@ -58,6 +58,17 @@ class Estimator:
         self.cfg = cfg
         self.drone_body = drone_body
         self.object_body = object_body
+        # the per-sample limits, read once (the config is frozen; a compiled tick reads
+        # these natively, a config attribute is a dictionary lookup)
+        self._timeout = cfg.mocap_timeout_s
+        self._imu_timeout = cfg.imu_timeout_s
+        self._imu_aided = cfg.imu_aided
+        self._max_jump = cfg.max_position_jump_m
+        self._max_speed = cfg.max_speed_mps
+        self._noise = cfg.position_noise_m
+        self._max_gyro = cfg.max_gyro_radps
+        self._max_accel = cfg.max_accel_mps2
+        self._quat_tol = cfg.quaternion_norm_tolerance
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
@@ -102,7 +113,6 @@ class Estimator:
 
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
-        cfg = self.cfg
         raw = _untrusted(sample)
         gyro, accel = gates.as_floats(raw.gyro, 3), gates.as_floats(raw.accel, 3)
         t = raw.t if type(raw.t) is float else _as_float(raw.t)
@@ -112,8 +122,8 @@ class Estimator:
             return self._reject_imu(gates.NON_FINITE)
         if t < self._i_t:
             return self._reject_imu(gates.OUT_OF_ORDER)
-        reason = gates.range_gate(gyro, cfg.max_gyro_radps, gates.GYRO_RANGE) or (
-            gates.range_gate(accel, cfg.max_accel_mps2, gates.ACCEL_RANGE)
+        reason = gates.range_gate(gyro, self._max_gyro, gates.GYRO_RANGE) or (
+            gates.range_gate(accel, self._max_accel, gates.ACCEL_RANGE)
         )
         if reason is not None:
             return self._reject_imu(reason)
@@ -148,11 +158,10 @@ class Estimator:
         # one sum finds any NaN or inf (or values so huge that they overflow)
         if not math.isfinite(pos[0] + pos[1] + pos[2] + w + x + y + z + t + ts):
             return gates.NON_FINITE, pos, quat, t, ts
-        reason, quat = gates.quaternion_gate(quat, self.cfg.quaternion_norm_tolerance)
+        reason, quat = gates.quaternion_gate(quat, self._quat_tol)
         return reason, pos, quat, t, ts
 
     def _add_drone(self, sample: PoseSample) -> bool:
-        cfg = self.cfg
         counts = self._counts
         reason, pos, q, t, ts = self._static_pose_gate(sample)
         if reason is not None:
@@ -161,22 +170,22 @@ class Estimator:
         kf = self.kf
         # silence (not a run of rejections) longer than the timeout voids the prediction
         after_gap = not kf.initialised or (
-            self._drone_run.count == 0 and (t - self._m_t) > cfg.mocap_timeout_s
+            self._drone_run.count == 0 and (t - self._m_t) > self._timeout
         )
         accel: list[float] | None = None
         if ts <= self._m_ts:
             reason = gates.order_gate(ts, self._m_ts)
         elif not after_gap:
             accel = self._world_accel(t)
-            if gates.distance(pos, kf.predicted_position(t, accel)) > cfg.max_position_jump_m:
+            if gates.distance(pos, kf.predicted_position(t, accel)) > self._max_jump:
                 reason = gates.POSITION_JUMP
             else:
                 speed = gates.implied_speed(
                     gates.distance(pos, self._m_pos),
                     ts - self._m_ts,
-                    cfg.position_noise_m,
+                    self._noise,
                 )
-                if speed > cfg.max_speed_mps:
+                if speed > self._max_speed:
                     reason = gates.SPEED
         if reason is not None:
             if not self._drone_run.observe(pos, ts):
@@ -219,7 +228,7 @@ class Estimator:
 
     def _world_accel(self, t: float) -> list[float] | None:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
-        if not self.cfg.imu_aided or t - self._i_t > self.cfg.imu_timeout_s:
+        if not self._imu_aided or t - self._i_t > self._imu_timeout:
             return None
         w, x, y, z = self._m_q
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
@@ -266,13 +275,13 @@ class Estimator:
         cfg = self.cfg
         mocap_age = t - self._m_t
         imu_age = t - self._i_t
-        imu_fresh = imu_age <= cfg.imu_timeout_s
+        imu_fresh = imu_age <= self._imu_timeout
         kf = self.kf
-        horizon = max(-cfg.mocap_timeout_s, min(cfg.mocap_timeout_s, t - kf.t))
+        horizon = max(-self._timeout, min(self._timeout, t - kf.t))
         p, v = kf.p, kf.v
         q: list[float] | tuple[float, ...] = self._m_q
         if imu_fresh:
-            dt_att = min(mocap_age, cfg.mocap_timeout_s)
+            dt_att = min(mocap_age, self._timeout)
             if cfg.propagate_attitude_with_gyro and kf.initialised and dt_att > 0.0:
                 q = rotate_by_body_rates(q, self._gyro, dt_att)
             omega = np.array(self._gyro)
@@ -299,7 +308,7 @@ class Estimator:
             mocap_age=mocap_age,
             imu_age=imu_age,
             mocap_rate_hz=self._rate.rate(t),
-            valid=self.kf.initialised and mocap_age <= cfg.mocap_timeout_s,
+            valid=self.kf.initialised and mocap_age <= self._timeout,
         )
 
     def object_estimate(self, t: float) -> ObjectEstimate:

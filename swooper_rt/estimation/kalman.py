@@ -9,7 +9,7 @@ For a step ``dt`` the discrete model is::
 
 The three axes see the same ``dt``, ``q``, ``r`` and prior, so they share one
 2x2 covariance ``[[P00, P01], [P01, P11]]``; only the means are per axis. All
-arithmetic is on Python floats (no per-call NumPy allocation).
+arithmetic is on plain floats (no per-call NumPy allocation; unboxed when compiled).
 """
 
 from __future__ import annotations
@@ -26,7 +26,10 @@ class ConstantVelocityKF:
     applied as a zero-length prediction: the measurement still updates the state.
     """
 
-    __slots__ = ("P00", "P01", "P11", "initialised", "p", "q", "r", "t", "v", "var_v0")
+    __slots__ = (
+        "P00", "P01", "P11", "initialised", "px", "py", "pz", "q", "r", "t", "var_v0",
+        "vx", "vy", "vz",
+    )  # fmt: skip
 
     def __init__(self, accel_noise_mps2: float, position_noise_m: float, velocity_std_mps: float):
         self.q = accel_noise_mps2 * accel_noise_mps2
@@ -34,8 +37,8 @@ class ConstantVelocityKF:
         self.var_v0 = velocity_std_mps * velocity_std_mps
         self.initialised = False
         self.t = 0.0
-        self.p = [0.0, 0.0, 0.0]
-        self.v = [0.0, 0.0, 0.0]
+        self.px = self.py = self.pz = 0.0
+        self.vx = self.vy = self.vz = 0.0
         self.P00 = self.r
         self.P01 = 0.0
         self.P11 = self.var_v0
@@ -43,8 +46,8 @@ class ConstantVelocityKF:
     def reset(self, t: float, position: list[float]) -> None:
         """Start from a measured position (m) at time ``t`` (s) with zero velocity."""
         self.t = t
-        self.p = [position[0], position[1], position[2]]
-        self.v = [0.0, 0.0, 0.0]
+        self.px, self.py, self.pz = position[0], position[1], position[2]
+        self.vx = self.vy = self.vz = 0.0
         self.P00 = self.r
         self.P01 = 0.0
         self.P11 = self.var_v0
@@ -60,16 +63,20 @@ class ConstantVelocityKF:
         dt = t - self.t
         if dt <= 0.0:
             return
-        p, v, q = self.p, self.v, self.q
+        q = self.q
         if accel is not None:
             h = 0.5 * dt * dt
-            for i in range(3):
-                p[i] += v[i] * dt + accel[i] * h
-                v[i] += accel[i] * dt
+            ax, ay, az = accel[0], accel[1], accel[2]
+            self.px += self.vx * dt + ax * h
+            self.py += self.vy * dt + ay * h
+            self.pz += self.vz * dt + az * h
+            self.vx += ax * dt
+            self.vy += ay * dt
+            self.vz += az * dt
         else:
-            p[0] += v[0] * dt
-            p[1] += v[1] * dt
-            p[2] += v[2] * dt
+            self.px += self.vx * dt
+            self.py += self.vy * dt
+            self.pz += self.vz * dt
         dt2 = dt * dt
         self.P00 += 2.0 * dt * self.P01 + dt2 * self.P11 + q * dt2 * dt / 3.0
         self.P01 += dt * self.P11 + q * dt2 / 2.0
@@ -81,11 +88,15 @@ class ConstantVelocityKF:
         s = self.P00 + self.r
         k0 = self.P00 / s
         k1 = self.P01 / s
-        p, v = self.p, self.v
-        for i in range(3):
-            y = position[i] - p[i]
-            p[i] += k0 * y
-            v[i] += k1 * y
+        y = position[0] - self.px
+        self.px += k0 * y
+        self.vx += k1 * y
+        y = position[1] - self.py
+        self.py += k0 * y
+        self.vy += k1 * y
+        y = position[2] - self.pz
+        self.pz += k0 * y
+        self.vz += k1 * y
         p11 = self.P11 - k1 * self.P01
         self.P00 = self.r * k0
         self.P01 = self.r * k1
@@ -101,15 +112,24 @@ class ConstantVelocityKF:
     ) -> tuple[float, float, float]:
         """Mean position (m) at time ``t`` (s) without changing the filter."""
         dt = t - self.t
-        p, v = self.p, self.v
         if accel is None:
-            return (p[0] + v[0] * dt, p[1] + v[1] * dt, p[2] + v[2] * dt)
+            return (self.px + self.vx * dt, self.py + self.vy * dt, self.pz + self.vz * dt)
         h = 0.5 * dt * dt
         return (
-            p[0] + v[0] * dt + accel[0] * h,
-            p[1] + v[1] * dt + accel[1] * h,
-            p[2] + v[2] * dt + accel[2] * h,
+            self.px + self.vx * dt + accel[0] * h,
+            self.py + self.vy * dt + accel[1] * h,
+            self.pz + self.vz * dt + accel[2] * h,
         )
+
+    @property
+    def p(self) -> list[float]:
+        """Mean position (m, world) at the filter's time."""
+        return [self.px, self.py, self.pz]
+
+    @property
+    def v(self) -> list[float]:
+        """Mean velocity (m/s, world) at the filter's time."""
+        return [self.vx, self.vy, self.vz]
 
     def position_std(self) -> float:
         """Current 1-sigma position uncertainty per axis (m)."""
