@@ -26,6 +26,7 @@ GROUP = "swooper_rt_tick"
 """mypyc group name: the shared library is the top-level module ``swooper_rt_tick__mypyc``."""
 COMPILED = (
     "swooper_rt/vecmath.py",
+    "swooper_rt/estimates.py",
     "swooper_rt/estimation/estimator.py",
     "swooper_rt/estimation/gates.py",
     "swooper_rt/estimation/kalman.py",

@@ -1,5 +1,10 @@
 """Plain data passed between drivers, estimation and control.
 
+The samples that come off the wire (poses, IMU, FC status) are defined here and are not
+compiled: a malformed one must still be constructible, then counted and dropped by the
+estimator. The estimates and the command the tick derives are in
+:mod:`swooper_rt.estimates` (compiled with the tick) and re-exported here.
+
 Everything here is SI and in the project's frames (see docs/architecture.md):
 world = mocap frame, right-handed, z up; body = FLU (x forward, y left, z up).
 Quaternions are scalar-first ``(w, x, y, z)`` and rotate body vectors into the
@@ -12,6 +17,14 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+# what the tick derives (compiled with it): re-exported, the one import place stays here
+from swooper_rt.estimates import CtbrCommand, ObjectEstimate, StateEstimate
+
+__all__ = [
+    "CtbrCommand", "FcStatus", "ImuSample", "Inbox", "ObjectEstimate", "PoseSample",
+    "StateEstimate",
+]  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,20 +71,6 @@ class FcStatus:
     attitude: np.ndarray | None = None  # (3,) roll, pitch, yaw rad (ZYX), FC's own estimate
 
 
-@dataclass(frozen=True, slots=True)
-class CtbrCommand:
-    """Collective thrust + body rates + gripper, in SI.
-
-    ``thrust`` is mass-normalised collective thrust in m/s^2 along body z;
-    ``rates`` body rates in rad/s, FLU; ``gripper`` normalised width
-    (-1 closed, +1 open).
-    """
-
-    thrust: float
-    rates: np.ndarray  # (3,) rad/s, body FLU
-    gripper: float
-
-
 @dataclass(slots=True)
 class Inbox:
     """Samples the driver tasks delivered since the last control tick.
@@ -106,38 +105,3 @@ class Inbox:
         mocap, imu, status = self.mocap, self.imu, self.fc_status
         self.mocap, self.imu = [], []
         return mocap, imu, status
-
-
-@dataclass(frozen=True, slots=True)
-class StateEstimate:
-    """The drone's fused state at time ``t`` (world z-up, body FLU, SI).
-
-    ``mocap_age`` / ``imu_age`` are seconds since the last accepted sample of
-    each source (``inf`` before the first one); ``valid`` is False until the
-    first accepted mocap pose.
-    """
-
-    t: float
-    position: np.ndarray  # (3,) m, world
-    velocity: np.ndarray  # (3,) m/s, world
-    quaternion: np.ndarray  # (4,) w, x, y, z
-    euler: np.ndarray  # (3,) roll, pitch, yaw rad, ZYX
-    omega: np.ndarray  # (3,) rad/s, body FLU
-    accel: np.ndarray  # (3,) specific force m/s^2, body FLU (IMU)
-    mocap_age: float
-    imu_age: float
-    mocap_rate_hz: float
-    valid: bool
-
-
-@dataclass(frozen=True, slots=True)
-class ObjectEstimate:
-    """The target object's pose at time ``t`` (last accepted mocap pose, held)."""
-
-    t: float
-    position: np.ndarray  # (3,) m, world
-    quaternion: np.ndarray  # (4,) w, x, y, z
-    yaw: float  # rad
-    tilt: float  # rad between the object's z axis and world z
-    age: float
-    valid: bool

@@ -11,6 +11,7 @@ of examples (default 60).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from typing import Any
@@ -234,7 +235,7 @@ def snapshot(est: Estimator, t: float) -> list[Any]:
     e, o = est.estimate(t), est.object_estimate(t)
     out: list[Any] = []
     for x in (e, o):
-        for name in x.__slots__:  # type: ignore[attr-defined]
+        for name in (f.name for f in dataclasses.fields(x)):
             v = getattr(x, name)
             out.append(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
     return out

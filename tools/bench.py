@@ -197,11 +197,15 @@ def random_policy_file(folder: Path) -> str:
 
 
 def bench_ticks(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
+    """Tick compute over ``repeats`` replays (classical pilot, and a random-weight policy):
+    percentiles of every tick of every replay, and the p99 over ticks of each tick's
+    median across the replays (what the tick costs, without this machine's interrupt and
+    steal hits, which land on a different tick in each replay)."""
     out: dict[str, Any] = {"ticks_per_mission": len(calls)}
-    samples: list[float] = []
-    for _ in range(repeats):
-        samples += replay_ticks(fresh_core(cfg, "classical"), calls)
-    out["classical"] = percentiles_us(samples)
+    runs = [replay_ticks(fresh_core(cfg, "classical"), calls) for _ in range(repeats)]
+    out["classical"] = percentiles_us([x for run in runs for x in run])
+    per_tick = np.median(np.asarray(runs), axis=0)
+    out["classical"]["per_tick_median_p99"] = float(np.percentile(per_tick, 99)) * 1e6
     with tempfile.TemporaryDirectory() as tmp:
         pf = random_policy_file(Path(tmp))
         samples = []
@@ -209,6 +213,31 @@ def bench_ticks(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
             samples += replay_ticks(fresh_core(cfg, "policy", pf), calls)
     out["policy"] = percentiles_us(samples)
     return out
+
+
+def bench_machine_floor(target_us: float, n: int) -> dict[str, float]:
+    """The same percentiles for a fixed piece of work as long as the tick's median (a
+    float loop, sized here): how much of a p99 this machine's interrupts and steal add to
+    any ``target_us`` of compute."""
+
+    def work(k: int) -> float:
+        s = 0.0
+        for i in range(k):
+            s += i * 0.5
+        return s
+
+    clock = time.perf_counter
+    k = 1000
+    for _ in range(3):  # size the loop to the target
+        t0 = clock()
+        work(k)
+        k = max(1, int(k * target_us * 1e-6 / max(clock() - t0, 1e-9)))
+    out = []
+    for _ in range(n):
+        t0 = clock()
+        work(k)
+        out.append(clock() - t0)
+    return percentiles_us(out)
 
 
 TICK_STAGES: tuple[tuple[str, str, str], ...] = (
@@ -287,9 +316,11 @@ def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, An
     import swooper_rt
 
     cfg = load_config(default_config_path(True))
+    ticks = bench_ticks(cfg, calls, 1 if quick else 5)
     out: dict[str, Any] = {
         "compiled": {"compiled": swooper_rt.COMPILED, "why": swooper_rt.COMPILED_WHY},
-        "tick_bench": bench_ticks(cfg, calls, 1 if quick else 5),
+        "tick_bench": ticks,
+        "machine_floor": bench_machine_floor(ticks["classical"]["median"], 200 if quick else 2200),
     }
     if stages:
         out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
@@ -515,6 +546,9 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_us_max=res["tick_bench"]["classical"]["max"],
         tick_policy_us_p50=res["tick_bench"]["policy"]["median"],
         tick_policy_us_p99=res["tick_bench"]["policy"]["p99"],
+        tick_us_per_tick_median_p99=res["tick_bench"]["classical"]["per_tick_median_p99"],
+        machine_floor_us_p50=installed["machine_floor"]["median"],
+        machine_floor_us_p99=installed["machine_floor"]["p99"],
         tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
         tick_pure_us_p99=res["tick_bench_pure"]["classical"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
@@ -546,6 +580,10 @@ def table(res: dict[str, Any]) -> str:
         ("NumPy speed-up vs SB3 predict", f"{f(res['numpy_speedup_vs_sb3'])}x", ">= 20x"),
         ("tick compute p50 / p99 / max (us)", f"{f(res['tick_us_p50'])} / "
          f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", "<= 100 us p99"),
+        ("tick compute, p99 of each tick's median over the replays (us)",
+         f(res["tick_us_per_tick_median_p99"]), ""),
+        ("machine floor: fixed work of the tick's median, p50 / p99 (us)",
+         f"{f(res['machine_floor_us_p50'])} / {f(res['machine_floor_us_p99'])}", ""),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
          f"{f(res['tick_policy_us_p99'])}", ""),
         ("tick compute, pure-Python modules p50 / p99 (us)", f"{f(res['tick_pure_us_p50'])} / "
