@@ -39,8 +39,8 @@ def compiled_status(
         manifest = json.loads(manifest_path.read_text())
         modules: dict[str, str] = manifest["modules"]
         group = manifest["group"]
-    except FileNotFoundError:
-        return False, "pure Python (not compiled at install)", []
+    except FileNotFoundError:  # extensions left from an earlier build must not load either
+        return False, "pure Python (not compiled at install)", _extension_modules(root)
     except (OSError, ValueError, KeyError, TypeError) as e:
         return False, f"pure Python ({manifest_path.name} unreadable: {e})", []
     names = list(modules)
@@ -57,6 +57,16 @@ def compiled_status(
     if importlib.util.find_spec(f"{group}__mypyc") is None:
         return False, "pure Python (the compiled library is missing: the C build failed)", names
     return True, f"compiled with mypyc ({len(names)} modules)", names
+
+
+def _extension_modules(root: Path) -> list[str]:
+    """Modules under ``root/swooper_rt`` that have both a compiled extension and a ``.py``."""
+    names = []
+    for ext in (root / "swooper_rt").rglob("*.so"):
+        source = ext.with_name(ext.name.split(".", 1)[0] + ".py")
+        if source.exists():
+            names.append(".".join(source.relative_to(root).with_suffix("").parts))
+    return sorted(names)
 
 
 class _SourceFinder(importlib.abc.MetaPathFinder):

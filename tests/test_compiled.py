@@ -64,6 +64,14 @@ def test_the_environment_switch_and_a_missing_library_fall_back(tree) -> None:
 def test_no_or_a_broken_manifest_is_pure_python(tmp_path) -> None:
     ok, why, names = compiled_status(tmp_path / "missing.json", tmp_path, env={})
     assert not ok and names == [] and "not compiled" in why
+    # extensions left from an earlier compiled build: named, so that their .py files load
+    pkg = tmp_path / "swooper_rt" / "control"
+    pkg.mkdir(parents=True)
+    (pkg / "core.py").write_text("")
+    (pkg / "core.cpython-311-x86_64-linux-gnu.so").write_bytes(b"")
+    (pkg / "orphan.cpython-311-x86_64-linux-gnu.so").write_bytes(b"")
+    ok, _, names = compiled_status(tmp_path / "missing.json", tmp_path, env={})
+    assert not ok and names == ["swooper_rt.control.core"]
     bad = tmp_path / "_compiled.json"
     bad.write_text("{not json")
     ok, why, _ = compiled_status(bad, tmp_path, env={})
