@@ -4,7 +4,8 @@ Everything else about the package is in pyproject.toml. The modules in ``COMPILE
 ones ``FlightCore.step`` runs every 30 Hz tick; mypyc turns their type-annotated Python into
 a C extension (same source, same behaviour, ~2x faster tick). The build falls back to the
 pure-Python package when mypyc or a C compiler is missing, or when ``SWOOPER_RT_PURE=1`` is
-set at install time; ``swooper-rt check`` says which one runs.
+set at install time; ``swooper-rt check`` says which one runs. ``SWOOPER_RT_REQUIRE_COMPILED=1``
+(CI) makes a failing mypyc an install error instead.
 
 The build also writes ``swooper_rt/_compiled.json`` (the compiled modules and the sha256 of
 the source each was compiled from): at import, ``swooper_rt`` loads the pure-Python modules
@@ -74,6 +75,12 @@ def compiled_extensions() -> list:
     try:
         args = ["--follow-imports=silent", "--ignore-missing-imports", *COMPILED]
         exts = mypycify(args, opt_level="3", group_name=GROUP)
+    except (Exception, SystemExit) as e:  # mypyc exits on a type error in the sources
+        if os.environ.get("SWOOPER_RT_REQUIRE_COMPILED", "") not in ("", "0"):
+            raise
+        print(f"swooper-rt: mypyc failed ({e!r}): pure-Python build", file=sys.stderr)
+        MANIFEST.unlink(missing_ok=True)
+        return []
     finally:
         os.chdir(cwd)
     for ext in exts:

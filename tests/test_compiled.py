@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -78,6 +79,14 @@ def test_no_or_a_broken_manifest_is_pure_python(tmp_path) -> None:
     assert not ok and "unreadable" in why
 
 
+@pytest.mark.skipif(
+    os.environ.get("SWOOPER_RT_REQUIRE_COMPILED", "") in ("", "0"),
+    reason="SWOOPER_RT_REQUIRE_COMPILED not set (CI sets it)",
+)
+def test_a_build_that_must_be_compiled_is() -> None:
+    assert swooper_rt.COMPILED, swooper_rt.COMPILED_WHY
+
+
 def _module_files(env: dict[str, str]) -> dict[str, str]:
     code = (
         "import json, swooper_rt, swooper_rt.control.core as c, swooper_rt.estimation.kalman as k;"
@@ -92,8 +101,6 @@ def _module_files(env: dict[str, str]) -> dict[str, str]:
 
 @pytest.mark.skipif(not swooper_rt.COMPILED, reason=swooper_rt.COMPILED_WHY)
 def test_the_switch_loads_the_python_sources_past_the_extensions() -> None:
-    import os
-
     compiled = _module_files(dict(os.environ))
     pure = _module_files({**os.environ, "SWOOPER_RT_PURE": "1"})
     assert compiled["compiled"] and not compiled["core"].endswith(".py")
@@ -123,7 +130,6 @@ def test_compiled_and_pure_python_fly_the_same_mission_to_the_last_bit() -> None
     """Every tick's channels, phase, gripper, estimate and events of one lockstep twin
     mission: the compiled modules compute exactly what their Python source does."""
     pytest.importorskip("pybullet")
-    import os
 
     runs = {}
     for pure in ("0", "1"):
