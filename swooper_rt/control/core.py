@@ -375,13 +375,9 @@ class FlightCore:
         """Feed the tick's samples to the estimator merged in time order (each mocap update
         is predicted with the IMU sample current at its time); returns the IMU samples the
         estimator accepted, the only ones OTE and the inertial tracker may use."""
-        untrusted: list[Any] = mocap  # any field may hold anything until the estimator gates it
-        t_mocap = [_time_key(s.t) for s in untrusted]
-        untrusted = imu
-        t_imu = [_time_key(s.t) for s in untrusted]
         estimator = self.estimator
         accepted: list[ImuSample] = []
-        for is_imu, k in time_order(t_mocap, t_imu):
+        for is_imu, k in time_order(_time_keys(mocap), _time_keys(imu)):
             if is_imu:
                 if estimator.add_imu(imu[k]):
                     accepted.append(imu[k])
@@ -577,6 +573,11 @@ def time_order(t_a: list[float], t_b: list[float]) -> list[tuple[bool, int]]:
 
 def _ascending(ts: list[float]) -> bool:
     return all(ts[k] >= ts[k - 1] for k in range(1, len(ts)))
+
+
+def _time_keys(samples: list[Any]) -> list[float]:
+    """Sort keys of the samples' times (any field may hold anything until it is gated)."""
+    return [_time_key(s.t) for s in samples]
 
 
 def _time_key(t: object) -> float:
