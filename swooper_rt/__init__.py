@@ -28,22 +28,25 @@ def _source(module: str, root: Path = _HERE.parent) -> Path:
 def compiled_status(
     manifest_path: Path = _MANIFEST, root: Path = _HERE.parent, env: dict | None = None
 ) -> tuple[bool, str, list[str]]:
-    """(use the compiled modules, why, the module names the build compiled).
+    """(use the compiled modules, why, the modules to import from source when not).
 
-    Compiled only when ``manifest_path`` (written by ``setup.py``) is readable, the source
-    of every compiled module under ``root`` still has the sha256 it was compiled from,
-    ``SWOOPER_RT_PURE`` is unset (or 0) in ``env`` and the shared library is importable.
+    The last is every module the manifest names plus any with an extension left beside
+    its ``.py`` (an earlier build), so that no stale extension loads. Compiled only when
+    ``manifest_path`` (written by ``setup.py``) is readable, the source of every compiled
+    module under ``root`` still has the sha256 it was compiled from, ``SWOOPER_RT_PURE``
+    is unset (or 0) in ``env`` and the shared library is importable.
     """
     env = os.environ if env is None else env
     try:
         manifest = json.loads(manifest_path.read_text())
         modules: dict[str, str] = manifest["modules"]
         group = manifest["group"]
-    except FileNotFoundError:  # extensions left from an earlier build must not load either
+    except FileNotFoundError:
         return False, "pure Python (not compiled at install)", _extension_modules(root)
     except (OSError, ValueError, KeyError, TypeError) as e:
-        return False, f"pure Python ({manifest_path.name} unreadable: {e})", []
-    names = list(modules)
+        why = f"pure Python ({manifest_path.name} unreadable: {e})"
+        return False, why, _extension_modules(root)
+    names = sorted(set(modules) | set(_extension_modules(root)))
     if env.get("SWOOPER_RT_PURE", "") not in ("", "0"):
         return False, "pure Python (SWOOPER_RT_PURE is set)", names
     for name, sha in modules.items():

@@ -45,6 +45,16 @@ def test_an_edited_source_falls_back_to_pure_python_and_names_it(tree) -> None:
     assert not ok and "pkg.mod changed" in why and names == ["pkg.mod"]
 
 
+def test_a_fallback_also_bypasses_extensions_the_manifest_does_not_name(tree) -> None:
+    manifest, root = tree
+    (root / "pkg" / "mod.py").write_text("x = 2\n")
+    (root / "swooper_rt").mkdir()
+    (root / "swooper_rt" / "old.py").write_text("")
+    (root / "swooper_rt" / "old.cpython-311-x86_64-linux-gnu.so").write_bytes(b"")
+    ok, _, names = compiled_status(manifest, root, env={})
+    assert not ok and names == ["pkg.mod", "swooper_rt.old"]
+
+
 def test_a_deleted_source_falls_back(tree) -> None:
     manifest, root = tree
     (root / "pkg" / "mod.py").unlink()
@@ -75,8 +85,9 @@ def test_no_or_a_broken_manifest_is_pure_python(tmp_path) -> None:
     assert not ok and names == ["swooper_rt.control.core"]
     bad = tmp_path / "_compiled.json"
     bad.write_text("{not json")
-    ok, why, _ = compiled_status(bad, tmp_path, env={})
+    ok, why, names = compiled_status(bad, tmp_path, env={})
     assert not ok and "unreadable" in why
+    assert names == ["swooper_rt.control.core"]  # the leftover extension is bypassed too
 
 
 @pytest.mark.skipif(
