@@ -2,16 +2,36 @@
 
 SI and the project's frames (see :mod:`swooper_rt.samples`). Compiled with the tick
 (``setup.py``), so every ``__init__`` is written out (a dataclass-generated one would run
-interpreted) and the types are checked when an estimate is built. Not frozen: a compiled
-``__init__`` cannot assign a frozen dataclass's fields; treat them as read-only all the
-same (consumers that need another value build a new one).
+interpreted) and the types are checked when an estimate is built.
+
+The estimates hold their vectors as tuples of Python floats (``position_f``,
+``velocity_f``, ...), which is what the tick computes with; the NumPy arrays of the same
+values (``position``, ``velocity``, ...) are built on first read, once, and are
+read-only. Building six small arrays per tick cost more than all the float arithmetic
+that reads them; most ticks nobody but the recorder and the telemetry asks for them,
+after the tick. Treat an estimate as immutable.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
+from swooper_rt.vecmath import quat4, vec3
+
+Vec3 = tuple[float, float, float]
+"""Three components as Python floats."""
+Quat = tuple[float, float, float, float]
+"""A quaternion ``(w, x, y, z)`` as Python floats."""
+
+
+def frozen_array(v: tuple[float, ...]) -> np.ndarray:
+    """A read-only float64 array of ``v`` (a cached view of an estimate's floats)."""
+    a = np.array(v)
+    a.flags.writeable = False
+    return a
 
 
 @dataclass(slots=True, init=False)
@@ -33,80 +53,170 @@ class CtbrCommand:
         self.gripper = gripper
 
 
-@dataclass(slots=True, init=False)
 class StateEstimate:
     """The drone's fused state at time ``t`` (world z-up, body FLU, SI).
 
-    ``mocap_age`` / ``imu_age`` are seconds since the last accepted sample of
-    each source (``inf`` before the first one); ``valid`` is False until the
-    first accepted mocap pose.
+    Vectors (as floats in the ``*_f`` attributes, as read-only arrays in the properties
+    of the same name without ``_f``): ``position`` m, world; ``velocity`` m/s, world;
+    ``quaternion`` ``(w, x, y, z)`` body -> world; ``euler`` roll, pitch, yaw rad (ZYX);
+    ``omega`` body rates rad/s, FLU; ``accel`` specific force m/s^2, body FLU (IMU).
+    ``mocap_age`` / ``imu_age`` are seconds since the last accepted sample of each source
+    (``inf`` before the first one); ``valid`` is False until the first accepted mocap
+    pose. The constructor takes each vector as any float sequence or array.
     """
 
     t: float
-    position: np.ndarray  # (3,) m, world
-    velocity: np.ndarray  # (3,) m/s, world
-    quaternion: np.ndarray  # (4,) w, x, y, z
-    euler: np.ndarray  # (3,) roll, pitch, yaw rad, ZYX
-    omega: np.ndarray  # (3,) rad/s, body FLU
-    accel: np.ndarray  # (3,) specific force m/s^2, body FLU (IMU)
+    position_f: Vec3
+    velocity_f: Vec3
+    quaternion_f: Quat
+    euler_f: Vec3
+    omega_f: Vec3
+    accel_f: Vec3
     mocap_age: float
     imu_age: float
     mocap_rate_hz: float
     valid: bool
+    _position: np.ndarray | None
+    _velocity: np.ndarray | None
+    _quaternion: np.ndarray | None
+    _euler: np.ndarray | None
+    _omega: np.ndarray | None
+    _accel: np.ndarray | None
 
     def __init__(
         self,
         t: float,
-        position: np.ndarray,
-        velocity: np.ndarray,
-        quaternion: np.ndarray,
-        euler: np.ndarray,
-        omega: np.ndarray,
-        accel: np.ndarray,
+        position: Sequence[float] | np.ndarray,
+        velocity: Sequence[float] | np.ndarray,
+        quaternion: Sequence[float] | np.ndarray,
+        euler: Sequence[float] | np.ndarray,
+        omega: Sequence[float] | np.ndarray,
+        accel: Sequence[float] | np.ndarray,
         mocap_age: float,
         imu_age: float,
         mocap_rate_hz: float,
         valid: bool,
     ) -> None:
         self.t = t
-        self.position = position
-        self.velocity = velocity
-        self.quaternion = quaternion
-        self.euler = euler
-        self.omega = omega
-        self.accel = accel
+        self.position_f = vec3(position)
+        self.velocity_f = vec3(velocity)
+        self.quaternion_f = quat4(quaternion)
+        self.euler_f = vec3(euler)
+        self.omega_f = vec3(omega)
+        self.accel_f = vec3(accel)
         self.mocap_age = mocap_age
         self.imu_age = imu_age
         self.mocap_rate_hz = mocap_rate_hz
         self.valid = valid
+        self._position = self._velocity = self._quaternion = None
+        self._euler = self._omega = self._accel = None
+
+    @property
+    def position(self) -> np.ndarray:
+        a = self._position
+        if a is None:
+            a = self._position = frozen_array(self.position_f)
+        return a
+
+    @property
+    def velocity(self) -> np.ndarray:
+        a = self._velocity
+        if a is None:
+            a = self._velocity = frozen_array(self.velocity_f)
+        return a
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        a = self._quaternion
+        if a is None:
+            a = self._quaternion = frozen_array(self.quaternion_f)
+        return a
+
+    @property
+    def euler(self) -> np.ndarray:
+        a = self._euler
+        if a is None:
+            a = self._euler = frozen_array(self.euler_f)
+        return a
+
+    @property
+    def omega(self) -> np.ndarray:
+        a = self._omega
+        if a is None:
+            a = self._omega = frozen_array(self.omega_f)
+        return a
+
+    @property
+    def accel(self) -> np.ndarray:
+        a = self._accel
+        if a is None:
+            a = self._accel = frozen_array(self.accel_f)
+        return a
+
+    def __repr__(self) -> str:
+        return (
+            f"StateEstimate(t={self.t!r}, position={self.position_f!r}, "
+            f"velocity={self.velocity_f!r}, quaternion={self.quaternion_f!r}, "
+            f"euler={self.euler_f!r}, omega={self.omega_f!r}, accel={self.accel_f!r}, "
+            f"mocap_age={self.mocap_age!r}, imu_age={self.imu_age!r}, "
+            f"mocap_rate_hz={self.mocap_rate_hz!r}, valid={self.valid!r})"
+        )
 
 
-@dataclass(slots=True, init=False)
 class ObjectEstimate:
-    """The target object's pose at time ``t`` (last accepted mocap pose, held)."""
+    """The target object's pose at time ``t`` (last accepted mocap pose, held).
+
+    ``position`` m, world and ``quaternion`` ``(w, x, y, z)`` as floats (``*_f``) and as
+    read-only arrays; ``yaw`` rad; ``tilt`` rad between the object's z axis and world z;
+    ``age`` s since the pose was accepted.
+    """
 
     t: float
-    position: np.ndarray  # (3,) m, world
-    quaternion: np.ndarray  # (4,) w, x, y, z
-    yaw: float  # rad
-    tilt: float  # rad between the object's z axis and world z
+    position_f: Vec3
+    quaternion_f: Quat
+    yaw: float
+    tilt: float
     age: float
     valid: bool
+    _position: np.ndarray | None
+    _quaternion: np.ndarray | None
 
     def __init__(
         self,
         t: float,
-        position: np.ndarray,
-        quaternion: np.ndarray,
+        position: Sequence[float] | np.ndarray,
+        quaternion: Sequence[float] | np.ndarray,
         yaw: float,
         tilt: float,
         age: float,
         valid: bool,
     ) -> None:
         self.t = t
-        self.position = position
-        self.quaternion = quaternion
+        self.position_f = vec3(position)
+        self.quaternion_f = quat4(quaternion)
         self.yaw = yaw
         self.tilt = tilt
         self.age = age
         self.valid = valid
+        self._position = self._quaternion = None
+
+    @property
+    def position(self) -> np.ndarray:
+        a = self._position
+        if a is None:
+            a = self._position = frozen_array(self.position_f)
+        return a
+
+    @property
+    def quaternion(self) -> np.ndarray:
+        a = self._quaternion
+        if a is None:
+            a = self._quaternion = frozen_array(self.quaternion_f)
+        return a
+
+    def __repr__(self) -> str:
+        return (
+            f"ObjectEstimate(t={self.t!r}, position={self.position_f!r}, "
+            f"quaternion={self.quaternion_f!r}, yaw={self.yaw!r}, tilt={self.tilt!r}, "
+            f"age={self.age!r}, valid={self.valid!r})"
+        )

@@ -41,24 +41,41 @@ def clamp(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
 
 
+def vec3(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """The three components of ``v`` (a sequence or an array) as a tuple of floats."""
+    if type(v) is np.ndarray:
+        v = v.tolist()
+    if len(v) != 3:
+        raise ValueError(f"expected a 3-vector, got {len(v)} values")
+    x, y, z = v
+    return (float(x), float(y), float(z))
+
+
+def quat4(q: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
+    """The four components ``(w, x, y, z)`` of ``q`` as a tuple of floats."""
+    if type(q) is np.ndarray:
+        q = q.tolist()
+    if len(q) != 4:
+        raise ValueError(f"expected 4 quaternion components, got {len(q)}")
+    w, x, y, z = q
+    return (float(w), float(x), float(y), float(z))
+
+
 def floats3(v: np.ndarray | Sequence[float]) -> list[float]:
     """The three components of ``v`` as Python floats."""
-    out = v.tolist() if type(v) is np.ndarray else [float(c) for c in v]
-    if len(out) != 3:
-        raise ValueError(f"expected a 3-vector, got {len(out)} values")
-    return out
+    return list(vec3(v))
 
 
 def norm3(v: np.ndarray | Sequence[float]) -> float:
     """Euclidean norm of a 3-vector."""
-    x, y, z = floats3(v)
+    x, y, z = vec3(v)
     return math.sqrt(x * x + y * y + z * z)
 
 
 def dist3(a: np.ndarray | Sequence[float], b: np.ndarray | Sequence[float]) -> float:
     """Euclidean distance between two 3-vectors."""
-    ax, ay, az = floats3(a)
-    bx, by, bz = floats3(b)
+    ax, ay, az = vec3(a)
+    bx, by, bz = vec3(b)
     dx, dy, dz = ax - bx, ay - by, az - bz
     return math.sqrt(dx * dx + dy * dy + dz * dz)
 

@@ -11,7 +11,6 @@ of examples (default 60).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 from typing import Any
@@ -234,11 +233,18 @@ def snapshot(est: Estimator, t: float) -> list[Any]:
     """Everything the estimator reports at ``t`` (drone and object), as plain values."""
     e, o = est.estimate(t), est.object_estimate(t)
     out: list[Any] = []
-    for x in (e, o):
-        for name in (f.name for f in dataclasses.fields(x)):
+    for x, names in ((e, STATE_FIELDS), (o, OBJECT_FIELDS)):
+        for name in names:
             v = getattr(x, name)
             out.append(np.asarray(v).tolist() if isinstance(v, np.ndarray) else v)
     return out
+
+
+STATE_FIELDS = (
+    "t", "position", "velocity", "quaternion", "euler", "omega", "accel", "mocap_age",
+    "imu_age", "mocap_rate_hz", "valid",
+)  # fmt: skip
+OBJECT_FIELDS = ("t", "position", "quaternion", "yaw", "tilt", "age", "valid")
 
 
 def same(a: list[Any], b: list[Any]) -> bool:

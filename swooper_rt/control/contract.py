@@ -20,7 +20,7 @@ import numpy as np
 
 from swooper_rt.estimation.rotations import wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
-from swooper_rt.vecmath import clamp
+from swooper_rt.vecmath import clamp, vec3
 
 GRAVITY = 9.80665
 
@@ -118,20 +118,23 @@ def build_observation(
     pitch, the yaw error and the body rates do not depend on it. Without it the
     world-frame errors would not tell the policy which way its body points."""
     c, s = math.cos(frame_yaw), math.sin(frame_yaw)
-    px, py, pz = est.position.tolist()
-    dx, dy, dz = np.asarray(p_desired, dtype=float).tolist()
+    px, py, pz = est.position_f
+    dx, dy, dz = vec3(p_desired)
     ex, ey, ez = px - dx, py - dy, pz - dz
-    vx, vy, vz = est.velocity.tolist()
-    roll, pitch, yaw = est.euler.tolist()
-    obs = np.empty(OBS_DIM)
-    obs[:9] = (
-        c * ex + s * ey, -s * ex + c * ey, ez,
-        roll, pitch, wrap_angle(yaw - yaw_desired),
-        c * vx + s * vy, -s * vx + c * vy, vz,
+    vx, vy, vz = est.velocity_f
+    roll, pitch, yaw = est.euler_f
+    wx, wy, wz = est.omega_f
+    a0, a1, a2, a3, a4 = prev_action.tolist() if type(prev_action) is np.ndarray else prev_action
+    return np.array(
+        [
+            c * ex + s * ey, -s * ex + c * ey, ez,
+            roll, pitch, wrap_angle(yaw - yaw_desired),
+            c * vx + s * vy, -s * vx + c * vy, vz,
+            wx, wy, wz,
+            a0, a1, a2, a3, a4,
+        ],
+        dtype=float,
     )  # fmt: skip
-    obs[9:12] = est.omega
-    obs[12:17] = prev_action
-    return obs
 
 
 def choose_grasp_yaw(object_yaw: float, current_yaw: float) -> float:

@@ -236,8 +236,8 @@ class FlightCore:
         self._blind_braked = False
         self._blind_descent_t = 0.0
         self._bias_z = 0.0
-        self._ins_q = np.array([1.0, 0.0, 0.0, 0.0])
-        self._ins_v = np.zeros(3)
+        self._ins_q: tuple[float, ...] | np.ndarray = (1.0, 0.0, 0.0, 0.0)
+        self._ins_v: tuple[float, ...] | np.ndarray = (0.0, 0.0, 0.0)
         self._ins_t = 0.0
         self._impact = False
         self._events: list[str] = []
@@ -303,8 +303,8 @@ class FlightCore:
         if landed_after_fault and (self.supervisor.level < Level.DISARM or not flying):
             self.supervisor.reset(t)
 
-        if not self._pilot_active and math.isfinite(float(est.euler[2])):
-            self.policy_frame_yaw = float(est.euler[2])
+        if not self._pilot_active and math.isfinite(est.euler_f[2]):
+            self.policy_frame_yaw = est.euler_f[2]
         frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
         obs = build_observation(est, out.position, out.yaw, self.prev_action, frame_yaw)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
@@ -321,7 +321,7 @@ class FlightCore:
             action = encode_action(cmd, self.scaling)
             pilot_name = "off"
 
-        airborne = float(est.position[2] - self.mission.home[2]) > 0.1
+        airborne = est.position_f[2] - float(self.mission.home[2]) > 0.1
         # the thrust model holds only in free flight: not resting on the ground or a table
         in_flight = armed and out.phase in FLYING_PHASES and airborne and cmd.thrust > 0.6 * GRAVITY
         for s in imu:
@@ -446,18 +446,18 @@ class FlightCore:
         """
         fresh = est.valid and est.mocap_age <= FRESH_FOR_INERTIAL_S
         if fresh:
-            self._ins_q = np.array(est.quaternion, dtype=float)
-            self._ins_v = np.array(est.velocity, dtype=float)
+            self._ins_q = est.quaternion_f
+            self._ins_v = est.velocity_f
             self._ins_t = est.t
             # at rest on the ground the vertical specific force is exactly g: calibrate fast
             # there; in tracked flight refine slowly (true vertical accel averages ~0)
             grounded = self.mission.phase not in FLYING_PHASES
-            vx, vy, vz = self._ins_v.tolist()
+            vx, vy, vz = est.velocity_f
             still = math.sqrt(vx * vx + vy * vy + vz * vz) < 0.05
             alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
-            airborne = float(est.position[2]) - float(self.mission.home[2]) > 0.2
+            airborne = est.position_f[2] - float(self.mission.home[2]) > 0.2
             if imu and ((grounded and still) or airborne):
-                w, x, y, z = self._ins_q.tolist()
+                w, x, y, z = est.quaternion_f
                 r20, r21, r22 = rotmat_entries(w, x, y, z)[6:]  # world z row of R
                 bias = self._bias_z
                 for s in imu:
@@ -477,7 +477,7 @@ class FlightCore:
             self._ins_q = quat_integrate_body_rates(self._ins_q, s.gyro, dt)
             a = quat_to_rotmat(self._ins_q) @ s.accel
             a[2] -= GRAVITY + self._bias_z
-            self._ins_v += a * dt
+            self._ins_v = self._ins_v + a * dt
             if a[2] > IMPACT_MPS2:
                 self._impact = True
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import GRAVITY
-from swooper_rt.estimation.rotations import quat_to_rotmat, rotmat_entries
+from swooper_rt.estimation.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp
 
@@ -115,7 +115,8 @@ def attitude_error(r: np.ndarray, r_des: np.ndarray) -> np.ndarray:
 
 def _vertical(thrust: float, est: StateEstimate) -> float:
     """World-vertical component (m/s^2) of a collective thrust applied at attitude ``est``."""
-    return thrust * float(quat_to_rotmat(est.quaternion)[2, 2])
+    w, x, y, z = est.quaternion_f
+    return thrust * rotmat_entries(w, x, y, z)[8]
 
 
 class FallbackController:
@@ -164,8 +165,8 @@ class FallbackController:
         cfg = self.cfg
         dt = 0.0 if self._t_last is None else max(0.0, min(t - self._t_last, 0.1))
         self._t_last = t
-        px, py, pz = est.position.tolist()
-        vx, vy, vz = est.velocity.tolist()
+        px, py, pz = est.position_f
+        vx, vy, vz = est.velocity_f
         sx, sy, sz = sp.position.tolist()
         svx, svy, svz = sp.velocity.tolist()
         sax, say, saz = sp.acceleration.tolist()
@@ -192,7 +193,7 @@ class FallbackController:
             else:
                 az += self._fade * k
         ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
-        w, x, y, z = est.quaternion.tolist()
+        w, x, y, z = est.quaternion_f
         r = rotmat_entries(w, x, y, z)
         thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
         inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)

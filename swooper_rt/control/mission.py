@@ -158,6 +158,10 @@ class Mission:
         self._confirm_rel = np.zeros(3)
         self._lost_since: float | None = None
         self.t_armed = -math.inf
+        self._grasp_offset = np.asarray(cfg.grasp_offset_m, dtype=float)
+        gx, gy, gz = cfg.grasp_offset_m
+        self._held_rel = (-float(gx), -float(gy), -float(gz))
+        """Where a grasped object sits relative to the drone, body axes (m): minus the offset."""
 
     # ------------------------------------------------------------------ commands
 
@@ -230,8 +234,8 @@ class Mission:
     def abort(self, t: float, est: StateEstimate, reason: str) -> None:
         """Enter ABORT from outside (safety supervisor): hover where we are, then land."""
         if self.phase in FLYING_PHASES and self.phase not in (Phase.ABORT, Phase.LAND):
-            self.hold_position = est.position.copy()
-            self.hold_yaw = float(est.euler[2])
+            self.hold_position = np.array(est.position_f)
+            self.hold_yaw = est.euler_f[2]
             self._enter(Phase.ABORT, t, reason)
 
     def land_now(self, t: float, est: StateEstimate, reason: str) -> None:
@@ -255,18 +259,18 @@ class Mission:
         self, t: float, est: StateEstimate, reason: str, xy: np.ndarray | None = None
     ) -> None:
         """Land: first fly level to ``xy`` (default: straight down), then descend."""
-        self._land_from = np.array([est.position[0], est.position[1], est.position[2]])
+        self._land_from = np.array(est.position_f)
         self._climb_xy = None
-        if xy is not None and dist2(est.position, xy) > 0.15:
+        if xy is not None and dist2(est.position_f, xy) > 0.15:
             # travel to the landing point at hover height at least: low, it would sweep
             # through whatever is near (the table, the object)
             self._land_from[:2] = xy
             safe_z = self.cfg.ground_height_m + self.cfg.hover_height_m
-            self._land_from[2] = max(float(est.position[2]), safe_z)
-            self._climb_xy = est.position[:2].copy()
+            self._land_from[2] = max(est.position_f[2], safe_z)
+            self._climb_xy = np.array(est.position_f[:2])
         self._descent_t0 = None
         self._still_since = None
-        self.hold_yaw = float(est.euler[2])
+        self.hold_yaw = est.euler_f[2]
         self._enter(Phase.LAND, t, reason)
 
     def _land_z(self, t: float) -> float:
@@ -281,15 +285,15 @@ class Mission:
         """Start the descent over the landing point; detect touchdown (on any surface)."""
         cfg = self.cfg
         if self._descent_t0 is None:
-            if self._climb_xy is not None and est.position[2] >= self._land_from[2] - 0.1:
+            if self._climb_xy is not None and est.position_f[2] >= self._land_from[2] - 0.1:
                 self._climb_xy = None  # high enough: now travel
-            if dist2(est.position, self._land_from) < 0.15:
+            if dist2(est.position_f, self._land_from) < 0.15:
                 self._descent_t0 = t
             return
         z_des = self._land_z(t)
-        on_ground = est.position[2] <= self.home[2] + cfg.land_touchdown_height_m
-        blocked = z_des < est.position[2] - 0.15  # commanded well below, not moving: resting
-        if (on_ground or blocked) and abs(float(est.velocity[2])) < 0.1:
+        on_ground = est.position_f[2] <= self.home[2] + cfg.land_touchdown_height_m
+        blocked = z_des < est.position_f[2] - 0.15  # commanded well below, not moving: resting
+        if (on_ground or blocked) and abs(est.velocity_f[2]) < 0.1:
             if self._still_since is None:
                 self._still_since = t
             if on_ground or t - self._still_since >= 0.5:
@@ -304,8 +308,8 @@ class Mission:
             if cmd.name == "kill":
                 self.kill(t, "operator kill")
             elif cmd.name == "arm" and p in (Phase.IDLE, Phase.DISARMED):
-                self.home = est.position.copy()
-                self.hold_yaw = float(est.euler[2])
+                self.home = np.array(est.position_f)
+                self.hold_yaw = est.euler_f[2]
                 self.grasped = self.lift_done = False
                 self.t_grasp = None
                 self.t_armed = t
@@ -322,13 +326,12 @@ class Mission:
                 self.abort(t, est, "operator abort")
 
     def _start_takeoff(self, t: float, est: StateEstimate) -> None:
-        self.home = est.position.copy()
-        self.hold_position = np.array(
-            [est.position[0], est.position[1], self.cfg.ground_height_m + self.cfg.hover_height_m]
-        )
+        self.home = np.array(est.position_f)
+        x, y, _ = est.position_f
+        self.hold_position = np.array([x, y, self.cfg.ground_height_m + self.cfg.hover_height_m])
         if self.hold_position[2] < self.home[2] + 0.2:
             self.hold_position[2] = self.home[2] + 0.2
-        self.hold_yaw = float(est.euler[2])
+        self.hold_yaw = est.euler_f[2]
         self._settled_since = None
         self._enter(Phase.TAKEOFF, t, "take off")
 
@@ -343,7 +346,7 @@ class Mission:
             pos, yaw = np.array(target[:3], dtype=float), float(target[3])
             self.targets.override = True
         elif obj.valid:
-            pos, yaw = obj.position.copy(), obj.yaw
+            pos, yaw = np.array(obj.position_f), obj.yaw
             self.targets.override = False
         else:
             self._events.append("grasp refused: object not tracked")
@@ -351,7 +354,7 @@ class Mission:
         g = self.targets
         g.object_position = pos
         g.object_yaw = yaw
-        g.grasp_yaw = choose_grasp_yaw(yaw, float(est.euler[2]))
+        g.grasp_yaw = choose_grasp_yaw(yaw, est.euler_f[2])
         g.grasp_point = pos + np.asarray(self.cfg.grasp_offset_m)
         if self._terminal_override is not None:
             g.terminal = self._terminal_override.copy()
@@ -416,11 +419,11 @@ class Mission:
     def _settled(self, t: float, est: StateEstimate) -> bool:
         """In the hand-over envelope for ``hover_settle_s``: position error and a smoothed
         speed (EMA, 0.3 s) within bounds, so estimate noise alone cannot keep it out."""
-        err = dist3(est.position, self.hold_position)
+        err = dist3(est.position_f, self.hold_position)
         dt = 0.0 if self._speed_t is None else min(max(t - self._speed_t, 0.0), 0.5)
         self._speed_t = t
         alpha = 1.0 - math.exp(-dt / SPEED_SMOOTHING_S) if dt > 0 else 1.0
-        self._speed_ema += alpha * (norm3(est.velocity) - self._speed_ema)
+        self._speed_ema += alpha * (norm3(est.velocity_f) - self._speed_ema)
         speed = self._speed_ema
         inside = (
             err < self.cfg.activation_max_pos_err_m and speed < self.cfg.activation_max_speed_mps
@@ -441,21 +444,21 @@ class Mission:
     ) -> None:
         p, cfg, g = self.phase, self.cfg, self.targets
         if p == Phase.TAKEOFF:
-            if abs(est.position[2] - self.hold_position[2]) < 0.1:
+            if abs(est.position_f[2] - self.hold_position[2]) < 0.1:
                 self._enter(Phase.HOVER, t, "reached hover height")
         elif p in (Phase.APPROACH, Phase.GRASP):
             assert g.grasp_point is not None
             if obj.valid and not g.override:
-                g.object_position = obj.position.copy()
-                g.grasp_point = obj.position + np.asarray(cfg.grasp_offset_m)
+                g.object_position = np.array(obj.position_f)
+                g.grasp_point = g.object_position + self._grasp_offset
                 if math.degrees(obj.tilt) > cfg.object_tilt_abort_deg and not self.grasped:
                     self.abort(t, est, "object knocked over")
                     return
             if t - self.t_phase > cfg.approach_timeout_s and p == Phase.APPROACH:
                 self.abort(t, est, "approach timeout")
                 return
-            dist = dist3(est.position, g.grasp_point)
-            yaw_err = abs(wrap_angle(float(est.euler[2]) - g.grasp_yaw))
+            dist = dist3(est.position_f, g.grasp_point)
+            yaw_err = abs(wrap_angle(est.euler_f[2] - g.grasp_yaw))
             if (
                 p == Phase.APPROACH
                 and dist < cfg.d_dist_m
@@ -470,9 +473,9 @@ class Mission:
                 self.abort(t, est, "grasp timeout")
         elif p == Phase.LIFT:
             assert g.terminal is not None
-            dist = dist3(est.position, g.terminal)
-            yaw_err = abs(wrap_angle(float(est.euler[2]) - math.radians(cfg.terminal_yaw_deg)))
-            obj_ok = (not obj.valid) or dist3(obj.position, est.position) < cfg.d_obj_m
+            dist = dist3(est.position_f, g.terminal)
+            yaw_err = abs(wrap_angle(est.euler_f[2] - math.radians(cfg.terminal_yaw_deg)))
+            obj_ok = (not obj.valid) or dist3(obj.position_f, est.position_f) < cfg.d_obj_m
             if not obj_ok and cfg.grasp_detection == "tracked":
                 if self._lost_since is None:
                     self._lost_since = t
@@ -509,8 +512,7 @@ class Mission:
         assert self.targets.grasp_point is not None
         if cfg.grasp_detection == "tracked" and obj.valid:
             rel = self._object_in_body(est, obj)
-            expected = -np.asarray(cfg.grasp_offset_m)
-            near = dist3(rel, expected) < cfg.grasp_max_offset_m
+            near = dist3(rel, self._held_rel) < cfg.grasp_max_offset_m
             upright = math.degrees(obj.tilt) < cfg.object_tilt_abort_deg
             if near and closed and upright:
                 if self._confirm_since is None:
@@ -523,7 +525,7 @@ class Mission:
             self._confirm_since = None
             return False
         # timed fallback: object not tracked
-        at_point = dist3(est.position, self.targets.grasp_point) < cfg.d_dist_m * 2
+        at_point = dist3(est.position_f, self.targets.grasp_point) < cfg.d_dist_m * 2
         if at_point and closed:
             if self._close_since is None:
                 self._close_since = t
@@ -534,12 +536,16 @@ class Mission:
     def _carrot(self, est: StateEstimate, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """A setpoint at most ``CARROT_M`` ahead of the drone toward ``goal_xy`` with a
         feed-forward of ``travel_speed_mps``: return flights stay slow and predictable."""
-        d = goal_xy - est.position[:2]
-        n = float(np.hypot(d[0], d[1]))
+        px, py, _ = est.position_f
+        gx, gy = float(goal_xy[0]), float(goal_xy[1])
+        dx, dy = gx - px, gy - py
+        n = float(np.hypot(dx, dy))
         if n <= CARROT_M:
-            return goal_xy.copy(), np.zeros(2)
-        u = d / n
-        return est.position[:2] + CARROT_M * u, self.cfg.travel_speed_mps * u
+            return np.array([gx, gy]), np.zeros(2)
+        ux, uy = dx / n, dy / n
+        speed = self.cfg.travel_speed_mps
+        ahead = np.array([px + CARROT_M * ux, py + CARROT_M * uy])
+        return ahead, np.array([speed * ux, speed * uy])
 
     @staticmethod
     def _object_in_body(est: StateEstimate, obj: ObjectEstimate) -> np.ndarray:
@@ -555,7 +561,7 @@ class Mission:
             gripper = 1.0  # release the object at the terminal point
         elif p == Phase.TERMINAL:
             gripper = -1.0
-        elif p == Phase.LAND and est.position[2] - self.home[2] < RELEASE_BEFORE_TOUCHDOWN_M:
+        elif p == Phase.LAND and est.position_f[2] - self.home[2] < RELEASE_BEFORE_TOUCHDOWN_M:
             gripper = 1.0  # a held object hangs below the skids: let it go before touchdown
         if p == Phase.TAKEOFF:
             # climb along a ramp so the fallback does not jump to full thrust
@@ -588,7 +594,7 @@ class Mission:
             out = MissionOutput(p, pos, yaw, zero, True, armed, gripper)
         else:  # IDLE, ARMED, DISARMED
             out = MissionOutput(
-                p, est.position.copy(), float(est.euler[2]), zero, False, armed, 1.0
+                p, np.array(est.position_f), est.euler_f[2], zero, False, armed, 1.0
             )
         out.object_position = g.object_position
         out.object_yaw = g.object_yaw

@@ -180,8 +180,8 @@ class ClassicalPilot:
             )
             return sp, False
         if plan.get("t_swoop") is None:
-            err = dist3(est.position, plan["pre"])
-            slow = norm3(est.velocity) < 0.15
+            err = dist3(est.position_f, plan["pre"])
+            slow = norm3(est.velocity_f) < 0.15
             if (err < self.settle_m and slow) or tau - plan["t_pre"] > self.settle_max_s:
                 plan["t_swoop"] = t
             else:

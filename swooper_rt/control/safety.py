@@ -20,6 +20,7 @@ sample. Every transition is reported with its reasons.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -27,7 +28,7 @@ import numpy as np
 
 from swooper_rt.config import EstimationConfig, SafetyConfig
 from swooper_rt.samples import FcStatus, StateEstimate
-from swooper_rt.vecmath import norm3
+from swooper_rt.vecmath import norm3, vec3
 
 
 class Level(IntEnum):
@@ -80,13 +81,13 @@ def arming_check(
         why.append("IMU not fresh")
     if not policy_ok:
         why.append("policy self-test not passed")
-    if est.valid and not inside_geofence(est.position, cfg):
+    if est.valid and not inside_geofence(est.position_f, cfg):
         why.append("outside geofence")
     if est.valid:
-        tilt = tilt_deg(est.euler)
+        tilt = tilt_deg(est.euler_f)
         if tilt > cfg.arm_max_tilt_deg:
             why.append(f"not level ({tilt:.1f} deg)")
-        if norm3(est.velocity) > cfg.arm_max_speed_mps:
+        if norm3(est.velocity_f) > cfg.arm_max_speed_mps:
             why.append("not still")
     if fc is not None:
         if not fc.link_ok:
@@ -98,15 +99,15 @@ def arming_check(
     return not why, why
 
 
-def inside_geofence(p: np.ndarray, cfg: SafetyConfig) -> bool:
+def inside_geofence(p: Sequence[float] | np.ndarray, cfg: SafetyConfig) -> bool:
     """Whether position ``p`` (m, world) lies inside the geofence box (bounds included)."""
     g = cfg.geofence
-    x, y, z = p.tolist() if type(p) is np.ndarray else (float(c) for c in p)
+    x, y, z = vec3(p)
     lo, hi = g.min, g.max
     return lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
 
 
-def tilt_deg(euler: np.ndarray) -> float:
+def tilt_deg(euler: Sequence[float] | np.ndarray) -> float:
     """The larger of |roll| and |pitch| (deg) of ZYX Euler angles (rad)."""
     roll, pitch = float(euler[0]), float(euler[1])
     return math.degrees(max(abs(roll), abs(pitch)))
@@ -196,16 +197,16 @@ class Supervisor:
         if not action_finite:
             reasons.append("non-finite action")
             self._raise(state, Level.HOLD, t, reasons[-1])
-        px, py, pz = est.position.tolist()
-        vx, vy, vz = est.velocity.tolist()
+        px, py, pz = est.position_f
+        vx, vy, vz = est.velocity_f
         if not math.isfinite(px + py + pz + vx + vy + vz):
             reasons.append("non-finite estimate")
             self._raise(state, Level.BLIND_DESCENT, t, reasons[-1])
         elif est.mocap_age <= cfg.mocap_lost_s:
-            if not inside_geofence(est.position, cfg):
+            if not inside_geofence(est.position_f, cfg):
                 reasons.append("geofence breach")
                 self._raise(state, Level.LAND, t, reasons[-1])
-            tilt = tilt_deg(est.euler)
+            tilt = tilt_deg(est.euler_f)
             if tilt > cfg.max_tilt_deg:
                 reasons.append(f"tilt {tilt:.0f} deg")
                 self._raise(state, Level.HOLD, t, reasons[-1])

@@ -29,6 +29,7 @@ from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstim
 
 GRAVITY = 9.80665
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
+ZERO3 = (0.0, 0.0, 0.0)
 OBJECT_POSE_REASONS = gates.POSE_REASONS[:6]
 """The object is only checked for form, finiteness, quaternion and order: it may be moved."""
 
@@ -280,31 +281,36 @@ class Estimator:
         horizon = max(-self._timeout, min(self._timeout, t - kf.t))
         p, v = kf.p, kf.v
         q: list[float] | tuple[float, ...] = self._m_q
+        omega: tuple[float, ...] | list[float] | np.ndarray
         if imu_fresh:
             dt_att = min(mocap_age, self._timeout)
             if cfg.propagate_attitude_with_gyro and kf.initialised and dt_att > 0.0:
                 q = rotate_by_body_rates(q, self._gyro, dt_att)
-            omega = np.array(self._gyro)
+            omega = self._gyro
         elif self._m_q_prev is not None and self._m_dts > 0.0:
             omega = body_rates_from_quats(np.array(self._m_q_prev), np.array(q), self._m_dts)
         else:
-            omega = np.zeros(3)
+            omega = ZERO3
         a = self._world_accel(t) if imu_fresh else None
         if a is None:
-            pos = [p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon]
+            pos = (p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon)
             vel = v
         else:
             h2 = 0.5 * horizon * horizon
-            pos = [p[i] + v[i] * horizon + a[i] * h2 for i in range(3)]
-            vel = [v[i] + a[i] * horizon for i in range(3)]
+            pos = (
+                p[0] + v[0] * horizon + a[0] * h2,
+                p[1] + v[1] * horizon + a[1] * h2,
+                p[2] + v[2] * horizon + a[2] * h2,
+            )
+            vel = [v[0] + a[0] * horizon, v[1] + a[1] * horizon, v[2] + a[2] * horizon]
         return StateEstimate(
             t=t,
-            position=np.array(pos),
-            velocity=np.array(vel),
-            quaternion=np.array(q),
-            euler=np.array(quat_to_euler_zyx(q)),  # type: ignore[arg-type]
+            position=pos,
+            velocity=vel,
+            quaternion=q,
+            euler=quat_to_euler_zyx(q),  # type: ignore[arg-type]
             omega=omega,
-            accel=np.array(self._accel),
+            accel=self._accel,
             mocap_age=mocap_age,
             imu_age=imu_age,
             mocap_rate_hz=self._rate.rate(t),
@@ -317,10 +323,10 @@ class Estimator:
         ``valid`` when a pose was accepted no more than ``object_timeout_s`` ago.
         """
         age = t - self._o_t
-        q = np.array(self._o_q)
+        q = self._o_q
         return ObjectEstimate(
             t=t,
-            position=np.array(self._o_pos),
+            position=self._o_pos,
             quaternion=q,
             yaw=yaw_of_quat(q),
             tilt=tilt_angle(q),

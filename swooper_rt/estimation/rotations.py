@@ -7,13 +7,17 @@ about the new x), returned as ``(roll, pitch, yaw)`` in radians.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
 TWO_PI = 2.0 * math.pi
 
+QuatLike = np.ndarray | Sequence[float]
+"""A quaternion ``(w, x, y, z)`` as an array or any float sequence."""
 
-def _floats4(q: np.ndarray | list[float] | tuple[float, ...]) -> list[float]:
+
+def _floats4(q: QuatLike) -> list[float]:
     """A quaternion's four components as Python floats (arrays via ``tolist``, fast)."""
     out = q.tolist() if type(q) is np.ndarray else [float(c) for c in q]
     if len(out) != 4:
@@ -46,7 +50,7 @@ def rotmat_entries(
     )  # fmt: skip
 
 
-def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+def quat_to_rotmat(q: QuatLike) -> np.ndarray:
     """Rotation matrix R (3x3) with v_world = R @ v_body for a unit quaternion (w, x, y, z)."""
     return np.array(rotmat_entries(*_floats4(q))).reshape(3, 3)
 
@@ -59,7 +63,7 @@ def rotmat_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def quat_to_euler_zyx(q: np.ndarray) -> tuple[float, float, float]:
+def quat_to_euler_zyx(q: QuatLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in radians of a unit quaternion (w, x, y, z), ZYX convention."""
     w, x, y, z = _floats4(q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
@@ -83,7 +87,7 @@ def euler_zyx_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     )
 
 
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_multiply(a: QuatLike, b: QuatLike) -> np.ndarray:
     """Hamilton product a * b of (w, x, y, z) quaternions."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
@@ -97,7 +101,7 @@ def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def tilt_angle(q: np.ndarray) -> float:
+def tilt_angle(q: QuatLike) -> float:
     """Angle in radians between the body z axis and world z (0 when level)."""
     _, x, y, _ = _floats4(q)
     cos_tilt = 1 - 2 * (x * x + y * y)
@@ -130,7 +134,7 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     return np.array([x * s, y * s, z * s])
 
 
-def quat_integrate_body_rates(q: np.ndarray, omega_body: np.ndarray, dt: float) -> np.ndarray:
+def quat_integrate_body_rates(q: QuatLike, omega_body: np.ndarray, dt: float) -> np.ndarray:
     """Attitude after rotating for ``dt`` s at constant body rates ``omega_body`` (rad/s, FLU).
 
     ``q`` is body -> world, so the increment multiplies on the right.
@@ -149,7 +153,7 @@ def body_rates_from_quats(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarr
     return quat_to_rotvec(quat_multiply(quat_conjugate(q0), q1)) / dt
 
 
-def yaw_of_quat(q: np.ndarray) -> float:
+def yaw_of_quat(q: QuatLike) -> float:
     """ZYX yaw (rad, in [-pi, pi]) of a unit quaternion (w, x, y, z)."""
     w, x, y, z = _floats4(q)
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))

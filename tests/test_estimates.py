@@ -1,0 +1,46 @@
+"""The estimates hold floats and show them as read-only arrays, built once."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swooper_rt.samples import ObjectEstimate, StateEstimate
+
+
+def _state(**over) -> StateEstimate:
+    args = dict(
+        t=1.0, position=np.array([1.0, 2.0, 3.0]), velocity=[0.5, 0.0, -0.5],
+        quaternion=(1.0, 0.0, 0.0, 0.0), euler=np.zeros(3), omega=(0.1, 0.2, 0.3),
+        accel=[0.0, 0.0, 9.81], mocap_age=0.01, imu_age=0.002, mocap_rate_hz=150.0,
+        valid=True,
+    )  # fmt: skip
+    args.update(over)
+    return StateEstimate(**args)
+
+
+def test_any_float_sequence_becomes_floats_and_the_arrays_show_the_same_values() -> None:
+    e = _state()
+    assert e.position_f == (1.0, 2.0, 3.0) and type(e.position_f[0]) is float
+    assert e.velocity_f == (0.5, 0.0, -0.5) and e.quaternion_f == (1.0, 0.0, 0.0, 0.0)
+    for name in ("position", "velocity", "quaternion", "euler", "omega", "accel"):
+        a = getattr(e, name)
+        assert a.dtype == np.float64 and a.tolist() == list(getattr(e, name + "_f"))
+        assert getattr(e, name) is a  # built once
+    o = ObjectEstimate(0.0, [0.1, 0.2, 0.3], np.array([0.0, 0.0, 0.0, 1.0]), 3.1, 0.0, 0.0, True)
+    assert o.position.tolist() == [0.1, 0.2, 0.3] and o.quaternion_f == (0.0, 0.0, 0.0, 1.0)
+    assert "position=(1.0, 2.0, 3.0)" in repr(e) and "yaw=3.1" in repr(o)
+
+
+def test_the_arrays_are_read_only_so_no_reader_changes_the_estimate() -> None:
+    e = _state()
+    with pytest.raises(ValueError, match="read-only"):
+        e.position[2] = 0.0
+    assert e.position_f[2] == 3.0
+
+
+def test_a_vector_of_the_wrong_length_is_refused() -> None:
+    with pytest.raises(ValueError, match="3-vector"):
+        _state(velocity=[0.0, 0.0])
+    with pytest.raises(ValueError, match="quaternion"):
+        _state(quaternion=np.zeros(3))
