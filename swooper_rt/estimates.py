@@ -15,7 +15,6 @@ after the tick. Treat an estimate as immutable.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,23 +33,36 @@ def frozen_array(v: tuple[float, ...]) -> np.ndarray:
     return a
 
 
-@dataclass(slots=True, init=False)
 class CtbrCommand:
     """Collective thrust + body rates + gripper, in SI.
 
     ``thrust`` is mass-normalised collective thrust in m/s^2 along body z;
-    ``rates`` body rates in rad/s, FLU; ``gripper`` normalised width
-    (-1 closed, +1 open).
+    ``rates_f`` body rates in rad/s, FLU, as floats (``rates``: the same as a read-only
+    array); ``gripper`` normalised width (-1 closed, +1 open).
     """
 
     thrust: float
-    rates: np.ndarray  # (3,) rad/s, body FLU
+    rates_f: Vec3
     gripper: float
+    _rates: np.ndarray | None
 
-    def __init__(self, thrust: float, rates: np.ndarray, gripper: float) -> None:
+    def __init__(self, thrust: float, rates: Sequence[float] | np.ndarray, gripper: float) -> None:
         self.thrust = thrust
-        self.rates = rates
+        self.rates_f = vec3(rates)
         self.gripper = gripper
+        self._rates = None
+
+    @property
+    def rates(self) -> np.ndarray:
+        a = self._rates
+        if a is None:
+            a = self._rates = frozen_array(self.rates_f)
+        return a
+
+    def __repr__(self) -> str:
+        return (
+            f"CtbrCommand(thrust={self.thrust!r}, rates={self.rates_f!r}, gripper={self.gripper!r})"
+        )
 
 
 class StateEstimate:

@@ -17,6 +17,8 @@ def as_floats(values: object, n: int) -> list[float] | None:
     """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
     if type(values) is np.ndarray:
         out: object = values.tolist()
+    elif type(values) is tuple or type(values) is list:
+        out = list(values)
     else:
         try:
             tolist = getattr(values, "tolist", None)
@@ -43,6 +45,10 @@ def clamp(v: float, lo: float, hi: float) -> float:
 
 def vec3(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
     """The three components of ``v`` (a sequence or an array) as a tuple of floats."""
+    if (type(v) is list or type(v) is tuple) and len(v) == 3:
+        x, y, z = v[0], v[1], v[2]
+        if type(x) is float and type(y) is float and type(z) is float:
+            return (x, y, z)
     if type(v) is np.ndarray:
         v = v.tolist()
     if len(v) != 3:
@@ -53,6 +59,10 @@ def vec3(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
 
 def quat4(q: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
     """The four components ``(w, x, y, z)`` of ``q`` as a tuple of floats."""
+    if (type(q) is list or type(q) is tuple) and len(q) == 4:
+        w, x, y, z = q[0], q[1], q[2], q[3]
+        if type(w) is float and type(x) is float and type(y) is float and type(z) is float:
+            return (w, x, y, z)
     if type(q) is np.ndarray:
         q = q.tolist()
     if len(q) != 4:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swooper_rt.samples import ObjectEstimate, StateEstimate
+from swooper_rt.samples import CtbrCommand, ObjectEstimate, StateEstimate
 
 
 def _state(**over) -> StateEstimate:
@@ -44,3 +44,10 @@ def test_a_vector_of_the_wrong_length_is_refused() -> None:
         _state(velocity=[0.0, 0.0])
     with pytest.raises(ValueError, match="quaternion"):
         _state(quaternion=np.zeros(3))
+
+
+def test_a_command_holds_its_rates_as_floats_and_as_a_read_only_array() -> None:
+    c = CtbrCommand(9.81, np.array([0.1, -0.2, 0.3]), -1.0)
+    assert c.rates_f == (0.1, -0.2, 0.3) and c.rates.tolist() == [0.1, -0.2, 0.3]
+    assert not c.rates.flags.writeable and c.rates is c.rates
+    assert CtbrCommand(0.0, (1, 2, 3), 1.0).rates_f == (1.0, 2.0, 3.0)

@@ -88,15 +88,14 @@ def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
     rs = scaling.rate_scale
     return CtbrCommand(
         thrust=scaling.thrust_offset + scaling.thrust_scale * a0,
-        rates=np.array([rs[0] * a1, rs[1] * a2, rs[2] * a3]),
+        rates=(rs[0] * a1, rs[1] * a2, rs[2] * a3),
         gripper=float(a4),
     )
 
 
 def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
     """SI command -> normalised action, clipped to [-1, 1] (inverse of :func:`decode_action`)."""
-    r = cmd.rates
-    r0, r1, r2 = r.tolist() if isinstance(r, np.ndarray) else (float(x) for x in r)
+    r0, r1, r2 = cmd.rates_f
     rs = scaling.rate_scale
     thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
     a = (thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper))

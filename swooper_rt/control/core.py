@@ -193,6 +193,9 @@ class TickResult:
         self.compute_s = compute_s
 
 
+NO_RATES = (0.0, 0.0, 0.0)
+"""Body rates (rad/s) of a command that holds the drone still or idles the motors."""
+
 _NO_RAW = np.full(ACT_DIM, np.nan)
 """The raw action of a tick the fallback flew (no pilot output): copied per tick."""
 
@@ -221,8 +224,8 @@ class FlightCore:
         self.fallback = FallbackController(cfg.fallback)
         self.ote = ThrottleEstimator(cfg.ote)
         self.encoder = RcEncoder(cfg.rates, cfg.drivers.fc)
-        self.prev_action = encode_action(CtbrCommand(0.0, np.zeros(3), 1.0), scaling)
-        self.last_command = CtbrCommand(0.0, np.zeros(3), 1.0)
+        self.prev_action = encode_action(CtbrCommand(0.0, NO_RATES, 1.0), scaling)
+        self.last_command = CtbrCommand(0.0, NO_RATES, 1.0)
         self.fc_status: FcStatus | None = None
         self._pilot_active = False
         self.policy_frame_yaw = 0.0
@@ -314,10 +317,10 @@ class FlightCore:
             self._blind_t = None
         armed = out.armed and self.supervisor.level < Level.DISARM
         if out.phase not in FLYING_PHASES:
-            cmd = CtbrCommand(0.0, np.zeros(3), out.gripper)  # on the ground: motors at idle
+            cmd = CtbrCommand(0.0, NO_RATES, out.gripper)  # on the ground: motors at idle
             action = encode_action(cmd, self.scaling)
         if not armed:
-            cmd = CtbrCommand(0.0, np.zeros(3), cmd.gripper)
+            cmd = CtbrCommand(0.0, NO_RATES, cmd.gripper)
             action = encode_action(cmd, self.scaling)
             pilot_name = "off"
 
@@ -328,7 +331,7 @@ class FlightCore:
             self.ote.update(s.t, float(s.accel[2]), in_flight)
         throttle = self.ote.throttle_for(cmd.thrust) if armed else 0.0
         self.ote.record_command(t, throttle)
-        channels = self.encoder.encode(throttle, cmd.rates, armed)
+        channels = self.encoder.encode(throttle, cmd.rates_f, armed)
         self.prev_action = action
         self.last_command = cmd
         self._last_armed = armed

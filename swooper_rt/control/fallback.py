@@ -201,5 +201,9 @@ class FallbackController:
         xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, sp.yaw)
         e = attitude_error_entries(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
         g, m = self._gains_f, self._max_rate_f
-        rates = np.array([clamp(-g[i] * e[i], -m[i], m[i]) for i in range(3)])
+        rates = (
+            clamp(-g[0] * e[0], -m[0], m[0]),
+            clamp(-g[1] * e[1], -m[1], m[1]),
+            clamp(-g[2] * e[2], -m[2], m[2]),
+        )
         return CtbrCommand(thrust=thrust, rates=rates, gripper=gripper)

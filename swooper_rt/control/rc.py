@@ -160,7 +160,7 @@ class RcEncoder:
     def encode(
         self,
         throttle: float,
-        rates_flu: np.ndarray,
+        rates_flu: Sequence[float] | np.ndarray,
         armed: bool,
         aux_us: Mapping[int, int] | None = None,
     ) -> list[int]:
