@@ -34,13 +34,16 @@ class PoseSample:
     ``t`` is the runtime clock at which the pose was valid (receive time minus
     the configured transport latency); ``t_source`` is the mocap system's own
     timestamp (used for ordering, duplicate detection and rate monitoring).
+    The drivers deliver vectors as tuples of floats, decoded straight from the wire
+    (no array: the tick reads floats); the estimator gates whatever a field holds
+    (an array or any sequence passes the same checks).
     """
 
     body: str
     t: float
     t_source: float
-    position: np.ndarray  # (3,) m, world
-    quaternion: np.ndarray  # (4,) w, x, y, z, body -> world
+    position: tuple[float, float, float]  # m, world
+    quaternion: tuple[float, float, float, float]  # w, x, y, z, body -> world
     quality: float = 1.0
     seq: int = 0
 
@@ -50,12 +53,12 @@ class ImuSample:
     """Flight-controller IMU sample in body FLU.
 
     ``gyro`` in rad/s, ``accel`` is specific force in m/s^2 (reads +g on z when
-    level and still).
+    level and still); tuples of floats, as :class:`PoseSample`'s vectors.
     """
 
     t: float
-    gyro: np.ndarray  # (3,) rad/s, body FLU
-    accel: np.ndarray  # (3,) m/s^2, body FLU, specific force
+    gyro: tuple[float, float, float]  # rad/s, body FLU
+    accel: tuple[float, float, float]  # m/s^2, body FLU, specific force
 
 
 @dataclass(frozen=True, slots=True)

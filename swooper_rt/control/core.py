@@ -69,6 +69,7 @@ from swooper_rt.samples import (
     PoseSample,
     StateEstimate,
 )
+from swooper_rt.vecmath import vec3
 
 BIAS_ALPHA_REST = 0.02
 """Per-IMU-sample weight of the accelerometer-bias average at rest on the ground."""
@@ -464,8 +465,7 @@ class FlightCore:
                 r20, r21, r22 = rotmat_entries(w, x, y, z)[6:]  # world z row of R
                 bias = self._bias_z
                 for s in imu:
-                    f = s.accel
-                    fx, fy, fz = f.tolist() if type(f) is np.ndarray else (float(c) for c in f)
+                    fx, fy, fz = vec3(s.accel)
                     a_z = r20 * fx + r21 * fy + r22 * fz - GRAVITY
                     if abs(a_z) < 5.0:
                         bias += (a_z - bias) * alpha

@@ -64,14 +64,21 @@ class MspTimeout(MspError):
     """No reply within the timeout, after all retries."""
 
 
-def gyro_to_rad_s(raw: Sequence[int], lsb_per_dps: float) -> np.ndarray:
+def gyro_to_rad_s(raw: Sequence[int], lsb_per_dps: float) -> tuple[float, float, float]:
     """RAW_IMU gyro (LSB, Betaflight axes = body FLU) -> rad/s body FLU."""
-    return np.radians(np.asarray(raw, dtype=float) / lsb_per_dps)
+    x, y, z = raw
+    return (
+        math.radians(x / lsb_per_dps),
+        math.radians(y / lsb_per_dps),
+        math.radians(z / lsb_per_dps),
+    )
 
 
-def acc_to_m_s2(raw: Sequence[int], lsb_per_g: float) -> np.ndarray:
+def acc_to_m_s2(raw: Sequence[int], lsb_per_g: float) -> tuple[float, float, float]:
     """RAW_IMU acc (LSB, body FLU axes) -> specific force m/s^2 body FLU (+g on z when level)."""
-    return np.asarray(raw, dtype=float) * (GRAVITY / lsb_per_g)
+    k = GRAVITY / lsb_per_g
+    x, y, z = raw
+    return (x * k, y * k, z * k)
 
 
 def attitude_to_rad(a: msp.Attitude) -> np.ndarray:

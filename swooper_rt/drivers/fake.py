@@ -22,6 +22,7 @@ from swooper_rt.control.contract import GRAVITY
 from swooper_rt.control.rc import RcDecoder
 from swooper_rt.estimation.rotations import quat_normalize
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
+from swooper_rt.vecmath import quat4, vec3
 
 
 def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
@@ -163,7 +164,7 @@ class FakeMocap(_Participating):
                 for name, (pos, quat) in zip(
                     self.names, (self.plant.drone_pose(), self.plant.object_pose()), strict=True
                 ):
-                    inbox.put_mocap(PoseSample(name, now, now, pos, quat, 1.0, seq))
+                    inbox.put_mocap(PoseSample(name, now, now, vec3(pos), quat4(quat), 1.0, seq))
                     self._stats["sent"] += 1
 
         await self._participate(clock, body)
@@ -202,7 +203,7 @@ class FakeFlightController(_Participating):
                 if self.imu_stall is not None and self.imu_stall[0] <= now < self.imu_stall[1]:
                     continue
                 inbox.put_imu(
-                    ImuSample(now, self.plant.omega.copy(), self.plant.specific_force.copy())
+                    ImuSample(now, vec3(self.plant.omega), vec3(self.plant.specific_force))
                 )
                 self._stats["imu_samples"] += 1
                 n += 1

@@ -82,8 +82,8 @@ class WirePose:
     body: str
     seq: int
     t_source: float
-    position: np.ndarray  # (3,) m, world
-    quaternion: np.ndarray  # (4,) w, x, y, z, body -> world
+    position: tuple[float, float, float]  # m, world
+    quaternion: tuple[float, float, float, float]  # w, x, y, z, body -> world
     quality: float | None
 
 
@@ -159,9 +159,9 @@ def decode_pose(frames: Sequence[bytes]) -> WirePose:
         quality = float(values[7])
         if not 0.0 <= quality <= 1.0:
             raise MalformedPose("quality", f"quality {quality}, expected 0..1")
-    position = np.array(values[0:3], dtype=float)
-    quaternion = np.array((qw / norm, qx / norm, qy / norm, qz / norm), dtype=float)
-    return WirePose(body, seq, t_source, position, quaternion, quality)
+    x, y, z = values[0:3]
+    quaternion = (qw / norm, qx / norm, qy / norm, qz / norm)
+    return WirePose(body, seq, t_source, (x, y, z), quaternion, quality)
 
 
 class RateMeter:

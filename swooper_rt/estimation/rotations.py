@@ -134,7 +134,9 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     return np.array([x * s, y * s, z * s])
 
 
-def quat_integrate_body_rates(q: QuatLike, omega_body: np.ndarray, dt: float) -> np.ndarray:
+def quat_integrate_body_rates(
+    q: QuatLike, omega_body: np.ndarray | Sequence[float], dt: float
+) -> np.ndarray:
     """Attitude after rotating for ``dt`` s at constant body rates ``omega_body`` (rad/s, FLU).
 
     ``q`` is body -> world, so the increment multiplies on the right.

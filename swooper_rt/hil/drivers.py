@@ -22,6 +22,7 @@ from swooper_rt.config import Config
 from swooper_rt.estimation.rotations import quat_to_euler_zyx
 from swooper_rt.hil.twin import Twin
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
+from swooper_rt.vecmath import quat4, vec3
 
 TWIN_API_VERSION = "1.47"
 TWIN_FIRMWARE = "4.6.0"
@@ -65,7 +66,15 @@ class TwinMocap:
                         continue
                     t_src, pos, quat = sample
                     inbox.put_mocap(
-                        PoseSample(name, t_recv - self._assumed_latency, t_src, pos, quat, 1.0, k)
+                        PoseSample(
+                            name,
+                            t_recv - self._assumed_latency,
+                            t_src,
+                            vec3(pos),
+                            quat4(quat),
+                            1.0,
+                            k,
+                        )
                     )
                     self._stats["received"] += 1
                 k += 1
@@ -131,7 +140,7 @@ class TwinFlightController:
                 t = clock.now()
                 if name == "imu":
                     gyro, accel = self._twin.imu_sample()
-                    inbox.put_imu(ImuSample(t, gyro, accel))
+                    inbox.put_imu(ImuSample(t, vec3(gyro), vec3(accel)))
                     self._stats["imu_samples"] += 1
                 elif name == "rc":
                     if self._channels is not None:
