@@ -417,7 +417,7 @@ class FlightCore:
                 self._pilot_active = True
                 self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
             raw = np.asarray(self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action)))
-            if raw.shape == (ACT_DIM,) and bool(np.isfinite(raw).all()):
+            if raw.shape == (ACT_DIM,) and all_finite(raw.tolist()):
                 action = clip_action(raw)
                 return raw, action, decode_action(action, self.scaling), self.pilot.name
             self.nonfinite_actions += 1
@@ -572,6 +572,11 @@ def time_order(t_a: list[float], t_b: list[float]) -> list[tuple[bool, int]]:
             out.append((True, j))
             j += 1
     return out
+
+
+def all_finite(values: list[float]) -> bool:
+    """Whether every value is a finite number (no NaN, no infinity)."""
+    return all(math.isfinite(x) for x in values)
 
 
 def _ascending(ts: list[float]) -> bool:

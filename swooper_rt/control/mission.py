@@ -49,10 +49,12 @@ class Phase(Enum):
     ABORT = "ABORT"
 
 
-PILOT_PHASES = frozenset({Phase.APPROACH, Phase.GRASP, Phase.LIFT})
-FLYING_PHASES = frozenset(
-    {Phase.TAKEOFF, Phase.HOVER, Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL,
-     Phase.LAND, Phase.ABORT}
+# tuples, not sets: a membership test compares the members by identity, where a set would
+# hash the phase through Enum.__hash__ (a Python function, several times a tick)
+PILOT_PHASES = (Phase.APPROACH, Phase.GRASP, Phase.LIFT)
+FLYING_PHASES = (
+    Phase.TAKEOFF, Phase.HOVER, Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL,
+    Phase.LAND, Phase.ABORT,
 )  # fmt: skip
 
 

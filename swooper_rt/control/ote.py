@@ -36,7 +36,6 @@ to the prior and the sample is used. The gain is clamped to
 from __future__ import annotations
 
 import math
-from collections import deque
 
 from swooper_rt.config import OteConfig
 
@@ -80,7 +79,14 @@ class ThrottleEstimator:
         self.gain_max = cfg.gain_max_frac * self.gain0
         self._p0 = (cfg.initial_gain_std_frac * self.gain0) ** 2
         self._r = cfg.accel_noise_mps2**2
-        self._commands: deque[tuple[float, float]] = deque(maxlen=_COMMAND_BUFFER)
+        # the per-sample settings, read once (a compiled tick reads its own fields natively)
+        self._delay = cfg.delay_s
+        self._max_command_age = cfg.max_command_age_s
+        self._min_throttle = cfg.min_throttle_update
+        self._outlier = cfg.outlier_mps2
+        # commands sent: times (s) and throttles, oldest first, at most 2 x _COMMAND_BUFFER
+        self._cmd_t: list[float] = []
+        self._cmd_u: list[float] = []
         self.counters: dict[str, int] = {
             "accepted": 0,
             "not_in_flight": 0,
@@ -152,18 +158,23 @@ class ThrottleEstimator:
 
     def record_command(self, t: float, throttle: float) -> None:
         """Remember the mixer throttle actually sent at time ``t`` (s). Bad input is counted."""
-        if not (math.isfinite(t) and math.isfinite(throttle)) or (
-            self._commands and t < self._commands[-1][0]
-        ):
+        times = self._cmd_t
+        if not (math.isfinite(t) and math.isfinite(throttle)) or (times and t < times[-1]):
             self.counters["bad_input"] += 1
             return
-        self._commands.append((t, min(max(throttle, 0.0), 1.0)))
+        times.append(t)
+        self._cmd_u.append(min(max(throttle, 0.0), 1.0))
+        if len(times) > 2 * _COMMAND_BUFFER:
+            del times[:_COMMAND_BUFFER]
+            del self._cmd_u[:_COMMAND_BUFFER]
 
     def command_at(self, t: float) -> float | None:
         """The throttle in force at time ``t`` (zero-order hold), or None if unknown or stale."""
-        for tc, u in reversed(self._commands):
+        times = self._cmd_t
+        for k in range(len(times) - 1, -1, -1):
+            tc = times[k]
             if tc <= t:
-                return u if t - tc <= self.cfg.max_command_age_s else None
+                return self._cmd_u[k] if t - tc <= self._max_command_age else None
         return None
 
     def update(self, t: float, accel_z_mps2: float, in_flight: bool) -> bool:
@@ -179,17 +190,17 @@ class ThrottleEstimator:
             self.counters["not_in_flight"] += 1
             self._outlier_since = None
             return False
-        u = self.command_at(t - self.cfg.delay_s)
+        u = self.command_at(t - self._delay)
         if u is None:
             self.counters["no_command"] += 1
             return False
-        if u < self.cfg.min_throttle_update:
+        if u < self._min_throttle:
             self.counters["low_throttle"] += 1
             return False
         phi = thrust_shape(u, self._idle, self._q)
         innovation = accel_z_mps2 - self._k * phi
         self._last_innovation = innovation
-        if abs(innovation) > self.cfg.outlier_mps2 and not self._model_changed(t, innovation):
+        if abs(innovation) > self._outlier and not self._model_changed(t, innovation):
             self.counters["outlier"] += 1
             return False
         self._outlier_since = None

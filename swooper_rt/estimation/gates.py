@@ -7,7 +7,6 @@ rejects it; the estimator counts rejections under these names.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 from swooper_rt.vecmath import as_floats  # noqa: F401 -- the gates' form check
 
@@ -149,39 +148,52 @@ class RateMonitor:
     as elapsed time, so the rate falls as soon as samples stop coming.
     """
 
-    __slots__ = ("samples", "window_s")
+    __slots__ = ("_cap", "_head", "_t", "_ts", "window_s")
 
     def __init__(self, window_s: float, max_rate_hz: float):
         self.window_s = window_s
-        self.samples: deque[tuple[float, float]] = deque(
-            maxlen=int(window_s * max_rate_hz * 2.0) + 16
-        )
+        self._cap = int(window_s * max_rate_hz * 2.0) + 16
+        """Samples kept at most (a source faster than twice the maximum rate fills it)."""
+        # runtime and source times, oldest first; the window starts at index _head
+        self._t: list[float] = []
+        self._ts: list[float] = []
+        self._head = 0
 
     def clear(self) -> None:
         """Drop all samples (new time base)."""
-        self.samples.clear()
+        self._t = []
+        self._ts = []
+        self._head = 0
 
     def push(self, t: float, t_source: float) -> None:
         """Record an accepted sample at runtime time ``t`` and source time ``t_source`` (s)."""
-        samples = self.samples
-        samples.append((t, t_source))
+        times = self._t
+        times.append(t)
+        self._ts.append(t_source)
         horizon = t - self.window_s
-        while samples and samples[0][0] < horizon:
-            samples.popleft()
+        head, n = self._head, len(times)
+        while head < n and times[head] < horizon:
+            head += 1
+        head = max(head, n - self._cap)
+        if head >= self._cap:  # drop what left the window, now and then
+            del times[:head]
+            del self._ts[:head]
+            head = 0
+        self._head = head
 
     def rate(self, t: float) -> float:
         """Samples per second at runtime time ``t`` (0 with fewer than two samples in window)."""
         horizon = t - self.window_s
-        samples = self.samples
-        first = 0
-        n = len(samples)
-        while first < n and samples[first][0] < horizon:
+        times = self._t
+        first = self._head
+        n = len(times)
+        while first < n and times[first] < horizon:
             first += 1
         intervals = n - 1 - first
         if intervals < 1:
             return 0.0
-        t_last, ts_last = samples[-1]
-        span = ts_last - samples[first][1]
+        t_last, ts_last = times[-1], self._ts[-1]
+        span = ts_last - self._ts[first]
         if span <= 0.0:
             return 0.0
         gap = (t - t_last) - span / intervals
