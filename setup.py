@@ -28,6 +28,7 @@ GROUP = "swooper_rt_tick"
 COMPILED = (
     "swooper_rt/vecmath.py",
     "swooper_rt/estimates.py",
+    "swooper_rt/samples.py",
     "swooper_rt/estimation/estimator.py",
     "swooper_rt/estimation/gates.py",
     "swooper_rt/estimation/kalman.py",

@@ -1,9 +1,13 @@
 """Plain data passed between drivers, estimation and control.
 
-The samples that come off the wire (poses, IMU, FC status) are defined here and are not
-compiled: a malformed one must still be constructible, then counted and dropped by the
-estimator. The estimates and the command the tick derives are in
-:mod:`swooper_rt.estimates` (compiled with the tick) and re-exported here.
+The samples that come off the wire (poses, IMU, FC status) are defined here, compiled with
+the tick (``setup.py``: the tick reads their fields natively, several per sample, 15
+samples a tick). A malformed pose or IMU sample must still be constructible, then counted
+and dropped by the estimator: their fields are typed ``Any`` (a compiled class checks
+declared types on construction) and the comments give what a driver delivers. Not
+frozen (a compiled frozen dataclass cannot be unpickled): treat a sample as read-only.
+The estimates and the command the tick derives are in :mod:`swooper_rt.estimates` and are
+re-exported here.
 
 Everything here is SI and in the project's frames (see docs/architecture.md):
 world = mocap frame, right-handed, z up; body = FLU (x forward, y left, z up).
@@ -14,12 +18,15 @@ world frame. Timestamps ``t`` are seconds on the runtime's clock
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-# what the tick derives (compiled with it): re-exported, the one import place stays here
+# what the tick derives (compiled with it), and the drivers' inbox (interpreted: fault
+# injectors subclass it): re-exported, the one import place stays here
 from swooper_rt.estimates import CtbrCommand, ObjectEstimate, StateEstimate
+from swooper_rt.inbox import Inbox
 
 __all__ = [
     "CtbrCommand", "FcStatus", "ImuSample", "Inbox", "ObjectEstimate", "PoseSample",
@@ -27,7 +34,7 @@ __all__ = [
 ]  # fmt: skip
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class PoseSample:
     """One motion-capture pose of a rigid body.
 
@@ -39,16 +46,16 @@ class PoseSample:
     (an array or any sequence passes the same checks).
     """
 
-    body: str
-    t: float
-    t_source: float
-    position: tuple[float, float, float]  # m, world
-    quaternion: tuple[float, float, float, float]  # w, x, y, z, body -> world
-    quality: float = 1.0
-    seq: int = 0
+    body: Any  # str: the rigid body's name
+    t: Any  # float, s
+    t_source: Any  # float, s
+    position: Any  # tuple[float, float, float], m, world
+    quaternion: Any  # tuple[float, float, float, float], w, x, y, z, body -> world
+    quality: Any = 1.0  # float in [0, 1]
+    seq: Any = 0  # int
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ImuSample:
     """Flight-controller IMU sample in body FLU.
 
@@ -56,12 +63,12 @@ class ImuSample:
     level and still); tuples of floats, as :class:`PoseSample`'s vectors.
     """
 
-    t: float
-    gyro: tuple[float, float, float]  # rad/s, body FLU
-    accel: tuple[float, float, float]  # m/s^2, body FLU, specific force
+    t: Any  # float, s
+    gyro: Any  # tuple[float, float, float], rad/s, body FLU
+    accel: Any  # tuple[float, float, float], m/s^2, body FLU, specific force
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class FcStatus:
     """Flight-controller state reported by the link driver."""
 
@@ -72,39 +79,3 @@ class FcStatus:
     failsafe: bool = False
     link_ok: bool = True
     attitude: np.ndarray | None = None  # (3,) roll, pitch, yaw rad (ZYX), FC's own estimate
-
-
-@dataclass(slots=True)
-class Inbox:
-    """Samples the driver tasks delivered since the last control tick.
-
-    Driver tasks append; the control tick drains. Single asyncio thread, so no
-    locking. Bounded: beyond ``limit`` samples per list the oldest are dropped
-    and counted (a stalled tick must not grow memory).
-    """
-
-    limit: int = 512
-    mocap: list[PoseSample] = field(default_factory=list)
-    imu: list[ImuSample] = field(default_factory=list)
-    fc_status: FcStatus | None = None
-    dropped: int = 0
-
-    def put_mocap(self, sample: PoseSample) -> None:
-        self._append(self.mocap, sample)
-
-    def put_imu(self, sample: ImuSample) -> None:
-        self._append(self.imu, sample)
-
-    def put_fc_status(self, status: FcStatus) -> None:
-        self.fc_status = status
-
-    def _append(self, items: list, sample: object) -> None:
-        items.append(sample)
-        if len(items) > self.limit:
-            del items[0]
-            self.dropped += 1
-
-    def drain(self) -> tuple[list[PoseSample], list[ImuSample], FcStatus | None]:
-        mocap, imu, status = self.mocap, self.imu, self.fc_status
-        self.mocap, self.imu = [], []
-        return mocap, imu, status

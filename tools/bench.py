@@ -29,6 +29,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -304,12 +305,42 @@ def child_ticks(calls: list[tuple], quick: bool, pure: bool) -> dict[str, Any]:
 
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "calls.pickle"
-        inputs.write_bytes(pickle.dumps(calls))
+        inputs.write_bytes(pickle.dumps(plain_calls(calls)))
         env = {**os.environ, "SWOOPER_RT_PURE": "1" if pure else "0"}
         argv = [sys.executable, __file__, "--replay-ticks", str(inputs)]
         argv += ["--quick"] * quick + ["--stages"] * pure
         out = subprocess.run(argv, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
+
+
+def plain_calls(calls: list[tuple]) -> list[tuple]:
+    """Recorded step inputs as plain values (the compiled and the pure-Python sample classes
+    do not read each other's pickles); :func:`sample_calls` builds the samples again."""
+    out = []
+    for t, mocap, imu, status, width, overrun in calls:
+        poses = [
+            (p.body, p.t, p.t_source, p.position, p.quaternion, p.quality, p.seq) for p in mocap
+        ]
+        imus = [astuple_shallow(s) for s in imu]
+        st = None if status is None else astuple_shallow(status)
+        out.append((t, poses, imus, st, width, overrun))
+    return out
+
+
+def astuple_shallow(obj: Any) -> tuple:
+    """A dataclass instance's field values, in order (not copied)."""
+    return tuple(getattr(obj, f.name) for f in fields(obj))
+
+
+def sample_calls(plain: list[tuple]) -> list[tuple]:
+    """The step inputs of :func:`plain_calls`, as samples again."""
+    from swooper_rt.samples import FcStatus, ImuSample, PoseSample
+
+    return [
+        (t, [PoseSample(*p) for p in poses], [ImuSample(*s) for s in imus],
+         None if st is None else FcStatus(*st), width, overrun)
+        for t, poses, imus, st, width, overrun in plain
+    ]  # fmt: skip
 
 
 def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, Any]:
@@ -622,7 +653,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.replay_ticks:  # the child of child_ticks: replay the pickled inputs, print JSON
         import pickle
 
-        calls = pickle.loads(Path(a.replay_ticks).read_bytes())
+        calls = sample_calls(pickle.loads(Path(a.replay_ticks).read_bytes()))
         print(json.dumps(_replay_child(calls, a.quick, a.stages)))
         return 0
     res = run(a.quick, a.realtime_s)

@@ -253,14 +253,15 @@ class FlightCore:
     # ------------------------------------------------------------------ commands
 
     def arm_check(self, t: float, est: StateEstimate | None = None) -> tuple[bool, list[str]]:
-        """Arming preconditions now (see :func:`~swooper_rt.control.safety.arming_check`)."""
+        """Arming preconditions at ``t`` (see :func:`~swooper_rt.control.safety.arming_check`);
+        ``est`` is the estimate at ``t`` when the caller has it."""
         est = est if est is not None else self.estimator.estimate(t)
         return arming_check(
             est,
             self.cfg.safety,
             self.cfg.estimation,
             self.policy_ok or self.pilot is None or self.pilot.name != "policy",
-            self.estimator.rate_ok(t),
+            self.estimator.rate_in_bounds(est.mocap_rate_hz),
             self.fc_status,
         )
 

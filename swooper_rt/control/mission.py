@@ -49,6 +49,10 @@ class Phase(Enum):
     ABORT = "ABORT"
 
 
+NO_VELOCITY = np.zeros(3)
+NO_VELOCITY.flags.writeable = False
+"""The feed-forward velocity of a setpoint held still (m/s, read-only, shared)."""
+
 # tuples, not sets: a membership test compares the members by identity, where a set would
 # hash the phase through Enum.__hash__ (a Python function, several times a tick)
 PILOT_PHASES = (Phase.APPROACH, Phase.GRASP, Phase.LIFT)
@@ -556,7 +560,7 @@ class Mission:
 
     def _output(self, t: float, est: StateEstimate) -> MissionOutput:
         p, cfg, g = self.phase, self.cfg, self.targets
-        zero = np.zeros(3)
+        zero = NO_VELOCITY
         armed = p in FLYING_PHASES or p == Phase.ARMED
         gripper = -1.0 if self.grasped and not self.lift_done else 1.0
         if p == Phase.TERMINAL and t - self.t_phase > 0.5 * cfg.terminal_hold_s:

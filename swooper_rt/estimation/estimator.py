@@ -70,6 +70,8 @@ class Estimator:
         self._max_gyro = cfg.max_gyro_radps
         self._max_accel = cfg.max_accel_mps2
         self._quat_tol = cfg.quaternion_norm_tolerance
+        self._rate_min = cfg.mocap_rate_min_hz
+        self._rate_max = cfg.mocap_rate_max_hz
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
@@ -261,7 +263,11 @@ class Estimator:
 
     def rate_ok(self, t: float) -> bool:
         """True when the drone mocap rate lies within the configured bounds."""
-        return self.cfg.mocap_rate_min_hz <= self._rate.rate(t) <= self.cfg.mocap_rate_max_hz
+        return self.rate_in_bounds(self._rate.rate(t))
+
+    def rate_in_bounds(self, rate_hz: float) -> bool:
+        """True when a drone mocap rate (Hz, e.g. an estimate's) lies within the bounds."""
+        return self._rate_min <= rate_hz <= self._rate_max
 
     def estimate(self, t: float) -> StateEstimate:
         """Fused drone state at runtime time ``t`` (s); does not change the filter.
