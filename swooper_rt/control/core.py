@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -382,7 +381,7 @@ class FlightCore:
         estimator accepted, the only ones OTE and the inertial tracker may use."""
         estimator = self.estimator
         accepted: list[ImuSample] = []
-        for is_imu, k in time_order(_time_keys(mocap), _time_keys(imu)):
+        for is_imu, k in time_order(_pose_times(mocap), _imu_times(imu)):
             if is_imu:
                 if estimator.add_imu(imu[k]):
                     accepted.append(imu[k])
@@ -584,8 +583,13 @@ def _ascending(ts: list[float]) -> bool:
     return all(ts[k] >= ts[k - 1] for k in range(1, len(ts)))
 
 
-def _time_keys(samples: list[Any]) -> list[float]:
-    """Sort keys of the samples' times (any field may hold anything until it is gated)."""
+def _pose_times(samples: list[PoseSample]) -> list[float]:
+    """Sort keys of the poses' times (any field may hold anything until it is gated)."""
+    return [_time_key(s.t) for s in samples]
+
+
+def _imu_times(samples: list[ImuSample]) -> list[float]:
+    """Sort keys of the IMU samples' times."""
     return [_time_key(s.t) for s in samples]
 
 

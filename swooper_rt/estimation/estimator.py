@@ -11,7 +11,6 @@ an argument: ``t`` of a sample is the runtime clock at which it was valid,
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
@@ -106,7 +105,7 @@ class Estimator:
 
     def add_mocap(self, sample: PoseSample) -> bool:
         """Gate one pose and route it by body name; True when accepted."""
-        body = _untrusted(sample).body
+        body = sample.body
         if body == self.drone_body:
             return self._add_drone(sample)
         if body == self.object_body:
@@ -116,9 +115,8 @@ class Estimator:
 
     def add_imu(self, sample: ImuSample) -> bool:
         """Gate one IMU sample (gyro rad/s, specific force m/s^2, body FLU); True when accepted."""
-        raw = _untrusted(sample)
-        gyro, accel = gates.as_floats(raw.gyro, 3), gates.as_floats(raw.accel, 3)
-        t = raw.t if type(raw.t) is float else _as_float(raw.t)
+        gyro, accel = gates.as_floats(sample.gyro, 3), gates.as_floats(sample.accel, 3)
+        t = sample.t if type(sample.t) is float else _as_float(sample.t)
         if gyro is None or accel is None or t is None:
             return self._reject_imu(gates.MALFORMED)
         if not math.isfinite(gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2] + t):
@@ -145,13 +143,12 @@ class Estimator:
     ) -> tuple[str | None, list[float], list[float], float, float]:
         """Form, finiteness and quaternion checks shared by both bodies; an accepted
         quaternion comes back canonical (unit, ``w >= 0``)."""
-        raw = _untrusted(sample)
-        pos_or_none = gates.as_floats(raw.position, 3)
-        quat_or_none = gates.as_floats(raw.quaternion, 4)
+        pos_or_none = gates.as_floats(sample.position, 3)
+        quat_or_none = gates.as_floats(sample.quaternion, 4)
         if pos_or_none is None or quat_or_none is None:
             return gates.MALFORMED, [], [], 0.0, 0.0
         pos, quat = pos_or_none, quat_or_none
-        t, ts = raw.t, raw.t_source
+        t, ts = sample.t, sample.t_source
         if type(t) is not float or type(ts) is not float:
             t_or_none, ts_or_none = _as_float(t), _as_float(ts)
             if t_or_none is None or ts_or_none is None:
@@ -339,13 +336,6 @@ class Estimator:
             age=age,
             valid=age <= self.cfg.object_timeout_s,
         )
-
-
-def _untrusted(sample: PoseSample | ImuSample) -> Any:
-    """The sample as it came off the wire: any field may hold anything until it is gated.
-
-    (Typed ``Any`` so that compiled code reads its fields without assuming their types.)"""
-    return sample
 
 
 def _as_float(x: object) -> float | None:
