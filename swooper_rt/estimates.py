@@ -29,7 +29,7 @@ Quat = tuple[float, float, float, float]
 def frozen_array(v: tuple[float, ...]) -> np.ndarray:
     """A read-only float64 array of ``v`` (a cached view of an estimate's floats)."""
     a = np.array(v)
-    a.flags.writeable = False
+    a.setflags(write=False)
     return a
 
 
