@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -22,25 +23,25 @@ from swooper_rt.estimation.rotations import wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp, vec3
 
-GRAVITY = 9.80665
+GRAVITY: Final = 9.80665
 
-OBS_LAYOUT: tuple[str, ...] = (
+OBS_LAYOUT: Final[tuple[str, ...]] = (
     "pos_err_x", "pos_err_y", "pos_err_z",
     "roll", "pitch", "yaw_err",
     "vel_x", "vel_y", "vel_z",
     "omega_x", "omega_y", "omega_z",
     "prev_thrust", "prev_rate_x", "prev_rate_y", "prev_rate_z", "prev_gripper",
 )  # fmt: skip
-ACTION_LAYOUT: tuple[str, ...] = ("thrust", "rate_x", "rate_y", "rate_z", "gripper")
-OBS_DIM = len(OBS_LAYOUT)
-ACT_DIM = len(ACTION_LAYOUT)
+ACTION_LAYOUT: Final[tuple[str, ...]] = ("thrust", "rate_x", "rate_y", "rate_z", "gripper")
+OBS_DIM: Final = len(OBS_LAYOUT)
+ACT_DIM: Final = len(ACTION_LAYOUT)
 
-HANDOVER_FRAME = "handover"
+HANDOVER_FRAME: Final = "handover"
 """``p - p_d`` and ``v`` turned to the drone's heading when the policy took over."""
-DESIRED_FRAME = "desired"
+DESIRED_FRAME: Final = "desired"
 """``p - p_d`` and ``v`` turned to the desired yaw: the body's heading in that frame is the
 observation's own yaw error, so the observation always says which way the body points."""
-OBS_FRAMES = (HANDOVER_FRAME, DESIRED_FRAME)
+OBS_FRAMES: Final = (HANDOVER_FRAME, DESIRED_FRAME)
 """Policy-frame choices a policy file can declare (manifest ``obs_frame``)."""
 
 

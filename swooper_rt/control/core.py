@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -70,29 +71,29 @@ from swooper_rt.samples import (
 )
 from swooper_rt.vecmath import vec3
 
-BIAS_ALPHA_REST = 0.02
+BIAS_ALPHA_REST: Final = 0.02
 """Per-IMU-sample weight of the accelerometer-bias average at rest on the ground."""
-BIAS_ALPHA = 0.002
+BIAS_ALPHA: Final = 0.002
 """Per-IMU-sample weight of the accelerometer-bias average (~5 s at 100-150 Hz)."""
-FC_STATUS_SETTLE_S = 0.3
+FC_STATUS_SETTLE_S: Final = 0.3
 """FC status must be this much newer than the arm request to count (s)."""
-FRESH_FOR_INERTIAL_S = 0.05
+FRESH_FOR_INERTIAL_S: Final = 0.05
 """Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
-IMPACT_MPS2 = 6.0
+IMPACT_MPS2: Final = 6.0
 """Upward world acceleration beyond this in blind descent is taken as touchdown (m/s^2)."""
-BLIND_BRAKE_GAIN = 2.5
+BLIND_BRAKE_GAIN: Final = 2.5
 """1/s: blind-descent horizontal braking, acceleration = -gain * inertial velocity. A
 swoop or a carry loses mocap at over 1 m/s, often next to the table."""
-BLIND_HOLD_GAIN = 1.0
+BLIND_HOLD_GAIN: Final = 1.0
 """1/s: the same once braked (descending)."""
-BLIND_BRAKE_MAX_MPS2 = 4.0
+BLIND_BRAKE_MAX_MPS2: Final = 4.0
 """Largest horizontal braking acceleration commanded in blind descent (m/s^2)."""
-BLIND_MAX_TILT_DEG = 25.0
+BLIND_MAX_TILT_DEG: Final = 25.0
 """Tilt limit of the blind descent's thrust vector (deg)."""
-BLIND_BRAKED_MPS = 0.15
+BLIND_BRAKED_MPS: Final = 0.15
 """Blind descent holds its height until the inertial horizontal speed is below this (m/s),
 or for at most ``BLIND_BRAKE_MAX_S``."""
-BLIND_BRAKE_MAX_S = 1.5
+BLIND_BRAKE_MAX_S: Final = 1.5
 
 
 @dataclass(slots=True, init=False)
@@ -196,7 +197,7 @@ class TickResult:
 NO_RATES = (0.0, 0.0, 0.0)
 """Body rates (rad/s) of a command that holds the drone still or idles the motors."""
 
-_NO_RAW = np.full(ACT_DIM, np.nan)
+_NO_RAW: Final = np.full(ACT_DIM, np.nan)
 """The raw action of a tick the fallback flew (no pilot output): copied per tick."""
 
 

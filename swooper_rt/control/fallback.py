@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Final
 
 import numpy as np
 
@@ -21,13 +22,13 @@ from swooper_rt.estimation.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp
 
-BUMPLESS_FADE_S = 0.2
+BUMPLESS_FADE_S: Final = 0.2
 """Time constant (s) over which a hand-over's thrust difference fades out."""
 
-E_Z = np.array([0.0, 0.0, 1.0])
+E_Z: Final = np.array([0.0, 0.0, 1.0])
 
 
-ZERO3 = np.zeros(3)
+ZERO3: Final = np.zeros(3)
 ZERO3.setflags(write=False)
 """A read-only zero 3-vector: the default feed-forward (shared, so it must never change)."""
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Final
 
 import numpy as np
 
@@ -27,11 +28,11 @@ from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist2, dist3, norm3
 
-RELEASE_BEFORE_TOUCHDOWN_M = 0.35
+RELEASE_BEFORE_TOUCHDOWN_M: Final = 0.35
 """Height above home below which a landing drone opens the gripper (m)."""
-CARROT_M = 0.2
+CARROT_M: Final = 0.2
 """How far ahead of the drone the travel setpoint runs on return flights (m)."""
-SPEED_SMOOTHING_S = 0.3
+SPEED_SMOOTHING_S: Final = 0.3
 """Time constant of the speed average used by the hand-over envelope (s)."""
 
 
@@ -49,14 +50,14 @@ class Phase(Enum):
     ABORT = "ABORT"
 
 
-NO_VELOCITY = np.zeros(3)
+NO_VELOCITY: Final = np.zeros(3)
 NO_VELOCITY.flags.writeable = False
 """The feed-forward velocity of a setpoint held still (m/s, read-only, shared)."""
 
 # tuples, not sets: a membership test compares the members by identity, where a set would
 # hash the phase through Enum.__hash__ (a Python function, several times a tick)
-PILOT_PHASES = (Phase.APPROACH, Phase.GRASP, Phase.LIFT)
-FLYING_PHASES = (
+PILOT_PHASES: Final = (Phase.APPROACH, Phase.GRASP, Phase.LIFT)
+FLYING_PHASES: Final = (
     Phase.TAKEOFF, Phase.HOVER, Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL,
     Phase.LAND, Phase.ABORT,
 )  # fmt: skip

@@ -36,11 +36,12 @@ to the prior and the sample is used. The gain is clamped to
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from swooper_rt.config import OteConfig
 
-GRAVITY = 9.80665
-_COMMAND_BUFFER = 512
+GRAVITY: Final = 9.80665
+_COMMAND_BUFFER: Final = 512
 
 
 def motor_output(u: float, idle: float) -> float:

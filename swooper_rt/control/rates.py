@@ -20,21 +20,21 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Final, Literal
 
 from swooper_rt.config import RateProfileConfig
 from swooper_rt.vecmath import clamp
 
 RatesType = Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"]
 
-RC_MID_US = 1500
-RC_HALF_RANGE_US = 500
-SETPOINT_RATE_LIMIT_DPS = 1998.0
+RC_MID_US: Final = 1500
+RC_HALF_RANGE_US: Final = 500
+SETPOINT_RATE_LIMIT_DPS: Final = 1998.0
 """Hard setpoint limit inside the KISS and QUICK curves (``SETPOINT_RATE_LIMIT_MAX``)."""
-RC_RATE_INCREMENTAL = 14.54
-SUPER_FACTOR_MIN = 0.01
+RC_RATE_INCREMENTAL: Final = 14.54
+SUPER_FACTOR_MIN: Final = 0.01
 """Lower clamp of the ``1 - a*S`` denominator in the BETAFLIGHT, KISS and QUICK curves."""
-_BISECTION_STEPS = 45
+_BISECTION_STEPS: Final = 45
 
 
 # --------------------------------------------------------------------------- curves

@@ -23,15 +23,16 @@ from __future__ import annotations
 import math
 from bisect import bisect_left
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 
 from swooper_rt.config import RateProfileConfig
 
-PWM_RANGE_MIN_US = 1000
-PWM_RANGE_MAX_US = 2000
-PWM_RANGE_US = PWM_RANGE_MAX_US - PWM_RANGE_MIN_US
-THROTTLE_LOOKUP_LENGTH = 12
+PWM_RANGE_MIN_US: Final = 1000
+PWM_RANGE_MAX_US: Final = 2000
+PWM_RANGE_US: Final = PWM_RANGE_MAX_US - PWM_RANGE_MIN_US
+THROTTLE_LOOKUP_LENGTH: Final = 12
 
 
 def quadratic_bezier_y(

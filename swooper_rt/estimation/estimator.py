@@ -11,6 +11,7 @@ an argument: ``t`` of a sample is the runtime clock at which it was valid,
 from __future__ import annotations
 
 import math
+from typing import Final
 
 import numpy as np
 
@@ -26,10 +27,10 @@ from swooper_rt.estimation.rotations import (
 )
 from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
 
-GRAVITY = 9.80665
+GRAVITY: Final = 9.80665
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 ZERO3 = (0.0, 0.0, 0.0)
-OBJECT_POSE_REASONS = gates.POSE_REASONS[:6]
+OBJECT_POSE_REASONS: Final = gates.POSE_REASONS[:6]
 """The object is only checked for form, finiteness, quaternion and order: it may be moved."""
 
 

@@ -7,21 +7,22 @@ rejects it; the estimator counts rejections under these names.
 from __future__ import annotations
 
 import math
+from typing import Final
 
 from swooper_rt.vecmath import as_floats  # noqa: F401 -- the gates' form check
 
-MALFORMED = "malformed"
-NON_FINITE = "non_finite"
-ZERO_QUATERNION = "zero_quaternion"
-NON_UNIT_QUATERNION = "non_unit_quaternion"
-OUT_OF_ORDER = "out_of_order"
-DUPLICATE = "duplicate"
-POSITION_JUMP = "position_jump"
-SPEED = "speed"
-GYRO_RANGE = "gyro_range"
-ACCEL_RANGE = "accel_range"
+MALFORMED: Final = "malformed"
+NON_FINITE: Final = "non_finite"
+ZERO_QUATERNION: Final = "zero_quaternion"
+NON_UNIT_QUATERNION: Final = "non_unit_quaternion"
+OUT_OF_ORDER: Final = "out_of_order"
+DUPLICATE: Final = "duplicate"
+POSITION_JUMP: Final = "position_jump"
+SPEED: Final = "speed"
+GYRO_RANGE: Final = "gyro_range"
+ACCEL_RANGE: Final = "accel_range"
 
-POSE_REASONS = (
+POSE_REASONS: Final = (
     MALFORMED,
     NON_FINITE,
     ZERO_QUATERNION,
@@ -31,9 +32,9 @@ POSE_REASONS = (
     POSITION_JUMP,
     SPEED,
 )
-IMU_REASONS = (MALFORMED, NON_FINITE, OUT_OF_ORDER, GYRO_RANGE, ACCEL_RANGE)
+IMU_REASONS: Final = (MALFORMED, NON_FINITE, OUT_OF_ORDER, GYRO_RANGE, ACCEL_RANGE)
 
-NOISE_ALLOWANCE_SIGMAS = 3.0 * math.sqrt(2.0)
+NOISE_ALLOWANCE_SIGMAS: Final = 3.0 * math.sqrt(2.0)
 """Distance between two noisy fixes (in position-noise sigmas) not charged to motion."""
 
 

@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Final
 
 import numpy as np
 
-TWO_PI = 2.0 * math.pi
+TWO_PI: Final = 2.0 * math.pi
 
 QuatLike = np.ndarray | Sequence[float]
 """A quaternion ``(w, x, y, z)`` as an array or any float sequence."""
