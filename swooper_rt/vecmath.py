@@ -15,10 +15,11 @@ import numpy as np
 
 def as_floats(values: object, n: int) -> list[float] | None:
     """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
-    if type(values) is np.ndarray:
-        out: object = values.tolist()
-    elif type(values) is tuple or type(values) is list:
-        out = list(values)
+    # the common types first: naming np.ndarray is a module attribute lookup
+    if type(values) is tuple or type(values) is list:
+        out: object = list(values)
+    elif type(values) is np.ndarray:
+        out = values.tolist()
     else:
         try:
             tolist = getattr(values, "tolist", None)

@@ -132,8 +132,7 @@ def build_observation(
             c * vx + s * vy, -s * vx + c * vy, vz,
             wx, wy, wz,
             a0, a1, a2, a3, a4,
-        ],
-        dtype=float,
+        ]
     )  # fmt: skip
 
 

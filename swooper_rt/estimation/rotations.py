@@ -20,7 +20,10 @@ QuatLike = np.ndarray | Sequence[float]
 
 def _floats4(q: QuatLike) -> list[float]:
     """A quaternion's four components as Python floats (arrays via ``tolist``, fast)."""
-    out = q.tolist() if type(q) is np.ndarray else [float(c) for c in q]
+    if type(q) is list or type(q) is tuple:
+        out = [float(c) for c in q]
+    else:
+        out = q.tolist() if type(q) is np.ndarray else [float(c) for c in q]
     if len(out) != 4:
         raise ValueError(f"expected 4 quaternion components, got {len(out)}")
     return out
