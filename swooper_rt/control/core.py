@@ -198,7 +198,8 @@ NO_RATES = (0.0, 0.0, 0.0)
 """Body rates (rad/s) of a command that holds the drone still or idles the motors."""
 
 _NO_RAW: Final = np.full(ACT_DIM, np.nan)
-"""The raw action of a tick the fallback flew (no pilot output): copied per tick."""
+_NO_RAW.setflags(write=False)
+"""The raw action of a tick the fallback flew (no pilot output): read-only, shared."""
 
 
 class FlightCore:
@@ -292,7 +293,8 @@ class FlightCore:
         self._track_inertial(imu, est)
 
         flying = self.mission.phase in FLYING_PHASES
-        arm_ok, _ = self.arm_check(t, est)
+        # the mission reads the arming preconditions in IDLE only (where it may arm)
+        arm_ok = self.mission.phase == Phase.IDLE and self.arm_check(t, est)[0]
         safety = self.supervisor.assess(t, est, flying, overrun=overrun, fc=self.fc_status)
         self._apply_safety(t, est, safety)
         if self.supervisor.level >= Level.BLIND_DESCENT and self.mission.phase in FLYING_PHASES:
@@ -439,7 +441,7 @@ class FlightCore:
             out.gripper,
         )
         action = encode_action(cmd, self.scaling)
-        return _NO_RAW.copy(), action, decode_action(action, self.scaling), "fallback"
+        return _NO_RAW, action, decode_action(action, self.scaling), "fallback"
 
     def _track_inertial(self, imu: list[ImuSample], est: StateEstimate) -> None:
         """Keep an attitude and velocity that survive a mocap loss.

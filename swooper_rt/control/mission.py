@@ -157,7 +157,6 @@ class Mission:
         self._descent_t0: float | None = None
         self._still_since: float | None = None
         self._gripper = 1.0
-        self._arm_ok = False
         self._terminal_override: np.ndarray | None = None
         self._speed_ema = 0.0
         self._speed_t: float | None = None
@@ -387,12 +386,12 @@ class Mission:
     ) -> MissionOutput:
         """Advance the state machine at time ``t`` and return the desired pose.
 
-        ``fc_armed`` is the flight controller's own armed state from a status newer
-        than the arm request (None when the driver reports none): take-off waits
-        for it, and an FC that disarms itself in flight ends the mission.
+        ``arm_ok``: the arming preconditions hold (read in IDLE only, where the automatic
+        mission arms). ``fc_armed`` is the flight controller's own armed state from a
+        status newer than the arm request (None when the driver reports none): take-off
+        waits for it, and an FC that disarms itself in flight ends the mission.
         """
         self._events = []
-        self._arm_ok = arm_ok
         self._fc_armed = fc_armed
         if self._fc_check(t):
             return self._output(t, est)
