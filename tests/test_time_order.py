@@ -12,17 +12,18 @@ from swooper_rt.control.core import time_order
 times = st.lists(st.sampled_from([0.0, 0.01, 0.02, 0.03, math.inf]), max_size=12)
 
 
-def _stable_sort(t_a: list[float], t_b: list[float]) -> list[tuple[bool, int]]:
-    tagged = [(t, False, k) for k, t in enumerate(t_a)] + [(t, True, k) for k, t in enumerate(t_b)]
-    return [(b, k) for _, b, k in sorted(tagged, key=lambda x: (x[0], x[1]))]
+def _stable_sort(t_a: list[float], t_b: list[float]) -> list[int]:
+    """Positions in ``t_a + t_b``, stably sorted by time (ties: ``t_a`` first)."""
+    both = t_a + t_b
+    return sorted(range(len(both)), key=lambda k: (both[k], k >= len(t_a)))
 
 
 def test_hand_computed_merge_puts_mocap_first_on_ties() -> None:
-    assert time_order([0.0, 0.02], [0.01, 0.02, 0.03]) == [
-        (False, 0), (True, 0), (False, 1), (True, 1), (True, 2),
-    ]  # fmt: skip
+    # positions in a + b: a[0], b[0], a[1], b[1], b[2]
+    assert time_order([0.0, 0.02], [0.01, 0.02, 0.03]) == [0, 2, 1, 3, 4]
     assert time_order([], []) == []
-    assert time_order([0.03, 0.01], []) == [(False, 1), (False, 0)]  # out of order: sorted
+    assert time_order([0.03, 0.01], []) == [1, 0]  # out of order: sorted
+    assert time_order([0.02], [0.03, 0.01]) == [2, 0, 1]
 
 
 @given(times, times)

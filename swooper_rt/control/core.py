@@ -384,12 +384,14 @@ class FlightCore:
         estimator accepted, the only ones OTE and the inertial tracker may use."""
         estimator = self.estimator
         accepted: list[ImuSample] = []
-        for is_imu, k in time_order(_pose_times(mocap), _imu_times(imu)):
-            if is_imu:
-                if estimator.add_imu(imu[k]):
-                    accepted.append(imu[k])
-            else:
+        n_mocap = len(mocap)
+        for k in time_order(_pose_times(mocap), _imu_times(imu)):
+            if k < n_mocap:
                 estimator.add_mocap(mocap[k])
+            else:
+                sample = imu[k - n_mocap]
+                if estimator.add_imu(sample):
+                    accepted.append(sample)
         return accepted
 
     def _apply_safety(self, t: float, est: StateEstimate, safety: SafetyState) -> None:
@@ -555,24 +557,25 @@ class FlightCore:
             return list(self._last_channels)
 
 
-def time_order(t_a: list[float], t_b: list[float]) -> list[tuple[bool, int]]:
-    """Merge order of two sample lists by time: ``(from_b, index)`` pairs, ties to ``a``,
-    each list's own order kept for equal times (a stable sort of both by ``(t, list)``).
-    Each list is normally already in time order: then a linear merge."""
-    if not (_ascending(t_a) and _ascending(t_b)):
-        keyed = [(t, False, k) for k, t in enumerate(t_a)]
-        keyed.extend((t, True, k) for k, t in enumerate(t_b))
-        keyed.sort()
-        return [(b, k) for _, b, k in keyed]
-    out: list[tuple[bool, int]] = []
-    i = j = 0
+def time_order(t_a: list[float], t_b: list[float]) -> list[int]:
+    """Merge order of two sample lists by time, as positions in ``a + b`` (``k < len(a)``
+    is ``a[k]``, else ``b[k - len(a)]``; small ints, so nothing is allocated per sample):
+    ties to ``a``, each list's own order kept for equal times (a stable sort of both by
+    ``(t, list)``). Each list is normally already in time order: then a linear merge."""
     n_a, n_b = len(t_a), len(t_b)
+    if not (_ascending(t_a) and _ascending(t_b)):
+        keyed = [(t, k) for k, t in enumerate(t_a)]
+        keyed.extend((t, n_a + k) for k, t in enumerate(t_b))
+        keyed.sort()
+        return [k for _, k in keyed]
+    out: list[int] = []
+    i = j = 0
     while i < n_a or j < n_b:
         if j >= n_b or (i < n_a and t_a[i] <= t_b[j]):
-            out.append((False, i))
+            out.append(i)
             i += 1
         else:
-            out.append((True, j))
+            out.append(n_a + j)
             j += 1
     return out
 
