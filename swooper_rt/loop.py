@@ -7,10 +7,18 @@ the drivers and the result to the sinks (telemetry, recorder), and feeds the
 systemd watchdog. No exception escapes the tick: a failing step is counted,
 logged, escalated through the safety supervisor, and the FC gets the core's
 safe channels.
+
+Garbage collection runs between ticks, never inside one: while a loop runs,
+automatic collection is off (everything allocated before the loop starts is frozen
+out of it, :func:`gc.freeze`), and after each tick the loop runs the collection
+CPython would have run by then (:func:`collect_due_garbage`). A collection of the
+middle generation took 1.4-2 ms in a realtime HIL mission, a gen-0 one up to 0.9 ms:
+inside a tick, that is a late RC frame.
 """
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from collections import deque
@@ -28,6 +36,43 @@ log = logging.getLogger("swooper_rt.loop")
 
 Sink = Callable[[TickResult], None]
 
+_running_loops = 0
+"""Control loops running in this process (automatic collection is off while any is)."""
+_gc_was_enabled = True
+
+
+def collect_due_garbage() -> int | None:
+    """The collection CPython's automatic collector would have run by now: once the
+    young generation's allocation count passes its threshold, the oldest generation whose
+    count passed its own (CPython also holds the oldest back until its long-lived objects
+    grew by a quarter; here the objects from before the loop are frozen out of it).
+    Returns the generation collected, or None when nothing was due."""
+    counts, thresholds = gc.get_count(), gc.get_threshold()
+    if thresholds[0] == 0 or counts[0] <= thresholds[0]:  # threshold 0: collection off
+        return None
+    generation = 2 if counts[2] > thresholds[2] else 1 if counts[1] > thresholds[1] else 0
+    gc.collect(generation)
+    return generation
+
+
+def _loop_starts() -> None:
+    global _running_loops, _gc_was_enabled
+    if _running_loops == 0:
+        _gc_was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+    _running_loops += 1
+
+
+def _loop_ends() -> None:
+    global _running_loops
+    _running_loops -= 1
+    if _running_loops == 0:
+        gc.unfreeze()
+        if _gc_was_enabled:
+            gc.enable()
+
 
 @dataclass
 class TimingStats:
@@ -42,6 +87,8 @@ class TimingStats:
     step_errors: int = 0
     sink_errors: int = 0
     driver_errors: int = 0
+    collections: int = 0
+    """Garbage collections run between ticks."""
 
     def summary(self) -> dict[str, float]:
         def pct(d: deque[float], q: float) -> float:
@@ -105,20 +152,26 @@ class ControlLoop:
             await self._run(stop_when)
 
     async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:
-        t0 = self.clock.now()
-        k = 0
-        while not self._stop:
-            deadline = t0 + k * self.period
-            await self.clock.sleep_until(deadline)
-            now = self.clock.now()
-            behind = int((now - deadline) / self.period)
-            if behind > 0:
-                self.stats.missed_deadlines += behind
-                k += behind
-            result = self.tick(now)
-            k += 1
-            if result is not None and stop_when is not None and stop_when(result):
-                break
+        _loop_starts()
+        try:
+            t0 = self.clock.now()
+            k = 0
+            while not self._stop:
+                deadline = t0 + k * self.period
+                await self.clock.sleep_until(deadline)
+                now = self.clock.now()
+                behind = int((now - deadline) / self.period)
+                if behind > 0:
+                    self.stats.missed_deadlines += behind
+                    k += behind
+                result = self.tick(now)
+                k += 1
+                if result is not None and stop_when is not None and stop_when(result):
+                    break
+                if collect_due_garbage() is not None:
+                    self.stats.collections += 1
+        finally:
+            _loop_ends()
 
     def tick(self, t: float) -> TickResult | None:
         """One tick at clock time ``t``. Never raises."""

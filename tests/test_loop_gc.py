@@ -1,0 +1,122 @@
+"""Garbage collection runs between ticks, never inside one (swooper_rt.loop)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import gc
+import weakref
+
+import numpy as np
+
+from swooper_rt.app import assemble, choose_pilot
+from swooper_rt.clock import SimClock
+from swooper_rt.config import load_config
+from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from swooper_rt.loop import collect_due_garbage
+from tests.conftest import CONFIG_DIR
+
+
+class _Node:
+    """A reference cycle: only the cycle collector frees it."""
+
+    def __init__(self) -> None:
+        self.me = self
+
+
+class _WatchedCore:
+    """The loop's core, flagging while a step runs (a compiled core cannot be patched)."""
+
+    def __init__(self, core) -> None:
+        self._core = core
+        self.in_step = False
+
+    def step(self, *args, **kwargs):
+        self.in_step = True
+        try:
+            return self._core.step(*args, **kwargs)
+        finally:
+            self.in_step = False
+
+    def __getattr__(self, name):
+        return getattr(self._core, name)
+
+
+def _fly(seconds: float, garbage_per_tick: int):
+    cfg = load_config(CONFIG_DIR / "hil.yaml")
+    cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
+    plant = PointMassPlant(hover_throttle=0.3)
+    plant.object_position = np.array([0.9, 0.05, 0.65])
+    clock = SimClock()
+    clock.add_advance_hook(lambda a, b: plant.step_to(b))
+    rt = assemble(
+        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
+        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
+    )  # fmt: skip
+    watched = _WatchedCore(rt.loop.core)
+    rt.loop.core = watched
+    seen = {"in_tick": 0, "collections": 0, "enabled_in_loop": []}
+    alive: list[weakref.ref] = []
+
+    def on_gc(phase, info) -> None:
+        if phase == "start":
+            seen["collections"] += 1
+            seen["in_tick"] += watched.in_step
+
+    def sink(result) -> None:
+        seen["enabled_in_loop"].append(gc.isenabled())
+        for _ in range(garbage_per_tick):
+            alive.append(weakref.ref(_Node()))
+
+    rt.loop.sinks.append(sink)
+
+    async def main() -> None:
+        await rt.start()
+        runner = asyncio.create_task(clock.run())
+        await rt.run(stop_when=lambda r: r.t >= seconds)
+        clock.stop()
+        await runner
+
+    gc.callbacks.append(on_gc)
+    try:
+        asyncio.run(main())
+    finally:
+        gc.callbacks.remove(on_gc)
+    return rt, seen, alive
+
+
+def test_no_collection_runs_inside_a_tick_and_garbage_is_still_collected() -> None:
+    assert gc.isenabled()
+    rt, seen, alive = _fly(4.0, garbage_per_tick=200)
+    ticks = rt.loop.stats.ticks
+    assert ticks >= 110
+    assert not any(seen["enabled_in_loop"])  # automatic collection off while the loop runs
+    assert seen["collections"] >= 10 and rt.loop.stats.collections >= 10
+    assert seen["in_tick"] == 0
+    # the cycles made by the sink were freed between ticks, not left to pile up
+    left = sum(r() is not None for r in alive)
+    assert left <= 1000 < len(alive)
+    # afterwards the process collects as before, nothing stays frozen
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+
+
+def test_due_collection_follows_the_thresholds() -> None:
+    old = gc.get_threshold()
+    gc.disable()
+    try:
+        gc.collect()
+        gc.set_threshold(50, 3, 1000)
+        assert collect_due_garbage() is None  # nothing allocated since
+        keep = [[] for _ in range(60)]
+        assert collect_due_garbage() == 0
+        for _ in range(3):
+            keep += [[] for _ in range(60)]
+            assert collect_due_garbage() == 0
+        keep += [[] for _ in range(60)]
+        assert collect_due_garbage() == 1  # count[1] passed 3: the middle generation
+        gc.set_threshold(0)
+        keep += [[] for _ in range(60)]
+        assert collect_due_garbage() is None  # threshold 0: collection switched off
+    finally:
+        gc.set_threshold(*old)
+        gc.enable()
