@@ -59,9 +59,10 @@ def _loop_starts() -> None:
     global _running_loops, _gc_was_enabled
     if _running_loops == 0:
         _gc_was_enabled = gc.isenabled()
-        gc.collect()
-        gc.freeze()
         gc.disable()
+        # no full collection first: with torch and pybullet loaded it takes 15-100 ms, a
+        # lockstep mission's start; garbage frozen here is freed when the loop ends
+        gc.freeze()
     _running_loops += 1
 
 
