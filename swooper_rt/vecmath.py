@@ -13,20 +13,23 @@ from collections.abc import Sequence
 import numpy as np
 
 
-def as_floats(values: object, n: int) -> list[float] | None:
-    """``values`` as a list of ``n`` Python floats, or None if it is not that shape or type."""
+def as_floats(values: object, n: int) -> tuple[float, ...] | None:
+    """``values`` as a tuple of ``n`` Python floats, or None if it is not that shape or
+    type. A tuple of ``n`` floats (what the drivers deliver) comes back as it is."""
     # the common types first: naming np.ndarray is a module attribute lookup
-    if type(values) is tuple or type(values) is list:
-        out: object = list(values)
+    if type(values) is tuple:
+        out: object = values
+    elif type(values) is list:
+        out = tuple(values)
     elif type(values) is np.ndarray:
-        out = values.tolist()
+        out = _listed(values.tolist())  # a 0-d array lists as a scalar
     else:
         try:
             tolist = getattr(values, "tolist", None)
-            out = tolist() if tolist is not None else list(values)  # type: ignore[call-overload]
+            out = _listed(tolist() if tolist is not None else list(values))  # type: ignore[call-overload]
         except TypeError:
             return None
-    if not isinstance(out, list) or len(out) != n:
+    if not isinstance(out, tuple) or len(out) != n:
         return None
     for x in out:
         if type(x) is not float:
@@ -34,9 +37,14 @@ def as_floats(values: object, n: int) -> list[float] | None:
     else:
         return out
     try:
-        return [float(x) for x in out]
+        return tuple([float(x) for x in out])
     except (TypeError, ValueError):
         return None
+
+
+def _listed(x: object) -> tuple[object, ...] | None:
+    """A list's items as a tuple; None for anything else."""
+    return tuple(x) if isinstance(x, list) else None
 
 
 def clamp(v: float, lo: float, hi: float) -> float:

@@ -26,3 +26,18 @@ def test_nan_propagates_and_wrong_length_is_an_error() -> None:
     assert dist3(np.zeros(3), [math.inf, -math.inf, 0.0]) == math.inf
     with pytest.raises(ValueError, match="3-vector"):
         norm3(np.zeros(4))
+
+
+def test_as_floats_gives_float_tuples_and_refuses_what_is_not_a_vector() -> None:
+    from swooper_rt.vecmath import as_floats
+
+    t = (1.0, 2.0, 3.0)
+    assert as_floats(t, 3) is t  # what the drivers deliver passes without a copy
+    assert as_floats([1.0, 2, 3], 3) == (1.0, 2.0, 3.0)
+    got = as_floats(np.array([0.5, 1.5, 2.5]), 3)
+    assert got == (0.5, 1.5, 2.5) and all(type(x) is float for x in got)
+    assert as_floats((1.0, 2.0), 3) is None
+    assert as_floats(np.array(1.0), 3) is None  # 0-d: a scalar, not a vector
+    assert as_floats(("a", 1.0, 2.0), 3) is None
+    assert as_floats(None, 3) is None
+    assert as_floats(range(3), 3) == (0.0, 1.0, 2.0)

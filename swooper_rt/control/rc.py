@@ -204,7 +204,7 @@ class RcEncoder:
         self.stats["frames"] += 1
         return channels
 
-    def _sticks_us(self, rates_flu: list[float]) -> list[int]:
+    def _sticks_us(self, rates_flu: tuple[float, ...]) -> list[int]:
         m = self._map
         sticks = []
         for axis in range(3):

@@ -88,19 +88,19 @@ class Estimator:
         # drone mocap: last accepted pose
         self._m_t = -math.inf
         self._m_ts = -math.inf
-        self._m_pos = [0.0, 0.0, 0.0]
-        self._m_q = list(IDENTITY_QUAT)
-        self._m_q_prev: list[float] | None = None
+        self._m_pos: tuple[float, ...] = ZERO3
+        self._m_q: tuple[float, ...] = IDENTITY_QUAT
+        self._m_q_prev: tuple[float, ...] | None = None
         self._m_dts = 0.0
         # object mocap: last accepted pose
         self._o_t = -math.inf
         self._o_ts = -math.inf
-        self._o_pos = [0.0, 0.0, 0.0]
-        self._o_q = list(IDENTITY_QUAT)
+        self._o_pos: tuple[float, ...] = ZERO3
+        self._o_q: tuple[float, ...] = IDENTITY_QUAT
         # IMU: last accepted sample
         self._i_t = -math.inf
-        self._gyro = [0.0, 0.0, 0.0]
-        self._accel = [0.0, 0.0, 0.0]
+        self._gyro: tuple[float, ...] = ZERO3
+        self._accel: tuple[float, ...] = ZERO3
 
     # ------------------------------------------------------------------ inputs
 
@@ -141,19 +141,19 @@ class Estimator:
 
     def _static_pose_gate(
         self, sample: PoseSample
-    ) -> tuple[str | None, list[float], list[float], float, float]:
+    ) -> tuple[str | None, tuple[float, ...], tuple[float, ...], float, float]:
         """Form, finiteness and quaternion checks shared by both bodies; an accepted
         quaternion comes back canonical (unit, ``w >= 0``)."""
         pos_or_none = gates.as_floats(sample.position, 3)
         quat_or_none = gates.as_floats(sample.quaternion, 4)
         if pos_or_none is None or quat_or_none is None:
-            return gates.MALFORMED, [], [], 0.0, 0.0
+            return gates.MALFORMED, (), (), 0.0, 0.0
         pos, quat = pos_or_none, quat_or_none
         t, ts = sample.t, sample.t_source
         if type(t) is not float or type(ts) is not float:
             t_or_none, ts_or_none = _as_float(t), _as_float(ts)
             if t_or_none is None or ts_or_none is None:
-                return gates.MALFORMED, [], [], 0.0, 0.0
+                return gates.MALFORMED, (), (), 0.0, 0.0
             t, ts = t_or_none, ts_or_none
         w, x, y, z = quat
         # one sum finds any NaN or inf (or values so huge that they overflow)
@@ -173,7 +173,7 @@ class Estimator:
         after_gap = not kf.initialised or (
             self._drone_run.count == 0 and (t - self._m_t) > self._timeout
         )
-        accel: list[float] | None = None
+        accel: tuple[float, ...] | None = None
         if ts <= self._m_ts:
             reason = gates.order_gate(ts, self._m_ts)
         elif not after_gap:
@@ -227,18 +227,18 @@ class Estimator:
         counts["object.accepted"] += 1
         return True
 
-    def _world_accel(self, t: float) -> list[float] | None:
+    def _world_accel(self, t: float) -> tuple[float, ...] | None:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
         if not self._imu_aided or t - self._i_t > self._imu_timeout:
             return None
         w, x, y, z = self._m_q
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
         f0, f1, f2 = self._accel
-        return [
+        return (
             r00 * f0 + r01 * f1 + r02 * f2,
             r10 * f0 + r11 * f1 + r12 * f2,
             r20 * f0 + r21 * f1 + r22 * f2 - GRAVITY,
-        ]
+        )
 
     # ------------------------------------------------------------------ outputs
 
@@ -283,8 +283,8 @@ class Estimator:
         imu_fresh = imu_age <= self._imu_timeout
         kf = self.kf
         horizon = max(-self._timeout, min(self._timeout, t - kf.t))
-        p, v = kf.p, kf.v
-        q: list[float] | tuple[float, ...] = self._m_q
+        px, py, pz, vx, vy, vz = kf.px, kf.py, kf.pz, kf.vx, kf.vy, kf.vz
+        q: tuple[float, ...] | list[float] = self._m_q
         omega: tuple[float, ...] | list[float] | np.ndarray
         if imu_fresh:
             dt_att = min(mocap_age, self._timeout)
@@ -297,16 +297,16 @@ class Estimator:
             omega = ZERO3
         a = self._world_accel(t) if imu_fresh else None
         if a is None:
-            pos = (p[0] + v[0] * horizon, p[1] + v[1] * horizon, p[2] + v[2] * horizon)
-            vel = v
+            pos = (px + vx * horizon, py + vy * horizon, pz + vz * horizon)
+            vel = (vx, vy, vz)
         else:
             h2 = 0.5 * horizon * horizon
             pos = (
-                p[0] + v[0] * horizon + a[0] * h2,
-                p[1] + v[1] * horizon + a[1] * h2,
-                p[2] + v[2] * horizon + a[2] * h2,
+                px + vx * horizon + a[0] * h2,
+                py + vy * horizon + a[1] * h2,
+                pz + vz * horizon + a[2] * h2,
             )
-            vel = [v[0] + a[0] * horizon, v[1] + a[1] * horizon, v[2] + a[2] * horizon]
+            vel = (vx + a[0] * horizon, vy + a[1] * horizon, vz + a[2] * horizon)
         return StateEstimate(
             t=t,
             position=pos,
@@ -348,7 +348,7 @@ def _as_float(x: object) -> float | None:
 
 
 def rotate_by_body_rates(
-    q: list[float] | tuple[float, ...], omega: list[float], dt: float
+    q: tuple[float, ...] | list[float], omega: tuple[float, ...], dt: float
 ) -> tuple[float, float, float, float]:
     """Unit quaternion (w >= 0) after turning ``q`` (body -> world) at body rates ``omega``
     (rad/s, FLU) for ``dt`` s; plain-float form of ``rotations.quat_integrate_body_rates``.

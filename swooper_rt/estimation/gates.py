@@ -38,17 +38,19 @@ NOISE_ALLOWANCE_SIGMAS: Final = 3.0 * math.sqrt(2.0)
 """Distance between two noisy fixes (in position-noise sigmas) not charged to motion."""
 
 
-def quaternion_gate(q: list[float], tolerance: float) -> tuple[str | None, list[float]]:
+def quaternion_gate(
+    q: tuple[float, ...] | list[float], tolerance: float
+) -> tuple[str | None, tuple[float, ...]]:
     """Reject a zero quaternion or one whose norm differs from 1 by more than ``tolerance``;
     a passing one comes back canonical: unit, ``(w, x, y, z)`` with ``w >= 0``."""
     w, x, y, z = q
     norm = math.sqrt(w * w + x * x + y * y + z * z)
     if norm < 1e-6:
-        return ZERO_QUATERNION, q
+        return ZERO_QUATERNION, (w, x, y, z)
     if abs(norm - 1.0) > tolerance:
-        return NON_UNIT_QUATERNION, q
+        return NON_UNIT_QUATERNION, (w, x, y, z)
     inv = -1.0 / norm if w < 0.0 else 1.0 / norm
-    return None, [w * inv, x * inv, y * inv, z * inv]
+    return None, (w * inv, x * inv, y * inv, z * inv)
 
 
 def order_gate(t_source: float, last_t_source: float) -> str | None:
@@ -61,7 +63,7 @@ def order_gate(t_source: float, last_t_source: float) -> str | None:
     return DUPLICATE if t_source == last_t_source else OUT_OF_ORDER
 
 
-def distance(a: list[float] | tuple[float, ...], b: list[float] | tuple[float, ...]) -> float:
+def distance(a: tuple[float, ...] | list[float], b: tuple[float, ...] | list[float]) -> float:
     """Euclidean distance between two 3-vectors."""
     dx, dy, dz = a[0] - b[0], a[1] - b[1], a[2] - b[2]
     return math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -81,7 +83,7 @@ def implied_speed(dist_m: float, dt_s: float, position_noise_m: float) -> float:
     return moved / dt_s
 
 
-def range_gate(values: list[float], limit: float, reason: str) -> str | None:
+def range_gate(values: tuple[float, ...], limit: float, reason: str) -> str | None:
     """Reject when any component's magnitude exceeds ``limit``."""
     for x in values:
         if x > limit or x < -limit:
@@ -115,7 +117,7 @@ class ConsistencyTracker:
         self.max_speed_mps = max_speed_mps
         self.noise = noise_m
         self.count = 0
-        self.last_pos: list[float] | None = None
+        self.last_pos: tuple[float, ...] | None = None
         self.last_t_source = 0.0
 
     def clear(self) -> None:
@@ -123,7 +125,7 @@ class ConsistencyTracker:
         self.count = 0
         self.last_pos = None
 
-    def observe(self, position: list[float], t_source: float) -> bool:
+    def observe(self, position: tuple[float, ...], t_source: float) -> bool:
         """Record one rejected pose; True when the run is long enough to re-initialise."""
         last = self.last_pos
         if last is not None and t_source > self.last_t_source:

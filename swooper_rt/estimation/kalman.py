@@ -43,7 +43,7 @@ class ConstantVelocityKF:
         self.P01 = 0.0
         self.P11 = self.var_v0
 
-    def reset(self, t: float, position: list[float]) -> None:
+    def reset(self, t: float, position: Sequence[float]) -> None:
         """Start from a measured position (m) at time ``t`` (s) with zero velocity."""
         self.t = t
         self.px, self.py, self.pz = position[0], position[1], position[2]
@@ -83,7 +83,7 @@ class ConstantVelocityKF:
         self.P11 += q * dt
         self.t = t
 
-    def update(self, position: list[float]) -> None:
+    def update(self, position: Sequence[float]) -> None:
         """Fuse one position measurement (m, world) taken at the filter's current time."""
         s = self.P00 + self.r
         k0 = self.P00 / s
@@ -102,7 +102,7 @@ class ConstantVelocityKF:
         self.P01 = self.r * k1
         self.P11 = p11
 
-    def step(self, t: float, position: list[float]) -> None:
+    def step(self, t: float, position: Sequence[float]) -> None:
         """Predict to ``t`` (s) then fuse the position (m) measured there."""
         self.predict(t)
         self.update(position)
