@@ -2,7 +2,7 @@
 
 Everything else about the package is in pyproject.toml. The modules in ``COMPILED`` are the
 ones ``FlightCore.step`` runs every 30 Hz tick; mypyc turns their type-annotated Python into
-a C extension (same source, same behaviour, ~3.5x faster tick). The build falls back to the
+a C extension (same source, same behaviour, 4-5x faster tick). The build falls back to the
 pure-Python package when mypyc or a C compiler is missing, or when ``SWOOPER_RT_PURE=1`` is
 set at install time; ``swooper-rt check`` says which one runs. ``SWOOPER_RT_REQUIRE_COMPILED=1``
 (CI) makes a failing mypyc an install error instead.
