@@ -33,7 +33,19 @@ def frozen_array(v: tuple[float, ...]) -> np.ndarray:
     return a
 
 
-class CtbrCommand:
+class _FloatVectors:
+    """Read-only arrays of a class's float-tuple vectors, each built on its first read."""
+
+    _arrays: list[np.ndarray | None]
+
+    def _array(self, k: int, v: tuple[float, ...]) -> np.ndarray:
+        a = self._arrays[k]
+        if a is None:
+            a = self._arrays[k] = frozen_array(v)
+        return a
+
+
+class CtbrCommand(_FloatVectors):
     """Collective thrust + body rates + gripper, in SI.
 
     ``thrust`` is mass-normalised collective thrust in m/s^2 along body z;
@@ -44,20 +56,16 @@ class CtbrCommand:
     thrust: float
     rates_f: Vec3
     gripper: float
-    _rates: np.ndarray | None
 
     def __init__(self, thrust: float, rates: Sequence[float] | np.ndarray, gripper: float) -> None:
         self.thrust = thrust
         self.rates_f = vec3(rates)
         self.gripper = gripper
-        self._rates = None
+        self._arrays = [None]
 
     @property
     def rates(self) -> np.ndarray:
-        a = self._rates
-        if a is None:
-            a = self._rates = frozen_array(self.rates_f)
-        return a
+        return self._array(0, self.rates_f)
 
     def __repr__(self) -> str:
         return (
@@ -65,7 +73,7 @@ class CtbrCommand:
         )
 
 
-class StateEstimate:
+class StateEstimate(_FloatVectors):
     """The drone's fused state at time ``t`` (world z-up, body FLU, SI).
 
     Vectors (as floats in the ``*_f`` attributes, as read-only arrays in the properties
@@ -88,12 +96,6 @@ class StateEstimate:
     imu_age: float
     mocap_rate_hz: float
     valid: bool
-    _position: np.ndarray | None
-    _velocity: np.ndarray | None
-    _quaternion: np.ndarray | None
-    _euler: np.ndarray | None
-    _omega: np.ndarray | None
-    _accel: np.ndarray | None
 
     def __init__(
         self,
@@ -120,50 +122,31 @@ class StateEstimate:
         self.imu_age = imu_age
         self.mocap_rate_hz = mocap_rate_hz
         self.valid = valid
-        self._position = self._velocity = self._quaternion = None
-        self._euler = self._omega = self._accel = None
+        self._arrays = [None, None, None, None, None, None]
 
     @property
     def position(self) -> np.ndarray:
-        a = self._position
-        if a is None:
-            a = self._position = frozen_array(self.position_f)
-        return a
+        return self._array(0, self.position_f)
 
     @property
     def velocity(self) -> np.ndarray:
-        a = self._velocity
-        if a is None:
-            a = self._velocity = frozen_array(self.velocity_f)
-        return a
+        return self._array(1, self.velocity_f)
 
     @property
     def quaternion(self) -> np.ndarray:
-        a = self._quaternion
-        if a is None:
-            a = self._quaternion = frozen_array(self.quaternion_f)
-        return a
+        return self._array(2, self.quaternion_f)
 
     @property
     def euler(self) -> np.ndarray:
-        a = self._euler
-        if a is None:
-            a = self._euler = frozen_array(self.euler_f)
-        return a
+        return self._array(3, self.euler_f)
 
     @property
     def omega(self) -> np.ndarray:
-        a = self._omega
-        if a is None:
-            a = self._omega = frozen_array(self.omega_f)
-        return a
+        return self._array(4, self.omega_f)
 
     @property
     def accel(self) -> np.ndarray:
-        a = self._accel
-        if a is None:
-            a = self._accel = frozen_array(self.accel_f)
-        return a
+        return self._array(5, self.accel_f)
 
     def __repr__(self) -> str:
         return (
@@ -175,7 +158,7 @@ class StateEstimate:
         )
 
 
-class ObjectEstimate:
+class ObjectEstimate(_FloatVectors):
     """The target object's pose at time ``t`` (last accepted mocap pose, held).
 
     ``position`` m, world and ``quaternion`` ``(w, x, y, z)`` as floats (``*_f``) and as
@@ -190,8 +173,6 @@ class ObjectEstimate:
     tilt: float
     age: float
     valid: bool
-    _position: np.ndarray | None
-    _quaternion: np.ndarray | None
 
     def __init__(
         self,
@@ -210,21 +191,15 @@ class ObjectEstimate:
         self.tilt = tilt
         self.age = age
         self.valid = valid
-        self._position = self._quaternion = None
+        self._arrays = [None, None]
 
     @property
     def position(self) -> np.ndarray:
-        a = self._position
-        if a is None:
-            a = self._position = frozen_array(self.position_f)
-        return a
+        return self._array(0, self.position_f)
 
     @property
     def quaternion(self) -> np.ndarray:
-        a = self._quaternion
-        if a is None:
-            a = self._quaternion = frozen_array(self.quaternion_f)
-        return a
+        return self._array(1, self.quaternion_f)
 
     def __repr__(self) -> str:
         return (

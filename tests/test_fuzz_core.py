@@ -10,8 +10,6 @@ is not disturbed: the RC channels of every tick are exactly those of the clean r
 
 from __future__ import annotations
 
-import asyncio
-import dataclasses
 import math
 import random
 from collections import deque
@@ -22,13 +20,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from swooper_rt.app import Runtime, assemble, choose_pilot
-from swooper_rt.clock import SimClock
-from swooper_rt.config import Config, load_config
+from swooper_rt.app import Runtime
 from swooper_rt.control.core import TickResult
 from swooper_rt.control.mission import Phase
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
+from tests.pointmass import fake_config, fly_until, point_mass_runtime
 
 ROOT = Path(__file__).resolve().parent.parent
 UNTIL_S = 25.0
@@ -121,40 +117,17 @@ def garbage_imu(rnd: random.Random, t: float, mix: Mixer) -> list[ImuSample]:
     return out
 
 
-def fake_config() -> Config:
-    cfg = load_config(ROOT / "config" / "hil.yaml")
-    return dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
-
-
 def fly(
     poses: Garbage | None = None, imus: Garbage | None = None, seed: int = 0
 ) -> tuple[Runtime, list[TickResult], Mixer]:
     """One lockstep mission on the point-mass plant; the loop drains through a Mixer."""
-    cfg = fake_config()
-    plant = PointMassPlant(hover_throttle=0.3)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
-    )  # fmt: skip
+    rt, clock, _ = point_mass_runtime(fake_config())
     mixer = Mixer(rt.inbox, seed, poses, imus)
     rt.loop.inbox = mixer  # type: ignore[assignment]
     results: list[TickResult] = []
     rt.loop.sinks.append(results.append)
 
-    def done(r: TickResult) -> bool:
-        return r.t >= UNTIL_S or (r.phase == Phase.DISARMED and r.t > 1.0)
-
-    async def main() -> None:
-        await rt.start()
-        runner = asyncio.create_task(clock.run())
-        await rt.run(stop_when=done)
-        clock.stop()
-        await runner
-
-    asyncio.run(main())
+    fly_until(rt, clock, lambda r: r.t >= UNTIL_S or (r.phase == Phase.DISARMED and r.t > 1.0))
     return rt, results, mixer
 
 

@@ -2,19 +2,11 @@
 
 from __future__ import annotations
 
-import asyncio
-import dataclasses
 import gc
 import weakref
 
-import numpy as np
-
-from swooper_rt.app import assemble, choose_pilot
-from swooper_rt.clock import SimClock
-from swooper_rt.config import load_config
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
 from swooper_rt.loop import collect_due_garbage
-from tests.conftest import CONFIG_DIR
+from tests.pointmass import fake_config, fly_until, point_mass_runtime
 
 
 class _Node:
@@ -43,16 +35,7 @@ class _WatchedCore:
 
 
 def _fly(seconds: float, garbage_per_tick: int):
-    cfg = load_config(CONFIG_DIR / "hil.yaml")
-    cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
-    plant = PointMassPlant(hover_throttle=0.3)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
-    )  # fmt: skip
+    rt, clock, _ = point_mass_runtime(fake_config())
     watched = _WatchedCore(rt.loop.core)
     rt.loop.core = watched
     seen = {"in_tick": 0, "collections": 0, "enabled_in_loop": []}
@@ -70,16 +53,9 @@ def _fly(seconds: float, garbage_per_tick: int):
 
     rt.loop.sinks.append(sink)
 
-    async def main() -> None:
-        await rt.start()
-        runner = asyncio.create_task(clock.run())
-        await rt.run(stop_when=lambda r: r.t >= seconds)
-        clock.stop()
-        await runner
-
     gc.callbacks.append(on_gc)
     try:
-        asyncio.run(main())
+        fly_until(rt, clock, lambda r: r.t >= seconds)
     finally:
         gc.callbacks.remove(on_gc)
     return rt, seen, alive

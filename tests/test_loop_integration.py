@@ -2,18 +2,15 @@
 
 from __future__ import annotations
 
-import asyncio
 import dataclasses
 
 import numpy as np
 import pytest
 
-from swooper_rt.app import assemble, choose_pilot
-from swooper_rt.clock import SimClock
 from swooper_rt.config import Config, load_config
 from swooper_rt.control.mission import Phase
 from swooper_rt.control.safety import Level
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from tests.pointmass import fly_until, point_mass_runtime
 
 
 def fake_config(config_dir) -> Config:
@@ -25,31 +22,10 @@ def fake_config(config_dir) -> Config:
 
 
 def run_mission(cfg: Config, dropouts=(), until: float = 25.0, hover_throttle: float = 0.3):
-    plant = PointMassPlant(hover_throttle=hover_throttle)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
-    mocap = FakeMocap(plant, cfg, dropouts=dropouts)
-    fc = FakeFlightController(plant, cfg)
-    gripper = FakeGripper(plant)
-    rt = assemble(
-        cfg, mocap, fc, gripper, clock, choose_pilot(cfg, "classical"), auto=True,
-        measure_overruns=False,
-    )  # fmt: skip
+    rt, clock, plant = point_mass_runtime(cfg, dropouts, hover_throttle)
     results = []
     rt.loop.sinks.append(results.append)
-
-    def done(r) -> bool:
-        return r.t >= until or (r.phase == Phase.DISARMED and r.t > 1.0)
-
-    async def main() -> None:
-        await rt.start()
-        runner = asyncio.create_task(clock.run())
-        await rt.run(stop_when=done)
-        clock.stop()
-        await runner
-
-    asyncio.run(main())
+    fly_until(rt, clock, lambda r: r.t >= until or (r.phase == Phase.DISARMED and r.t > 1.0))
     return rt, results, plant
 
 
@@ -121,12 +97,7 @@ def test_short_dropout_recovers(config_dir) -> None:
 
 def test_step_exception_is_contained(config_dir) -> None:
     cfg = fake_config(config_dir)
-    plant = PointMassPlant()
-    clock = SimClock()
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
-    )  # fmt: skip
+    rt, _, _ = point_mass_runtime(cfg)
 
     class Exploding:
         """The core, except that its step raises (the core may be compiled: no patching)."""

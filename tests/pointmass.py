@@ -1,0 +1,52 @@
+"""A whole runtime in lockstep on the point-mass plant and fake drivers (for tests)."""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from swooper_rt.app import Runtime, assemble, choose_pilot
+from swooper_rt.clock import SimClock
+from swooper_rt.config import Config, load_config
+from swooper_rt.control.core import TickResult
+from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from tests.conftest import CONFIG_DIR
+
+
+def fake_config() -> Config:
+    """The HIL config with the point-mass plant's hover throttle."""
+    cfg = load_config(CONFIG_DIR / "hil.yaml")
+    return dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
+
+
+def point_mass_runtime(
+    cfg: Config, dropouts: Sequence[tuple[float, float]] = (), hover_throttle: float = 0.3
+) -> tuple[Runtime, SimClock, PointMassPlant]:
+    """The automatic mission (classical pilot) on the plant, an object on the table;
+    ``dropouts``: mocap silent over these (start, end) times (s)."""
+    plant = PointMassPlant(hover_throttle=hover_throttle)
+    plant.object_position = np.array([0.9, 0.05, 0.65])
+    clock = SimClock()
+    clock.add_advance_hook(lambda a, b: plant.step_to(b))
+    mocap = FakeMocap(plant, cfg, dropouts=dropouts)
+    rt = assemble(
+        cfg, mocap, FakeFlightController(plant, cfg), FakeGripper(plant), clock,
+        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
+    )  # fmt: skip
+    return rt, clock, plant
+
+
+def fly_until(rt: Runtime, clock: SimClock, stop_when: Callable[[TickResult], bool]) -> None:
+    """Start the drivers and run the loop on the lockstep clock until ``stop_when``."""
+
+    async def main() -> None:
+        await rt.start()
+        runner = asyncio.create_task(clock.run())
+        await rt.run(stop_when=stop_when)
+        clock.stop()
+        await runner
+
+    asyncio.run(main())
