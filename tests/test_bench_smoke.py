@@ -16,7 +16,7 @@ KEYS = (
     "policy_us_median", "sb3_predict_us_median", "torch_us_median", "tick_us_p99",
     "tick_to_wire_us_p99", "period_jitter_ms_p99", "cpu_percent", "rss_mb", "hil_rtf",
     "tick_policy_us_p99", "tick_stages_us", "tick_pure_us_p99", "compiled",
-    "tick_us_per_tick_median_p99", "machine_floor_us_p99",
+    "tick_us_per_tick_median_p99", "machine_floor_us_p99", "tick_paced_us_p99",
 )  # fmt: skip
 
 

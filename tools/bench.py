@@ -343,6 +343,27 @@ def sample_calls(plain: list[tuple]) -> list[tuple]:
     ]  # fmt: skip
 
 
+def bench_paced_ticks(cfg: Any, calls: list[tuple], every: int) -> dict[str, float]:
+    """Tick compute as the loop runs it: the same replay, but every ``every``-th tick is
+    timed after one control period of idle (``time.sleep``), as a 30 Hz loop waits for its
+    deadline; the ticks between run back to back, untimed (the state goes on as recorded).
+    What the idle costs the next tick depends on the machine: here (a VM) the host runs
+    other work on the core meanwhile and the tick starts with cold caches."""
+    core = fresh_core(cfg, "classical")
+    period = 1.0 / cfg.control.rate_hz
+    clock = time.perf_counter
+    out = []
+    for k, (t, mocap, imu, status, width, overrun) in enumerate(calls):
+        if k % every:
+            core.step(t, mocap, imu, status, width, overrun)
+            continue
+        time.sleep(period)
+        t0 = clock()
+        core.step(t, mocap, imu, status, width, overrun)
+        out.append(clock() - t0)
+    return percentiles_us(out)
+
+
 def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, Any]:
     import swooper_rt
 
@@ -353,6 +374,8 @@ def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, An
         "tick_bench": ticks,
         "machine_floor": bench_machine_floor(ticks["classical"]["median"], 200 if quick else 2200),
     }
+    if not stages:  # the installed build
+        out["tick_paced"] = bench_paced_ticks(cfg, calls, 20 if quick else 3)
     if stages:
         out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
     return out
@@ -580,6 +603,8 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_us_per_tick_median_p99=res["tick_bench"]["classical"]["per_tick_median_p99"],
         machine_floor_us_p50=installed["machine_floor"]["median"],
         machine_floor_us_p99=installed["machine_floor"]["p99"],
+        tick_paced_us_p50=installed["tick_paced"]["median"],
+        tick_paced_us_p99=installed["tick_paced"]["p99"],
         tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
         tick_pure_us_p99=res["tick_bench_pure"]["classical"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
@@ -615,6 +640,8 @@ def table(res: dict[str, Any]) -> str:
          f(res["tick_us_per_tick_median_p99"]), ""),
         ("machine floor: fixed work of the tick's median, p50 / p99 (us)",
          f"{f(res['machine_floor_us_p50'])} / {f(res['machine_floor_us_p99'])}", ""),
+        ("tick compute, each after a period of idle (as at 30 Hz), p50 / p99 (us)",
+         f"{f(res['tick_paced_us_p50'])} / {f(res['tick_paced_us_p99'])}", ""),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
          f"{f(res['tick_policy_us_p99'])}", ""),
         ("tick compute, pure-Python modules p50 / p99 (us)", f"{f(res['tick_pure_us_p50'])} / "
