@@ -80,11 +80,6 @@ def quat4(q: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
     return (float(w), float(x), float(y), float(z))
 
 
-def floats3(v: np.ndarray | Sequence[float]) -> list[float]:
-    """The three components of ``v`` as Python floats."""
-    return list(vec3(v))
-
-
 def norm3(v: np.ndarray | Sequence[float]) -> float:
     """Euclidean norm of a 3-vector."""
     x, y, z = vec3(v)

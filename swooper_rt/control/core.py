@@ -54,6 +54,7 @@ from swooper_rt.control.ote import ThrottleEstimator
 from swooper_rt.control.pilots import Pilot, PilotInput
 from swooper_rt.control.rc import RcEncoder
 from swooper_rt.control.safety import Level, SafetyState, Supervisor, arming_check
+from swooper_rt.estimates import frozen_array
 from swooper_rt.estimation.estimator import Estimator
 from swooper_rt.estimation.rotations import (
     quat_integrate_body_rates,
@@ -197,8 +198,7 @@ class TickResult:
 NO_RATES = (0.0, 0.0, 0.0)
 """Body rates (rad/s) of a command that holds the drone still or idles the motors."""
 
-_NO_RAW: Final = np.full(ACT_DIM, np.nan)
-_NO_RAW.setflags(write=False)
+_NO_RAW: Final = frozen_array((math.nan,) * ACT_DIM)
 """The raw action of a tick the fallback flew (no pilot output): read-only, shared."""
 
 
@@ -293,8 +293,7 @@ class FlightCore:
         self._track_inertial(imu, est)
 
         flying = self.mission.phase in FLYING_PHASES
-        # the mission reads the arming preconditions in IDLE only (where it may arm)
-        arm_ok = self.mission.phase == Phase.IDLE and self.arm_check(t, est)[0]
+        arm_ok = self.mission.reads_arming_check and self.arm_check(t, est)[0]
         safety = self.supervisor.assess(t, est, flying, overrun=overrun, fc=self.fc_status)
         self._apply_safety(t, est, safety)
         if self.supervisor.level >= Level.BLIND_DESCENT and self.mission.phase in FLYING_PHASES:

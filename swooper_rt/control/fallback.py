@@ -18,6 +18,7 @@ import numpy as np
 
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import GRAVITY
+from swooper_rt.estimates import frozen_array
 from swooper_rt.estimation.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp
@@ -28,8 +29,7 @@ BUMPLESS_FADE_S: Final = 0.2
 E_Z: Final = np.array([0.0, 0.0, 1.0])
 
 
-ZERO3: Final = np.zeros(3)
-ZERO3.setflags(write=False)
+ZERO3: Final = frozen_array((0.0, 0.0, 0.0))
 """A read-only zero 3-vector: the default feed-forward (shared, so it must never change)."""
 
 

@@ -24,6 +24,7 @@ import numpy as np
 
 from swooper_rt.config import MissionConfig
 from swooper_rt.control.contract import choose_grasp_yaw
+from swooper_rt.control.fallback import ZERO3
 from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist2, dist3, norm3
@@ -49,10 +50,6 @@ class Phase(Enum):
     DISARMED = "DISARMED"
     ABORT = "ABORT"
 
-
-NO_VELOCITY: Final = np.zeros(3)
-NO_VELOCITY.flags.writeable = False
-"""The feed-forward velocity of a setpoint held still (m/s, read-only, shared)."""
 
 # tuples, not sets: a membership test compares the members by identity, where a set would
 # hash the phase through Enum.__hash__ (a Python function, several times a tick)
@@ -401,6 +398,12 @@ class Mission:
         self._transitions(t, est, obj, gripper_width)
         return self._output(t, est)
 
+    @property
+    def reads_arming_check(self) -> bool:
+        """Whether :meth:`step`'s ``arm_ok`` is read this tick (IDLE only: where the automatic
+        mission may arm), so a caller can skip computing it otherwise."""
+        return self.phase == Phase.IDLE
+
     def _fc_check(self, t: float) -> bool:
         """React to the FC's own armed state; True when the mission ended here."""
         if self._fc_armed is not False:
@@ -560,7 +563,7 @@ class Mission:
 
     def _output(self, t: float, est: StateEstimate) -> MissionOutput:
         p, cfg, g = self.phase, self.cfg, self.targets
-        zero = NO_VELOCITY
+        zero = ZERO3  # a setpoint held still: no feed-forward velocity
         armed = p in FLYING_PHASES or p == Phase.ARMED
         gripper = -1.0 if self.grasped and not self.lift_done else 1.0
         if p == Phase.TERMINAL and t - self.t_phase > 0.5 * cfg.terminal_hold_s:

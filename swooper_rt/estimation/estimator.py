@@ -72,6 +72,8 @@ class Estimator:
         self._quat_tol = cfg.quaternion_norm_tolerance
         self._rate_min = cfg.mocap_rate_min_hz
         self._rate_max = cfg.mocap_rate_max_hz
+        self._propagate_attitude = cfg.propagate_attitude_with_gyro
+        self._object_timeout = cfg.object_timeout_s
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
@@ -277,7 +279,6 @@ class Estimator:
         between the last two mocap attitudes. ``valid``: a pose was accepted
         and is no older than ``mocap_timeout_s``.
         """
-        cfg = self.cfg
         mocap_age = t - self._m_t
         imu_age = t - self._i_t
         imu_fresh = imu_age <= self._imu_timeout
@@ -288,7 +289,7 @@ class Estimator:
         omega: tuple[float, ...] | list[float] | np.ndarray
         if imu_fresh:
             dt_att = min(mocap_age, self._timeout)
-            if cfg.propagate_attitude_with_gyro and kf.initialised and dt_att > 0.0:
+            if self._propagate_attitude and kf.initialised and dt_att > 0.0:
                 q = rotate_by_body_rates(q, self._gyro, dt_att)
             omega = self._gyro
         elif self._m_q_prev is not None and self._m_dts > 0.0:
@@ -335,7 +336,7 @@ class Estimator:
             yaw=yaw_of_quat(q),
             tilt=tilt_angle(q),
             age=age,
-            valid=age <= self.cfg.object_timeout_s,
+            valid=age <= self._object_timeout,
         )
 
 

@@ -12,21 +12,12 @@ from typing import Final
 
 import numpy as np
 
+from swooper_rt.vecmath import quat4
+
 TWO_PI: Final = 2.0 * math.pi
 
 QuatLike = np.ndarray | Sequence[float]
 """A quaternion ``(w, x, y, z)`` as an array or any float sequence."""
-
-
-def _floats4(q: QuatLike) -> list[float]:
-    """A quaternion's four components as Python floats (arrays via ``tolist``, fast)."""
-    if type(q) is list or type(q) is tuple:
-        out = [float(c) for c in q]
-    else:
-        out = q.tolist() if type(q) is np.ndarray else [float(c) for c in q]
-    if len(out) != 4:
-        raise ValueError(f"expected 4 quaternion components, got {len(out)}")
-    return out
 
 
 def wrap_angle(a: float) -> float:
@@ -56,7 +47,7 @@ def rotmat_entries(
 
 def quat_to_rotmat(q: QuatLike) -> np.ndarray:
     """Rotation matrix R (3x3) with v_world = R @ v_body for a unit quaternion (w, x, y, z)."""
-    return np.array(rotmat_entries(*_floats4(q))).reshape(3, 3)
+    return np.array(rotmat_entries(*quat4(q))).reshape(3, 3)
 
 
 def rotmat_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
@@ -69,7 +60,7 @@ def rotmat_to_euler_zyx(r: np.ndarray) -> tuple[float, float, float]:
 
 def quat_to_euler_zyx(q: QuatLike) -> tuple[float, float, float]:
     """(roll, pitch, yaw) in radians of a unit quaternion (w, x, y, z), ZYX convention."""
-    w, x, y, z = _floats4(q)
+    w, x, y, z = quat4(q)
     roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -107,7 +98,7 @@ def quat_multiply(a: QuatLike, b: QuatLike) -> np.ndarray:
 
 def tilt_angle(q: QuatLike) -> float:
     """Angle in radians between the body z axis and world z (0 when level)."""
-    _, x, y, _ = _floats4(q)
+    _, x, y, _ = quat4(q)
     cos_tilt = 1 - 2 * (x * x + y * y)
     return math.acos(max(-1.0, min(1.0, cos_tilt)))
 
@@ -129,7 +120,7 @@ def quat_from_rotvec(rv: np.ndarray) -> np.ndarray:
 
 def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vector (axis * angle, rad, angle in [0, pi]) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = _floats4(q)
+    w, x, y, z = quat4(q)
     if w < 0.0:
         w, x, y, z = -w, -x, -y, -z
     vn = math.sqrt(x * x + y * y + z * z)
@@ -161,5 +152,5 @@ def body_rates_from_quats(q0: np.ndarray, q1: np.ndarray, dt: float) -> np.ndarr
 
 def yaw_of_quat(q: QuatLike) -> float:
     """ZYX yaw (rad, in [-pi, pi]) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = _floats4(q)
+    w, x, y, z = quat4(q)
     return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
