@@ -14,6 +14,7 @@ an action so that ``a_{t-1}`` is always the action actually applied.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
@@ -83,9 +84,11 @@ def clip_action(a: np.ndarray) -> np.ndarray:
     return np.minimum(np.maximum(a, -1.0), 1.0)
 
 
-def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
-    """Normalised action (already clipped) -> SI collective thrust, body rates, gripper width."""
-    a0, a1, a2, a3, a4 = (a.tolist() if isinstance(a, np.ndarray) else [float(x) for x in a])[:5]
+def decode_action(a: np.ndarray | Sequence[float], scaling: ActionScaling) -> CtbrCommand:
+    """Normalised action (already clipped; an array or a sequence) -> SI collective thrust,
+    body rates, gripper width."""
+    v = a.tolist() if type(a) is np.ndarray else a
+    a0, a1, a2, a3, a4 = float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4])
     rs = scaling.rate_scale
     return CtbrCommand(
         thrust=scaling.thrust_offset + scaling.thrust_scale * a0,
@@ -96,16 +99,26 @@ def decode_action(a: np.ndarray, scaling: ActionScaling) -> CtbrCommand:
 
 def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
     """SI command -> normalised action, clipped to [-1, 1] (inverse of :func:`decode_action`)."""
+    return np.array(encode_action_values(cmd, scaling))
+
+
+def encode_action_values(cmd: CtbrCommand, scaling: ActionScaling) -> list[float]:
+    """:func:`encode_action` as a list of floats."""
     r0, r1, r2 = cmd.rates_f
     rs = scaling.rate_scale
     thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
     a = (thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper))
-    return np.array([clamp(x, -1.0, 1.0) for x in a])
+    return [clamp(x, -1.0, 1.0) for x in a]
+
+
+def clip_action_values(values: Sequence[float]) -> list[float]:
+    """:func:`clip_action` of finite floats, as a list."""
+    return [clamp(x, -1.0, 1.0) for x in values]
 
 
 def build_observation(
     est: StateEstimate,
-    p_desired: np.ndarray,
+    p_desired: Sequence[float] | np.ndarray,
     yaw_desired: float,
     prev_action: np.ndarray,
     frame_yaw: float = 0.0,

@@ -31,9 +31,10 @@ from swooper_rt.control.contract import (
     HANDOVER_FRAME,
     ActionScaling,
     build_observation,
-    clip_action,
+    clip_action_values,
     decode_action,
     encode_action,
+    encode_action_values,
 )
 from swooper_rt.control.fallback import (
     FallbackController,
@@ -312,7 +313,7 @@ class FlightCore:
         if not self._pilot_active and math.isfinite(est.euler_f[2]):
             self.policy_frame_yaw = est.euler_f[2]
         frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
-        obs = build_observation(est, out.position, out.yaw, self.prev_action, frame_yaw)
+        obs = build_observation(est, out.position_f, out.yaw, self.prev_action, frame_yaw)
         raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
         if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
             cmd, action, pilot_name = self._blind_descent(t, est)
@@ -420,10 +421,15 @@ class FlightCore:
                 self.pilot.reset(t, est, self.last_command.thrust)
                 self._pilot_active = True
                 self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
-            raw = np.asarray(self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action)))
-            if raw.shape == (ACT_DIM,) and all_finite(raw.tolist()):
-                action = clip_action(raw)
-                return raw, action, decode_action(action, self.scaling), self.pilot.name
+            raw = self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
+            if type(raw) is not np.ndarray:
+                raw = np.asarray(raw)
+            if raw.shape == (ACT_DIM,):
+                values = raw.tolist()
+                if all_finite(values):
+                    clipped = clip_action_values(values)
+                    action = np.array(clipped)
+                    return raw, action, decode_action(clipped, self.scaling), self.pilot.name
             self.nonfinite_actions += 1
             self._events.extend(
                 self.supervisor.assess(t, est, True, action_finite=False).transitions
@@ -437,12 +443,12 @@ class FlightCore:
             self._events.append("fallback takes over")
         cmd = self.fallback.compute(
             est,
-            Setpoint(out.position, out.yaw, out.velocity),
+            Setpoint(out.position_f, out.yaw, out.velocity_f),
             t,
             out.gripper,
         )
-        action = encode_action(cmd, self.scaling)
-        return _NO_RAW, action, decode_action(action, self.scaling), "fallback"
+        values = encode_action_values(cmd, self.scaling)
+        return _NO_RAW, np.array(values), decode_action(values, self.scaling), "fallback"
 
     def _track_inertial(self, imu: list[ImuSample], est: StateEstimate) -> None:
         """Keep an attitude and velocity that survive a mocap loss.

@@ -11,17 +11,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
 
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import GRAVITY
-from swooper_rt.estimates import frozen_array
+from swooper_rt.estimates import Vec3, _FloatVectors
 from swooper_rt.estimation.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
-from swooper_rt.vecmath import clamp
+from swooper_rt.vecmath import clamp, vec3
 
 BUMPLESS_FADE_S: Final = 0.2
 """Time constant (s) over which a hand-over's thrust difference fades out."""
@@ -29,32 +28,46 @@ BUMPLESS_FADE_S: Final = 0.2
 E_Z: Final = np.array([0.0, 0.0, 1.0])
 
 
-ZERO3: Final = frozen_array((0.0, 0.0, 0.0))
-"""A read-only zero 3-vector: the default feed-forward (shared, so it must never change)."""
+ZERO3_F: Vec3 = (0.0, 0.0, 0.0)
+"""The zero 3-vector as floats: the default feed-forward. (Not ``Final``: mypyc reads a
+``Final`` float tuple as unset, see docs/architecture.md.)"""
 
 
-@dataclass(slots=True, init=False)
-class Setpoint:
+class Setpoint(_FloatVectors):
     """Desired position (m, world), yaw (rad) and optional feed-forward velocity (m/s) and
-    acceleration (m/s^2), world. (``__init__`` written out: a compiled module compiles it;
-    the dataclass-generated one would run interpreted, per tick.)"""
+    acceleration (m/s^2), world. Vectors as floats in the ``*_f`` attributes (what
+    :meth:`FallbackController.compute` reads), as read-only arrays in the properties of the
+    same name without ``_f``; the constructor takes any 3-sequence or array."""
 
-    position: np.ndarray
+    position_f: Vec3
     yaw: float
-    velocity: np.ndarray
-    acceleration: np.ndarray
+    velocity_f: Vec3
+    acceleration_f: Vec3
 
     def __init__(
         self,
-        position: np.ndarray,
+        position: Sequence[float] | np.ndarray,
         yaw: float,
-        velocity: np.ndarray | None = None,
-        acceleration: np.ndarray | None = None,
+        velocity: Sequence[float] | np.ndarray | None = None,
+        acceleration: Sequence[float] | np.ndarray | None = None,
     ) -> None:
-        self.position = position
+        self.position_f = vec3(position)
         self.yaw = yaw
-        self.velocity = ZERO3 if velocity is None else velocity
-        self.acceleration = ZERO3 if acceleration is None else acceleration
+        self.velocity_f = ZERO3_F if velocity is None else vec3(velocity)
+        self.acceleration_f = ZERO3_F if acceleration is None else vec3(acceleration)
+        self._arrays = [None, None, None]
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._array(0, self.position_f)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._array(1, self.velocity_f)
+
+    @property
+    def acceleration(self) -> np.ndarray:
+        return self._array(2, self.acceleration_f)
 
 
 def limit_tilt_xyz(ax: float, ay: float, az: float, tan_max_tilt: float) -> tuple[float, ...]:
@@ -168,9 +181,9 @@ class FallbackController:
         self._t_last = t
         px, py, pz = est.position_f
         vx, vy, vz = est.velocity_f
-        sx, sy, sz = sp.position.tolist()
-        svx, svy, svz = sp.velocity.tolist()
-        sax, say, saz = sp.acceleration.tolist()
+        sx, sy, sz = sp.position_f
+        svx, svy, svz = sp.velocity_f
+        sax, say, saz = sp.acceleration_f
         ez = sz - pz
         if dt > 0:
             iz = self.integral_z + cfg.ki_pos_z * ez * dt

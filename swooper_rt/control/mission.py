@@ -16,6 +16,7 @@ Each is accepted or rejected with a reason given the current phase.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import Enum
 from typing import Final
@@ -24,10 +25,11 @@ import numpy as np
 
 from swooper_rt.config import MissionConfig
 from swooper_rt.control.contract import choose_grasp_yaw
-from swooper_rt.control.fallback import ZERO3
-from swooper_rt.estimation.rotations import quat_to_rotmat, wrap_angle
+from swooper_rt.control.fallback import ZERO3_F
+from swooper_rt.estimates import Vec3, _FloatVectors
+from swooper_rt.estimation.rotations import rotmat_entries, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
-from swooper_rt.vecmath import dist2, dist3, norm3
+from swooper_rt.vecmath import dist2, dist3, norm3, vec3
 
 RELEASE_BEFORE_TOUCHDOWN_M: Final = 0.35
 """Height above home below which a landing drone opens the gripper (m)."""
@@ -74,18 +76,23 @@ class CommandReply:
     phase: str
 
 
-@dataclass(slots=True, init=False)
-class MissionOutput:
-    """What the mission asks of the pilots this tick. (``__init__`` written out so that it
-    is compiled.)"""
+class MissionOutput(_FloatVectors):
+    """What the mission asks of the pilots this tick.
+
+    ``position_f``: desired body position (m, world) and ``velocity_f``: feed-forward
+    velocity for the fallback controller (m/s, world), as floats; ``position`` and
+    ``velocity`` are the same as read-only arrays, built on first read (the constructor
+    takes any 3-sequence or array). ``use_pilot``: the policy/classical pilot flies (else
+    the fallback); ``armed``: arm switch requested; ``gripper``: width when the fallback
+    flies (-1 closed, +1 open)."""
 
     phase: Phase
-    position: np.ndarray  # desired body position, m, world
+    position_f: Vec3
     yaw: float  # desired yaw, rad
-    velocity: np.ndarray  # feed-forward velocity for the fallback controller, m/s
-    use_pilot: bool  # policy/classical pilot flies (else fallback)
-    armed: bool  # arm switch requested
-    gripper: float  # gripper width when the fallback flies (-1 closed, +1 open)
+    velocity_f: Vec3
+    use_pilot: bool
+    armed: bool
+    gripper: float
     object_position: np.ndarray | None
     object_yaw: float
     terminal: np.ndarray | None
@@ -94,9 +101,9 @@ class MissionOutput:
     def __init__(
         self,
         phase: Phase,
-        position: np.ndarray,
+        position: Sequence[float] | np.ndarray,
         yaw: float,
-        velocity: np.ndarray,
+        velocity: Sequence[float] | np.ndarray,
         use_pilot: bool,
         armed: bool,
         gripper: float,
@@ -106,9 +113,9 @@ class MissionOutput:
         events: list[str] | None = None,
     ) -> None:
         self.phase = phase
-        self.position = position
+        self.position_f = vec3(position)
         self.yaw = yaw
-        self.velocity = velocity
+        self.velocity_f = vec3(velocity)
         self.use_pilot = use_pilot
         self.armed = armed
         self.gripper = gripper
@@ -116,6 +123,15 @@ class MissionOutput:
         self.object_yaw = object_yaw
         self.terminal = terminal
         self.events = [] if events is None else events
+        self._arrays = [None, None]
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._array(0, self.position_f)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._array(1, self.velocity_f)
 
 
 @dataclass(slots=True)
@@ -158,7 +174,7 @@ class Mission:
         self._speed_ema = 0.0
         self._speed_t: float | None = None
         self._fc_armed: bool | None = None
-        self._confirm_rel = np.zeros(3)
+        self._confirm_rel: Vec3 = ZERO3_F
         self._lost_since: float | None = None
         self.t_armed = -math.inf
         self._grasp_offset = np.asarray(cfg.grasp_offset_m, dtype=float)
@@ -542,28 +558,36 @@ class Mission:
         self._close_since = None
         return False
 
-    def _carrot(self, est: StateEstimate, goal_xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A setpoint at most ``CARROT_M`` ahead of the drone toward ``goal_xy`` with a
-        feed-forward of ``travel_speed_mps``: return flights stay slow and predictable."""
+    def _carrot(self, est: StateEstimate, gx: float, gy: float) -> tuple[float, ...]:
+        """A setpoint at most ``CARROT_M`` ahead of the drone toward ``(gx, gy)`` with a
+        feed-forward of ``travel_speed_mps``, as ``(x, y, vx, vy)`` (m, m/s, world): return
+        flights stay slow and predictable."""
         px, py, _ = est.position_f
-        gx, gy = float(goal_xy[0]), float(goal_xy[1])
         dx, dy = gx - px, gy - py
         n = float(np.hypot(dx, dy))
         if n <= CARROT_M:
-            return np.array([gx, gy]), np.zeros(2)
+            return gx, gy, 0.0, 0.0
         ux, uy = dx / n, dy / n
         speed = self.cfg.travel_speed_mps
-        ahead = np.array([px + CARROT_M * ux, py + CARROT_M * uy])
-        return ahead, np.array([speed * ux, speed * uy])
+        return px + CARROT_M * ux, py + CARROT_M * uy, speed * ux, speed * uy
 
     @staticmethod
-    def _object_in_body(est: StateEstimate, obj: ObjectEstimate) -> np.ndarray:
-        """The object's position relative to the drone, in body axes (m)."""
-        return quat_to_rotmat(est.quaternion).T @ (obj.position - est.position)
+    def _object_in_body(est: StateEstimate, obj: ObjectEstimate) -> Vec3:
+        """The object's position relative to the drone, in body axes (m): ``R^T (p_o - p)``."""
+        w, x, y, z = est.quaternion_f
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
+        ox, oy, oz = obj.position_f
+        px, py, pz = est.position_f
+        dx, dy, dz = ox - px, oy - py, oz - pz
+        return (
+            r00 * dx + r10 * dy + r20 * dz,
+            r01 * dx + r11 * dy + r21 * dz,
+            r02 * dx + r12 * dy + r22 * dz,
+        )
 
     def _output(self, t: float, est: StateEstimate) -> MissionOutput:
         p, cfg, g = self.phase, self.cfg, self.targets
-        zero = ZERO3  # a setpoint held still: no feed-forward velocity
+        zero = ZERO3_F  # a setpoint held still: no feed-forward velocity
         armed = p in FLYING_PHASES or p == Phase.ARMED
         gripper = -1.0 if self.grasped and not self.lift_done else 1.0
         if p == Phase.TERMINAL and t - self.t_phase > 0.5 * cfg.terminal_hold_s:
@@ -574,37 +598,37 @@ class Mission:
             gripper = 1.0  # a held object hangs below the skids: let it go before touchdown
         if p == Phase.TAKEOFF:
             # climb along a ramp so the fallback does not jump to full thrust
+            hx, hy, hz = vec3(self.hold_position)
             climb = cfg.takeoff_speed_mps * (t - self.t_phase)
-            z = min(self.home[2] + climb, self.hold_position[2])
-            pos = np.array([self.hold_position[0], self.hold_position[1], z])
-            vel = np.array([0.0, 0.0, cfg.takeoff_speed_mps if z < self.hold_position[2] else 0.0])
-            out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
-        elif p in (Phase.HOVER, Phase.TERMINAL, Phase.ABORT):
+            z = min(float(self.home[2]) + climb, hz)
+            vz = cfg.takeoff_speed_mps if z < hz else 0.0
             out = MissionOutput(
-                p, self.hold_position.copy(), self.hold_yaw, zero, False, armed, gripper
+                p, (hx, hy, z), self.hold_yaw, (0.0, 0.0, vz), False, armed, gripper
             )
+        elif p in (Phase.HOVER, Phase.TERMINAL, Phase.ABORT):
+            out = MissionOutput(p, self.hold_position, self.hold_yaw, zero, False, armed, gripper)
         elif p == Phase.LAND:
             z = self._land_z(t)
-            vel = np.zeros(3)
             if self._climb_xy is not None:
-                xy = self._climb_xy
+                x, y = float(self._climb_xy[0]), float(self._climb_xy[1])
+                vx = vy = 0.0
             else:
-                xy, vel[:2] = self._carrot(est, self._land_from[:2])
-            pos = np.array([xy[0], xy[1], z])
+                x, y, vx, vy = self._carrot(
+                    est, float(self._land_from[0]), float(self._land_from[1])
+                )
             descending = self._descent_t0 is not None and z > self.home[2] - 0.2
-            vel[2] = -cfg.land_speed_mps if descending else 0.0
-            out = MissionOutput(p, pos, self.hold_yaw, vel, False, armed, gripper)
+            vz = -cfg.land_speed_mps if descending else 0.0
+            out = MissionOutput(p, (x, y, z), self.hold_yaw, (vx, vy, vz), False, armed, gripper)
         elif p in PILOT_PHASES:
             assert g.grasp_point is not None and g.terminal is not None
             if p == Phase.LIFT:
-                pos, yaw = g.terminal.copy(), math.radians(cfg.terminal_yaw_deg)
+                out = MissionOutput(
+                    p, g.terminal, math.radians(cfg.terminal_yaw_deg), zero, True, armed, gripper
+                )
             else:
-                pos, yaw = g.grasp_point.copy(), g.grasp_yaw
-            out = MissionOutput(p, pos, yaw, zero, True, armed, gripper)
+                out = MissionOutput(p, g.grasp_point, g.grasp_yaw, zero, True, armed, gripper)
         else:  # IDLE, ARMED, DISARMED
-            out = MissionOutput(
-                p, np.array(est.position_f), est.euler_f[2], zero, False, armed, 1.0
-            )
+            out = MissionOutput(p, est.position_f, est.euler_f[2], zero, False, armed, 1.0)
         out.object_position = g.object_position
         out.object_yaw = g.object_yaw
         out.terminal = g.terminal

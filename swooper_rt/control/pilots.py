@@ -18,6 +18,7 @@ from swooper_rt.control.contract import ActionScaling, encode_action
 from swooper_rt.control.fallback import FallbackController, Setpoint
 from swooper_rt.control.mission import MissionOutput, Phase
 from swooper_rt.control.policy import Policy
+from swooper_rt.estimates import Vec3
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist3, norm3
 
@@ -87,6 +88,45 @@ def min_jerk(s: float) -> tuple[float, float, float]:
     return p, dp, ddp
 
 
+class ApproachPlan:
+    """One grasp approach of :class:`ClassicalPilot` (world, m; s on the runtime clock): a
+    minimum-jerk move from ``start`` to the pre-grasp point ``pre`` over ``t_pre``, a hold
+    until on the line, then the swoop through ``grasp`` along the unit ``direction``,
+    accelerating over ``t_acc``; ``t_swoop`` is when the swoop began (None before)."""
+
+    def __init__(
+        self,
+        t0: float,
+        start: Vec3,
+        pre: Vec3,
+        grasp: Vec3,
+        direction: Vec3,
+        t_pre: float,
+        t_acc: float,
+    ) -> None:
+        self.t0 = t0
+        self.start = start
+        self.pre = pre
+        self.grasp = grasp
+        self.direction = direction
+        self.t_pre = t_pre
+        self.t_acc = t_acc
+        self.t_swoop: float | None = None
+
+
+class LiftPlan:
+    """The carry after a grasp: from ``start`` (m, world) with the velocity ``v0`` (m/s)
+    the drone had at ``t0`` (s); ``duration`` (s) of the move to ``goal``, computed when the
+    goal is first seen (and again if it moves)."""
+
+    def __init__(self, t0: float, start: Vec3, v0: Vec3) -> None:
+        self.t0 = t0
+        self.start = start
+        self.v0 = v0
+        self.goal: Vec3 | None = None
+        self.duration = 1.0
+
+
 class ClassicalPilot:
     """Trajectory-based grasp controller (the baseline the paper argues against).
 
@@ -132,8 +172,8 @@ class ClassicalPilot:
         self.settle_max_s = settle_max_s
         self.pre_speed = pregrasp_speed_mps
         self.carry_speed = carry_speed_mps
-        self._plan: dict | None = None
-        self._lift_plan: dict | None = None
+        self._plan: ApproachPlan | None = None
+        self._lift_plan: LiftPlan | None = None
         self._closing = False
 
     def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
@@ -143,24 +183,20 @@ class ClassicalPilot:
         self._lift_plan = None
         self._closing = False
 
-    def _make_plan(self, t: float, est: StateEstimate, grasp: np.ndarray, yaw: float) -> dict:
+    def _make_plan(self, t: float, est: StateEstimate, grasp: Vec3, yaw: float) -> ApproachPlan:
         """Pre-grasp point ``lead_m`` behind the grasp point along the grasp heading: the
         fingers close across the drone's y axis, so the swoop must run along its x axis."""
-        start = est.position.copy()
-        direction = np.array([math.cos(yaw), math.sin(yaw), 0.0])
-        pre = grasp - self.lead * direction
-        pre[2] = grasp[2]
-        d_pre = float(np.linalg.norm(pre - start))
+        gx, gy, gz = grasp
+        dx, dy = math.cos(yaw), math.sin(yaw)
+        pre = (gx - self.lead * dx, gy - self.lead * dy, gz)
+        d_pre = float(np.linalg.norm(np.array(pre) - est.position))
         t_pre = max(1.0, 1.875 * d_pre / self.pre_speed)  # min-jerk peak speed = 1.875 d/T
         # accelerate from rest at the pre-grasp point to swoop speed over the lead distance
         t_acc = 2.0 * self.lead / self.speed
-        return {
-            "t0": t, "start": start, "pre": pre, "grasp": grasp, "dir": direction,
-            "t_pre": t_pre, "t_acc": t_acc,
-        }  # fmt: skip
+        return ApproachPlan(t, est.position_f, pre, grasp, (dx, dy, 0.0), t_pre, t_acc)
 
     def _approach_setpoint(
-        self, t: float, plan: dict, yaw: float, est: StateEstimate
+        self, t: float, plan: ApproachPlan, yaw: float, est: StateEstimate
     ) -> tuple[Setpoint, bool]:
         """Setpoint of the approach plan at ``t``, and whether the swoop has begun.
 
@@ -168,50 +204,58 @@ class ClassicalPilot:
         until it is on the line (within ``settle_m`` and slower than 0.15 m/s) or
         ``settle_max_s`` passed: a swoop started off the line passes beside the object.
         """
-        tau = t - plan["t0"]
-        if tau < plan["t_pre"]:
-            s, ds, dds = min_jerk(tau / plan["t_pre"])
-            seg = plan["pre"] - plan["start"]
+        tau = t - plan.t0
+        px, py, pz = plan.pre
+        if tau < plan.t_pre:
+            s, ds, dds = min_jerk(tau / plan.t_pre)
+            x0, y0, z0 = plan.start
+            sx, sy, sz = px - x0, py - y0, pz - z0
+            t_pre = plan.t_pre
+            t_pre2 = t_pre**2
             sp = Setpoint(
-                plan["start"] + s * seg,
+                (x0 + s * sx, y0 + s * sy, z0 + s * sz),
                 yaw,
-                seg * ds / plan["t_pre"],
-                seg * dds / plan["t_pre"] ** 2,
+                (sx * ds / t_pre, sy * ds / t_pre, sz * ds / t_pre),
+                (sx * dds / t_pre2, sy * dds / t_pre2, sz * dds / t_pre2),
             )
             return sp, False
-        if plan.get("t_swoop") is None:
-            err = dist3(est.position_f, plan["pre"])
+        t_swoop = plan.t_swoop
+        if t_swoop is None:
+            err = dist3(est.position_f, plan.pre)
             slow = norm3(est.velocity_f) < 0.15
-            if (err < self.settle_m and slow) or tau - plan["t_pre"] > self.settle_max_s:
-                plan["t_swoop"] = t
+            if (err < self.settle_m and slow) or tau - plan.t_pre > self.settle_max_s:
+                t_swoop = plan.t_swoop = t
             else:
-                return Setpoint(plan["pre"].copy(), yaw), False
-        tau2 = t - plan["t_swoop"]
-        acc = self.speed / plan["t_acc"]
+                return Setpoint(plan.pre, yaw), False
+        tau2 = t - t_swoop
+        acc = self.speed / plan.t_acc
         t_brake = self.overshoot / self.speed
         decel = self.speed**2 / (2.0 * self.brake)
         t_stop = self.speed / decel
-        if tau2 < plan["t_acc"]:
+        if tau2 < plan.t_acc:
             dist, vel, a = 0.5 * acc * tau2**2, acc * tau2, acc
-        elif tau2 < plan["t_acc"] + t_brake:
-            dist = self.lead + self.speed * (tau2 - plan["t_acc"])
+        elif tau2 < plan.t_acc + t_brake:
+            dist = self.lead + self.speed * (tau2 - plan.t_acc)
             vel, a = self.speed, 0.0
         else:
-            tb = min(tau2 - plan["t_acc"] - t_brake, t_stop)
+            tb = min(tau2 - plan.t_acc - t_brake, t_stop)
             dist = self.lead + self.overshoot + self.speed * tb - 0.5 * decel * tb**2
             vel = self.speed - decel * tb
             a = -decel if tb < t_stop else 0.0
-        pos = plan["pre"] + dist * plan["dir"]
-        return Setpoint(pos, yaw, vel * plan["dir"], a * plan["dir"]), True
+        ux, uy, uz = plan.direction
+        pos = (px + dist * ux, py + dist * uy, pz + dist * uz)
+        return Setpoint(pos, yaw, (vel * ux, vel * uy, vel * uz), (a * ux, a * uy, a * uz)), True
 
-    def _gripper_for_arrival(self, est: StateEstimate, grasp: np.ndarray, planned: float) -> float:
+    def _gripper_for_arrival(self, est: StateEstimate, grasp: Vec3, planned: float) -> float:
         """Close once the drone's predicted arrival at the grasp point (from its actual
         position and velocity along the approach) is within ``close_lead_s``."""
         if self._closing:
             return -1.0
-        to_go = grasp - est.position
+        gx, gy, gz = grasp
+        x, y, z = est.position_f
+        to_go = (gx - x, gy - y, gz - z)
         dist = norm3(to_go)
-        closing_speed = float(est.velocity @ to_go) / max(dist, 1e-6)
+        closing_speed = float(est.velocity @ np.array(to_go)) / max(dist, 1e-6)
         if planned < 0 and (
             dist < 0.03 or (closing_speed > 0.1 and dist / closing_speed <= self.close_lead)
         ):
@@ -219,27 +263,41 @@ class ClassicalPilot:
             return -1.0
         return 1.0
 
+    def _lift_setpoint(self, t: float, est: StateEstimate, goal: Vec3, yaw: float) -> Setpoint:
+        """Minimum-jerk carry from where LIFT began to ``goal``, with the velocity the drone
+        had then fading out (time constant 0.3 s) on top of the trajectory's own."""
+        lp = self._lift_plan
+        if lp is None:
+            lp = self._lift_plan = LiftPlan(t, est.position_f, est.velocity_f)
+        gx, gy, gz = goal
+        x0, y0, z0 = lp.start
+        sx, sy, sz = gx - x0, gy - y0, gz - z0
+        if goal != lp.goal:
+            lp.goal = goal
+            length = float(np.linalg.norm(np.array((sx, sy, sz))))
+            lp.duration = max(1.0, 1.875 * length / self.carry_speed)
+        dur = lp.duration
+        s, ds, dds = min_jerk((t - lp.t0) / dur)
+        decay = math.exp(-(t - lp.t0) / 0.3)
+        vx, vy, vz = lp.v0
+        dur2 = dur**2
+        return Setpoint(
+            (x0 + s * sx, y0 + s * sy, z0 + s * sz),
+            yaw,
+            (sx * ds / dur + vx * decay, sy * ds / dur + vy * decay, sz * ds / dur + vz * decay),
+            (sx * dds / dur2, sy * dds / dur2, sz * dds / dur2),
+        )
+
     def act(self, inp: PilotInput) -> np.ndarray:
         m, est, t = inp.mission, inp.est, inp.t
+        goal = m.position_f
         if m.phase in (Phase.APPROACH, Phase.GRASP):
             if self._plan is None:
-                self._plan = self._make_plan(t, est, m.position.copy(), m.yaw)
+                self._plan = self._make_plan(t, est, goal, m.yaw)
             sp, in_swoop = self._approach_setpoint(t, self._plan, m.yaw, est)
-            gripper = self._gripper_for_arrival(est, m.position, -1.0 if in_swoop else 1.0)
+            gripper = self._gripper_for_arrival(est, goal, -1.0 if in_swoop else 1.0)
         else:  # LIFT: carry to the terminal point, holding the object
-            if self._lift_plan is None:
-                self._lift_plan = {"t0": t, "start": est.position.copy(), "v0": est.velocity.copy()}
-            lp = self._lift_plan
-            seg = m.position - lp["start"]
-            dur = max(1.0, 1.875 * float(np.linalg.norm(seg)) / self.carry_speed)
-            s, ds, dds = min_jerk((t - lp["t0"]) / dur)
-            decay = math.exp(-(t - lp["t0"]) / 0.3)
-            sp = Setpoint(
-                lp["start"] + s * seg,
-                m.yaw,
-                seg * ds / dur + lp["v0"] * decay,
-                seg * dds / dur**2,
-            )
+            sp = self._lift_setpoint(t, est, goal, m.yaw)
             gripper = -1.0
         cmd = self.ctrl.compute(est, sp, t, gripper)
         return encode_action(cmd, self.scaling)
