@@ -92,12 +92,18 @@ class MlpPolicy:
     _bufs: list[np.ndarray] = field(init=False, repr=False)
     _inv_std: np.ndarray | None = field(init=False, repr=False)
     _xbuf: np.ndarray = field(init=False, repr=False)
+    _lo: np.ndarray = field(init=False, repr=False)
+    _hi: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self._wt = [np.ascontiguousarray(w.T, dtype=np.float64) for w in self.weights]
         self.biases = [np.asarray(b, dtype=np.float64) for b in self.biases]
         self._bufs = [np.empty(w.shape[0]) for w in self.weights]
         self._xbuf = np.empty(self.weights[0].shape[1])
+        # the clip bounds as arrays: np.clip's checks, or a scalar bound, cost more per
+        # call than the clip itself
+        self._lo = np.full(self._xbuf.shape, -self.obs_clip)
+        self._hi = np.full(self._xbuf.shape, self.obs_clip)
         if self.obs_mean is not None and self.obs_var is not None:
             self._inv_std = 1.0 / np.sqrt(np.asarray(self.obs_var, dtype=float) + self.obs_epsilon)
         else:
@@ -109,7 +115,7 @@ class MlpPolicy:
         if self._inv_std is not None:
             np.subtract(obs, self.obs_mean, out=x)
             np.multiply(x, self._inv_std, out=x)
-            np.clip(x, -self.obs_clip, self.obs_clip, out=x)
+            np.minimum(np.maximum(x, self._lo, out=x), self._hi, out=x)
         else:
             x[:] = obs
         last = len(self._wt) - 1
