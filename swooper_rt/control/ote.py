@@ -85,6 +85,10 @@ class ThrottleEstimator:
         self._max_command_age = cfg.max_command_age_s
         self._min_throttle = cfg.min_throttle_update
         self._outlier = cfg.outlier_mps2
+        self._recovery_s = cfg.recovery_s
+        self._min_valid_updates = cfg.min_valid_updates
+        self._forgetting_time_s = cfg.forgetting_time_s
+        self._forgetting_factor = cfg.forgetting
         # commands sent: times (s) and throttles, oldest first, at most 2 x _COMMAND_BUFFER
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
@@ -126,7 +130,7 @@ class ThrottleEstimator:
     @property
     def valid(self) -> bool:
         """Enough accepted updates since the last reset and the gain not pinned at a bound."""
-        return self._updates_since_reset >= self.cfg.min_valid_updates and not self._saturated
+        return self._updates_since_reset >= self._min_valid_updates and not self._saturated
 
     def thrust_for(self, throttle: float) -> float:
         """Predicted mass-normalised collective thrust (m/s^2) for mixer throttle in [0, 1]."""
@@ -216,16 +220,16 @@ class ThrottleEstimator:
         if self._outlier_since is None or sign != self._outlier_sign:
             self._outlier_since, self._outlier_sign = t, sign
             return False
-        if self.cfg.recovery_s <= 0.0 or t - self._outlier_since < self.cfg.recovery_s:
+        if self._recovery_s <= 0.0 or t - self._outlier_since < self._recovery_s:
             return False
         self.counters["recoveries"] += 1
         self._p = max(self._p, self._p0)
         return True
 
     def _forgetting(self, t: float) -> float:
-        tau = self.cfg.forgetting_time_s
+        tau = self._forgetting_time_s
         if tau <= 0.0:
-            return self.cfg.forgetting
+            return self._forgetting_factor
         if self._last_update_t is None:
             return 1.0
         dt = min(max(t - self._last_update_t, 0.0), tau)

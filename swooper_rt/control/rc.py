@@ -186,7 +186,8 @@ class RcEncoder:
         channels[m.arm_channel] = m.arm_us if armed else m.disarm_us
         if armed:
             thr_us, thr_clamped = m.throttle_curve.us_from_throttle(throttle)
-            self.stats["throttle_clamped"] += thr_clamped
+            if thr_clamped:
+                self.stats["throttle_clamped"] += 1
             sticks = self._sticks_us(rates)
         else:
             thr_us, sticks = PWM_RANGE_MIN_US, [us_from_stick(0.0)] * 3
@@ -200,7 +201,8 @@ class RcEncoder:
             if not RC_VALID_MIN_US <= us <= RC_VALID_MAX_US:
                 channels[i] = clamp_channel_us(us)[0]
                 clamped += 1
-        self.stats["channel_clamped"] += clamped
+        if clamped:
+            self.stats["channel_clamped"] += clamped
         self.stats["frames"] += 1
         return channels
 

@@ -77,6 +77,11 @@ class Estimator:
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
+        # the per-sample counters as native ints (a dictionary update per sample cost more
+        # than some gates); :attr:`stats` merges them in
+        self._drone_accepted = 0
+        self._object_accepted = 0
+        self._imu_accepted = 0
         self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
         self._drone_run = gates.ConsistencyTracker(
             cfg.reinit_after_rejections,
@@ -134,7 +139,7 @@ class Estimator:
         self._i_t = t
         self._gyro = gyro
         self._accel = accel
-        self._counts["imu.accepted"] += 1
+        self._imu_accepted += 1
         return True
 
     def _reject_imu(self, reason: str) -> bool:
@@ -180,7 +185,11 @@ class Estimator:
             reason = gates.order_gate(ts, self._m_ts)
         elif not after_gap:
             accel = self._world_accel(t)
-            if gates.distance(pos, kf.predicted_position(t, accel)) > self._max_jump:
+            if accel is None:
+                predicted = kf.predicted_position(t)
+            else:
+                predicted = kf.predicted_position_accel(t, accel[0], accel[1], accel[2])
+            if gates.distance(pos, predicted) > self._max_jump:
                 reason = gates.POSITION_JUMP
             else:
                 speed = gates.implied_speed(
@@ -203,14 +212,17 @@ class Estimator:
             self._rate.clear()
             self._m_q_prev = None
         else:
-            kf.predict(t, accel)
-            kf.update(pos)
+            if accel is None:
+                kf.predict(t)
+            else:
+                kf.predict_accel(t, accel[0], accel[1], accel[2])
+            kf.update_xyz(pos[0], pos[1], pos[2])
             self._m_q_prev = self._m_q
             self._m_dts = ts - self._m_ts
         self._drone_run.clear()
         self._rate.push(t, ts)
         self._m_t, self._m_ts, self._m_pos, self._m_q = t, ts, pos, q
-        counts["drone.accepted"] += 1
+        self._drone_accepted += 1
         return True
 
     def _add_object(self, sample: PoseSample) -> bool:
@@ -226,7 +238,7 @@ class Estimator:
             return False
         self._object_run.clear()
         self._o_t, self._o_ts, self._o_pos, self._o_q = t, ts, pos, q
-        counts["object.accepted"] += 1
+        self._object_accepted += 1
         return True
 
     def _world_accel(self, t: float) -> tuple[float, ...] | None:
@@ -247,7 +259,11 @@ class Estimator:
     @property
     def stats(self) -> dict[str, int]:
         """Counters (a copy): accepted and rejected-by-reason per source, re-initialisations."""
-        return dict(self._counts)
+        out = dict(self._counts)
+        out["drone.accepted"] = self._drone_accepted
+        out["object.accepted"] = self._object_accepted
+        out["imu.accepted"] = self._imu_accepted
+        return out
 
     def mocap_age(self, t: float) -> float:
         """Seconds since the last accepted drone pose (inf before the first)."""

@@ -60,13 +60,22 @@ class ConstantVelocityKF:
         IMU's specific force rotated to world, minus gravity); without it the
         model is constant velocity.
         """
+        if accel is None:
+            self._propagate(t, 0.0, 0.0, 0.0, False)
+        else:
+            self._propagate(t, accel[0], accel[1], accel[2], True)
+
+    def predict_accel(self, t: float, ax: float, ay: float, az: float) -> None:
+        """:meth:`predict` with the acceleration input given as three floats (m/s^2, world)."""
+        self._propagate(t, ax, ay, az, True)
+
+    def _propagate(self, t: float, ax: float, ay: float, az: float, aided: bool) -> None:
         dt = t - self.t
         if dt <= 0.0:
             return
         q = self.q
-        if accel is not None:
+        if aided:
             h = 0.5 * dt * dt
-            ax, ay, az = accel[0], accel[1], accel[2]
             self.px += self.vx * dt + ax * h
             self.py += self.vy * dt + ay * h
             self.pz += self.vz * dt + az * h
@@ -85,18 +94,22 @@ class ConstantVelocityKF:
 
     def update(self, position: Sequence[float]) -> None:
         """Fuse one position measurement (m, world) taken at the filter's current time."""
+        self.update_xyz(position[0], position[1], position[2])
+
+    def update_xyz(self, x: float, y: float, z: float) -> None:
+        """:meth:`update` with the measured position given as three floats (m, world)."""
         s = self.P00 + self.r
         k0 = self.P00 / s
         k1 = self.P01 / s
-        y = position[0] - self.px
-        self.px += k0 * y
-        self.vx += k1 * y
-        y = position[1] - self.py
-        self.py += k0 * y
-        self.vy += k1 * y
-        y = position[2] - self.pz
-        self.pz += k0 * y
-        self.vz += k1 * y
+        e = x - self.px
+        self.px += k0 * e
+        self.vx += k1 * e
+        e = y - self.py
+        self.py += k0 * e
+        self.vy += k1 * e
+        e = z - self.pz
+        self.pz += k0 * e
+        self.vz += k1 * e
         p11 = self.P11 - k1 * self.P01
         self.P00 = self.r * k0
         self.P01 = self.r * k1
@@ -114,11 +127,18 @@ class ConstantVelocityKF:
         dt = t - self.t
         if accel is None:
             return (self.px + self.vx * dt, self.py + self.vy * dt, self.pz + self.vz * dt)
+        return self.predicted_position_accel(t, accel[0], accel[1], accel[2])
+
+    def predicted_position_accel(
+        self, t: float, ax: float, ay: float, az: float
+    ) -> tuple[float, float, float]:
+        """:meth:`predicted_position` with the acceleration input as three floats (m/s^2)."""
+        dt = t - self.t
         h = 0.5 * dt * dt
         return (
-            self.px + self.vx * dt + accel[0] * h,
-            self.py + self.vy * dt + accel[1] * h,
-            self.pz + self.vz * dt + accel[2] * h,
+            self.px + self.vx * dt + ax * h,
+            self.py + self.vy * dt + ay * h,
+            self.pz + self.vz * dt + az * h,
         )
 
     @property
