@@ -13,10 +13,13 @@ import pytest
 pytest.importorskip("pybullet")
 
 KEYS = (
-    "policy_us_median", "sb3_predict_us_median", "torch_us_median", "tick_us_p99",
+    "policy_us_median", "policy_bundled_us_median", "sb3_predict_us_median", "torch_us_median",
+    "tick_us_p99",
     "tick_to_wire_us_p99", "period_jitter_ms_p99", "cpu_percent", "rss_mb", "hil_rtf",
     "tick_policy_us_p99", "tick_stages_us", "tick_pure_us_p99", "compiled",
     "tick_us_per_tick_median_p99", "machine_floor_us_p99", "tick_paced_us_p99",
+    "machine_gaps_per_s_over_20us", "machine_gaps_per_s_over_50us", "machine_lost_percent",
+    "machine_tick_hit_percent",
 )  # fmt: skip
 
 
@@ -36,6 +39,8 @@ def test_bench_quick_json_keys() -> None:
     for k in ("policy_us_median", "tick_us_p99", "tick_to_wire_us_p99", "rss_mb", "hil_rtf"):
         assert isinstance(d[k], float) and math.isfinite(d[k]) and d[k] > 0, k
     assert d["tick_to_wire_bench"]["bytes_on_wire"] > 0
+    assert 0.0 <= d["machine_lost_percent"] < 100.0
+    assert d["machine_gaps_per_s_over_20us"] >= d["machine_gaps_per_s_over_50us"] >= 0.0
     stages = d["tick_stages_us"]
     assert len(stages) == 12 and all(math.isfinite(v) for v in stages.values())
     assert stages["estimator: samples in (gates, Kalman)"] > 0

@@ -90,8 +90,9 @@ class _Spaces:
 
 
 def bench_policy(n: int) -> dict[str, Any]:
-    """NumPy MLP vs SB3 predict vs torch on the same weights (SB3 PPO, 2x64 tanh)."""
-    from swooper_rt.control.policy import load_policy, save_policy
+    """NumPy MLP vs SB3 predict vs torch on the same weights (SB3 PPO, 2x64 tanh); and the
+    bundled policy, whose observation normalisation adds three array operations."""
+    from swooper_rt.control.policy import bundled_policy_path, load_policy, save_policy
 
     out: dict[str, Any] = {}
     obs = np.random.default_rng(0).normal(size=OBS_DIM)
@@ -117,6 +118,8 @@ def bench_policy(n: int) -> dict[str, Any]:
             save_policy(path, ws, bs, ActionScaling(), {"tool": "tools/bench.py (random)"})
         policy = load_policy(path)
     out["policy"] = time_calls(lambda: policy(obs), n)
+    bundled = load_policy(bundled_policy_path())  # the one that flies: with VecNormalize
+    out["bundled"] = time_calls(lambda: bundled(obs), n)
     if model is not None:
         import torch
 
@@ -239,6 +242,34 @@ def bench_machine_floor(target_us: float, n: int) -> dict[str, float]:
         work(k)
         out.append(clock() - t0)
     return percentiles_us(out)
+
+
+def bench_machine_interruptions(seconds: float, tick_us: float) -> dict[str, float]:
+    """How often this machine takes the CPU away from a running thread: spin on the clock
+    for ``seconds`` and count the gaps between consecutive reads (a read takes well under
+    1 us, so a longer gap is an interrupt, the hypervisor or another task). ``hit_percent``:
+    the share of ``tick_us``-long windows a gap of more than 20 us lands in (rate x length),
+    i.e. of ticks that cost at least 20 us more than their compute; once it passes 1 %, no
+    tick p99 here is below its median + 20 us."""
+    clock = time.perf_counter_ns
+    bounds_us = (10, 20, 50, 100)
+    counts = dict.fromkeys(bounds_us, 0)
+    lost_ns = 0
+    end = clock() + int(seconds * 1e9)
+    last = clock()
+    while last < end:
+        now = clock()
+        gap = now - last
+        last = now
+        if gap > 3000:
+            lost_ns += gap
+            for b in bounds_us:
+                if gap > b * 1000:
+                    counts[b] += 1
+    out = {f"gaps_per_s_over_{b}us": counts[b] / seconds for b in bounds_us}
+    out["lost_percent"] = 100.0 * lost_ns / (seconds * 1e9)
+    out["hit_percent"] = 100.0 * out["gaps_per_s_over_20us"] * tick_us * 1e-6
+    return out
 
 
 TICK_STAGES: tuple[tuple[str, str, str], ...] = (
@@ -376,6 +407,9 @@ def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, An
     }
     if not stages:  # the installed build
         out["tick_paced"] = bench_paced_ticks(cfg, calls, 20 if quick else 3)
+        out["machine_interruptions"] = bench_machine_interruptions(
+            0.2 if quick else 2.0, ticks["classical"]["median"]
+        )
     if stages:
         out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
     return out
@@ -591,6 +625,8 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
     res.update(
         policy_us_median=get(p, "policy", "median"),
         policy_us_p99=get(p, "policy", "p99"),
+        policy_bundled_us_median=get(p, "bundled", "median"),
+        policy_bundled_us_p99=get(p, "bundled", "p99"),
         sb3_predict_us_median=get(p, "sb3_predict", "median"),
         sb3_predict_us_p99=get(p, "sb3_predict", "p99"),
         torch_us_median=get(p, "torch", "median"),
@@ -603,6 +639,10 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_us_per_tick_median_p99=res["tick_bench"]["classical"]["per_tick_median_p99"],
         machine_floor_us_p50=installed["machine_floor"]["median"],
         machine_floor_us_p99=installed["machine_floor"]["p99"],
+        machine_gaps_per_s_over_20us=installed["machine_interruptions"]["gaps_per_s_over_20us"],
+        machine_gaps_per_s_over_50us=installed["machine_interruptions"]["gaps_per_s_over_50us"],
+        machine_lost_percent=installed["machine_interruptions"]["lost_percent"],
+        machine_tick_hit_percent=installed["machine_interruptions"]["hit_percent"],
         tick_paced_us_p50=installed["tick_paced"]["median"],
         tick_paced_us_p99=installed["tick_paced"]["p99"],
         tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
@@ -629,6 +669,9 @@ def table(res: dict[str, Any]) -> str:
     rows = [
         ("policy NumPy MLP, median / p99 (us)", f"{f(res['policy_us_median'], 2)} / "
          f"{f(res['policy_us_p99'], 2)}", "<= 10 us median"),
+        ("bundled policy (observation normalised), median / p99 (us)",
+         f"{f(res['policy_bundled_us_median'], 2)} / {f(res['policy_bundled_us_p99'], 2)}",
+         "<= 10 us median"),
         ("SB3 predict, median / p99 (us)", f"{f(res['sb3_predict_us_median'])} / "
          f"{f(res['sb3_predict_us_p99'])}", ""),
         ("torch forward, median / p99 (us)", f"{f(res['torch_us_median'])} / "
@@ -640,6 +683,10 @@ def table(res: dict[str, Any]) -> str:
          f(res["tick_us_per_tick_median_p99"]), ""),
         ("machine floor: fixed work of the tick's median, p50 / p99 (us)",
          f"{f(res['machine_floor_us_p50'])} / {f(res['machine_floor_us_p99'])}", ""),
+        ("machine interruptions, per s > 20 us / > 50 us; time lost (%); ticks hit (%)",
+         f"{f(res['machine_gaps_per_s_over_20us'], 0)} / "
+         f"{f(res['machine_gaps_per_s_over_50us'], 0)}; {f(res['machine_lost_percent'], 2)}; "
+         f"{f(res['machine_tick_hit_percent'], 2)}", ""),
         ("tick compute, each after a period of idle (as at 30 Hz), p50 / p99 (us)",
          f"{f(res['tick_paced_us_p50'])} / {f(res['tick_paced_us_p99'])}", ""),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
