@@ -64,6 +64,11 @@ safety:
 ote:
   hover_throttle: 0.30
 
+realtime:
+  # While the daemon runs (the unit also gives it SCHED_FIFO 50 on cores 2-3):
+  cpu_latency_us: 0   # PM QoS: no deep idle state between ticks (udev rule, docs/operations.md)
+  lock_memory: true   # mlockall: nothing swapped to the SD card (LimitMEMLOCK=infinity)
+
 fallback:
   kp_pos: [4.0, 4.0, 10.0]   # z stiffer than xy: the swoop must hold the grasp height
   kd_vel: [3.0, 3.0, 5.0]

@@ -17,6 +17,8 @@ safety:
   min_battery_v: 0.0
 ote:
   hover_throttle: 0.32   # the twin airframe's (hil/airframe.py hover throttle)
+realtime:
+  lock_memory: false  # a laptop's HIL run maps torch and pybullet: not worth pinning in RAM
 ground:
   enabled: false
   command_bind: tcp://127.0.0.1:5570

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from swooper_rt.clock import Clock, WallClock
+from swooper_rt.clock import Clock, SimClock, WallClock
 from swooper_rt.config import Config
 from swooper_rt.control.contract import ActionScaling
 from swooper_rt.control.core import FlightCore, TickResult
@@ -25,6 +25,7 @@ from swooper_rt.control.pilots import ClassicalPilot, Pilot, PolicyPilot
 from swooper_rt.control.policy import Policy, PolicyError, bundled_policy_path, load_policy
 from swooper_rt.drivers.base import DriverError, FlightController, Gripper, MocapSource
 from swooper_rt.loop import ControlLoop, Sink
+from swooper_rt.realtime import RealtimeReport, session_for
 from swooper_rt.samples import Inbox
 
 log = logging.getLogger("swooper_rt.app")
@@ -110,6 +111,8 @@ class Runtime:
     inbox: Inbox
     extra_tasks: list[Callable[[], Any]] = field(default_factory=list)
     fc_info: dict = field(default_factory=dict)
+    realtime: RealtimeReport | None = None
+    """What the host granted the last wall-clock run (``cfg.realtime``); None in lockstep."""
 
     def command(self, name: str, target: tuple[float, float, float, float] | None = None):
         return self.core.command(OperatorCommand(name, target), self.clock.now())
@@ -119,7 +122,16 @@ class Runtime:
         self.fc_info = dict(await self.fc.start() or {})
 
     async def run(self, stop_when: Callable[[TickResult], bool] | None = None) -> None:
-        """Run driver tasks and the control loop until the loop stops; then shut down."""
+        """Run driver tasks and the control loop until the loop stops; then shut down. On a
+        wall clock, the host's realtime requests (``cfg.realtime``) are held meanwhile."""
+        if isinstance(self.clock, SimClock):
+            await self._run(stop_when)
+            return
+        with session_for(self.cfg) as report:
+            self.realtime = report
+            await self._run(stop_when)
+
+    async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:
         tasks = [
             asyncio.create_task(self.mocap.run(self.inbox, self.clock), name="mocap"),
             asyncio.create_task(self.fc.run(self.inbox, self.clock), name="fc"),

@@ -316,6 +316,19 @@ class TelemetryConfig:
 
 
 @dataclass(frozen=True)
+class RealtimeConfig:
+    """Host requests while the loop runs on a wall clock (swooper_rt/realtime.py)."""
+
+    cpu_latency_us: int | None = rng(None, 0, 100000)
+    """Keep the CPUs' wake-up latency at or below this (us; PM QoS, /dev/cpu_dma_latency),
+    so the tick after the loop's sleep does not start in a deep idle state; None: leave
+    the idle states alone. Refused (and reported) without write access to the device."""
+    lock_memory: bool = False
+    """``mlockall``: no page of the daemon is swapped out (needs root or
+    ``LimitMEMLOCK=infinity``)."""
+
+
+@dataclass(frozen=True)
 class GroundConfig:
     enabled: bool = False
     command_bind: str = "tcp://127.0.0.1:5570"
@@ -368,6 +381,7 @@ class Config:
     ote: OteConfig = field(default_factory=OteConfig)
     fallback: FallbackConfig = field(default_factory=FallbackConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
     ground: GroundConfig = field(default_factory=GroundConfig)
     hil: HilConfig = field(default_factory=HilConfig)
     source: str = field(default="", metadata={"internal": True})

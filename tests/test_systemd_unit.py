@@ -114,5 +114,14 @@ def test_dedicated_user_realtime_and_sandbox(unit):
     assert s["CapabilityBoundingSet"] == ["CAP_SYS_NICE"]
     assert s["RestrictAddressFamilies"] == ["AF_UNIX AF_INET AF_INET6"]
     assert s["DevicePolicy"] == ["closed"] and "/dev/serial0 rw" in s["DeviceAllow"]
+    # drone.yaml's realtime section: the latency device and an unlimited memory lock
+    assert "/dev/cpu_dma_latency rw" in s["DeviceAllow"] and s["LimitMEMLOCK"] == ["infinity"]
     for key in ("ProtectSystem", "ProtectHome", "PrivateTmp", "NoNewPrivileges"):
         assert s[key] and s[key][0] in ("strict", "yes"), key
+
+
+def test_udev_rule_gives_the_latency_device_to_the_daemon_group(unit):
+    rule = (UNIT.parent / "60-swooper-rt.rules").read_text()
+    lines = [x for x in rule.splitlines() if x.strip() and not x.startswith("#")]
+    assert lines == ['KERNEL=="cpu_dma_latency", GROUP="swooper", MODE="0660"']
+    assert unit["Service"]["Group"] == ["swooper"]

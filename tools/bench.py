@@ -395,6 +395,23 @@ def bench_paced_ticks(cfg: Any, calls: list[tuple], every: int) -> dict[str, flo
     return percentiles_us(out)
 
 
+def bench_paced_ticks_with_latency_request(
+    cfg: Any, calls: list[tuple], every: int
+) -> dict[str, Any] | None:
+    """:func:`bench_paced_ticks` while holding the daemon's CPU wake-up latency request
+    (``realtime.cpu_latency_us`` = 0, swooper_rt/realtime.py); None where the host refuses
+    it (no write access to /dev/cpu_dma_latency)."""
+    from swooper_rt.realtime import CpuLatencyRequest
+
+    req = CpuLatencyRequest(0)
+    if req.acquire() is not None:
+        return None
+    try:
+        return bench_paced_ticks(cfg, calls, every)
+    finally:
+        req.release()
+
+
 def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, Any]:
     import swooper_rt
 
@@ -407,6 +424,9 @@ def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, An
     }
     if not stages:  # the installed build
         out["tick_paced"] = bench_paced_ticks(cfg, calls, 20 if quick else 3)
+        out["tick_paced_latency"] = bench_paced_ticks_with_latency_request(
+            cfg, calls, 20 if quick else 3
+        )
         out["machine_interruptions"] = bench_machine_interruptions(
             0.2 if quick else 2.0, ticks["classical"]["median"]
         )
@@ -645,6 +665,8 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         machine_tick_hit_percent=installed["machine_interruptions"]["hit_percent"],
         tick_paced_us_p50=installed["tick_paced"]["median"],
         tick_paced_us_p99=installed["tick_paced"]["p99"],
+        tick_paced_latency_us_p50=get(installed, "tick_paced_latency", "median"),
+        tick_paced_latency_us_p99=get(installed, "tick_paced_latency", "p99"),
         tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
         tick_pure_us_p99=res["tick_bench_pure"]["classical"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
@@ -689,6 +711,8 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['machine_tick_hit_percent'], 2)}", ""),
         ("tick compute, each after a period of idle (as at 30 Hz), p50 / p99 (us)",
          f"{f(res['tick_paced_us_p50'])} / {f(res['tick_paced_us_p99'])}", ""),
+        ("the same, holding the daemon's CPU wake-up latency request (0 us), p50 / p99 (us)",
+         f"{f(res['tick_paced_latency_us_p50'])} / {f(res['tick_paced_latency_us_p99'])}", ""),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
          f"{f(res['tick_policy_us_p99'])}", ""),
         ("tick compute, pure-Python modules p50 / p99 (us)", f"{f(res['tick_pure_us_p50'])} / "

@@ -56,6 +56,8 @@ class MissionResult:
     reason: str = ""
     events: list[str] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
+    realtime: dict[str, Any] | None = None
+    """What the host granted a realtime run (swooper_rt/realtime.py); None in lockstep."""
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -274,6 +276,7 @@ def score(
         reason=reason,
         events=watch.log + [f"{e.t:7.3f} twin {e.kind}" for e in events],
         timing={k: round(v, 3) for k, v in rt.loop.stats.summary().items()},
+        realtime=None if rt.realtime is None else rt.realtime.to_dict(),
     )
 
 
