@@ -107,8 +107,7 @@ def encode_action_values(cmd: CtbrCommand, scaling: ActionScaling) -> list[float
     r0, r1, r2 = cmd.rates_f
     rs = scaling.rate_scale
     thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
-    a = (thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper))
-    return [clamp(x, -1.0, 1.0) for x in a]
+    return clip_action_values((thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper)))
 
 
 def clip_action_values(values: Sequence[float]) -> list[float]:
