@@ -119,10 +119,22 @@ def build_observation(
     est: StateEstimate,
     p_desired: Sequence[float] | np.ndarray,
     yaw_desired: float,
-    prev_action: np.ndarray,
+    prev_action: Sequence[float] | np.ndarray,
     frame_yaw: float = 0.0,
 ) -> np.ndarray:
-    """The 17-value policy observation (layout :data:`OBS_LAYOUT`).
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`), an array: see
+    :func:`observation_values`."""
+    return np.array(observation_values(est, p_desired, yaw_desired, prev_action, frame_yaw))
+
+
+def observation_values(
+    est: StateEstimate,
+    p_desired: Sequence[float] | np.ndarray,
+    yaw_desired: float,
+    prev_action: Sequence[float] | np.ndarray,
+    frame_yaw: float = 0.0,
+) -> list[float]:
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`) as floats.
 
     ``p - p_d`` and ``v`` are given in the *policy frame*: the world frame turned about
     z by ``frame_yaw`` (rad), the drone's heading when the policy took over (the
@@ -137,15 +149,13 @@ def build_observation(
     roll, pitch, yaw = est.euler_f
     wx, wy, wz = est.omega_f
     a0, a1, a2, a3, a4 = prev_action.tolist() if type(prev_action) is np.ndarray else prev_action
-    return np.array(
-        [
-            c * ex + s * ey, -s * ex + c * ey, ez,
-            roll, pitch, wrap_angle(yaw - yaw_desired),
-            c * vx + s * vy, -s * vx + c * vy, vz,
-            wx, wy, wz,
-            a0, a1, a2, a3, a4,
-        ]
-    )  # fmt: skip
+    return [
+        c * ex + s * ey, -s * ex + c * ey, ez,
+        roll, pitch, wrap_angle(yaw - yaw_desired),
+        c * vx + s * vy, -s * vx + c * vy, vz,
+        wx, wy, wz,
+        a0, a1, a2, a3, a4,
+    ]  # fmt: skip
 
 
 def choose_grasp_yaw(object_yaw: float, current_yaw: float) -> float:

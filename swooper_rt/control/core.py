@@ -18,7 +18,6 @@ result to the drivers and the telemetry.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
@@ -30,11 +29,10 @@ from swooper_rt.control.contract import (
     GRAVITY,
     HANDOVER_FRAME,
     ActionScaling,
-    build_observation,
     clip_action_values,
     decode_action,
-    encode_action,
     encode_action_values,
+    observation_values,
 )
 from swooper_rt.control.fallback import (
     FallbackController,
@@ -98,10 +96,21 @@ or for at most ``BLIND_BRAKE_MAX_S``."""
 BLIND_BRAKE_MAX_S: Final = 1.5
 
 
-@dataclass(slots=True, init=False)
+Floats = list[float] | tuple[float, ...]
+
+
+def _array_of(v: np.ndarray | Floats) -> np.ndarray:
+    """``v`` as an array: itself if it is one, else a read-only array of its floats."""
+    return v if type(v) is np.ndarray else frozen_array(tuple(v))
+
+
 class TickResult:
     """Everything one tick decided, for the drivers, telemetry and the flight recorder.
-    (``__init__`` written out so that it is compiled; the generated one ran interpreted.)"""
+
+    ``observation``, ``action`` and ``desired_position`` are arrays; the tick hands them over
+    as floats where it computed floats, and each array is built on first read (read-only),
+    after the RC frame has gone out: in the sinks, not in the tick. (``__init__`` written
+    out so that it is compiled.)"""
 
     t: float
     channels: list[int]
@@ -110,13 +119,10 @@ class TickResult:
     level: Level
     pilot: str  # "policy", "classical", "fallback", "blind", "off"
     estimate: StateEstimate
-    observation: np.ndarray
     raw_action: np.ndarray
-    action: np.ndarray  # clipped action actually applied (normalised)
     command: CtbrCommand
     throttle: float
     ote_gain: float
-    desired_position: np.ndarray
     desired_yaw: float
     reasons: list[str]
     events: list[str]
@@ -132,6 +138,9 @@ class TickResult:
     ote_valid: bool
     period_s: float  # filled by the loop: since the previous tick start
     compute_s: float  # filled by the loop: this tick's wall compute time
+    _observation: np.ndarray | Floats
+    _action: np.ndarray | Floats  # clipped action actually applied (normalised)
+    _desired_position: np.ndarray | Floats
 
     def __init__(
         self,
@@ -142,13 +151,13 @@ class TickResult:
         level: Level,
         pilot: str,
         estimate: StateEstimate,
-        observation: np.ndarray,
+        observation: np.ndarray | Floats,
         raw_action: np.ndarray,
-        action: np.ndarray,
+        action: np.ndarray | Floats,
         command: CtbrCommand,
         throttle: float,
         ote_gain: float,
-        desired_position: np.ndarray,
+        desired_position: np.ndarray | Floats,
         desired_yaw: float,
         reasons: list[str] | None = None,
         events: list[str] | None = None,
@@ -172,13 +181,13 @@ class TickResult:
         self.level = level
         self.pilot = pilot
         self.estimate = estimate
-        self.observation = observation
+        self._observation = observation
         self.raw_action = raw_action
-        self.action = action
+        self._action = action
         self.command = command
         self.throttle = throttle
         self.ote_gain = ote_gain
-        self.desired_position = desired_position
+        self._desired_position = desired_position
         self.desired_yaw = desired_yaw
         self.reasons = [] if reasons is None else reasons
         self.events = [] if events is None else events
@@ -194,6 +203,39 @@ class TickResult:
         self.ote_valid = ote_valid
         self.period_s = period_s
         self.compute_s = compute_s
+
+    @property
+    def observation(self) -> np.ndarray:
+        a = self._observation = _array_of(self._observation)
+        return a
+
+    @property
+    def action(self) -> np.ndarray:
+        a = self._action = _array_of(self._action)
+        return a
+
+    @property
+    def desired_position(self) -> np.ndarray:
+        a = self._desired_position = _array_of(self._desired_position)
+        return a
+
+    def retimed(self, t: float) -> TickResult:
+        """The same result at time ``t`` (s), e.g. counted from a mission's start."""
+        r = TickResult(
+            t, self.channels, self.gripper, self.phase, self.level, self.pilot, self.estimate,
+            self._observation, self.raw_action, self._action, self.command, self.throttle,
+            self.ote_gain, self._desired_position, self.desired_yaw, self.reasons, self.events,
+            self.armed, self.mocap, self.imu, self.object, self.gripper_width, self.battery_v,
+            self.grasp_point, self.terminal, self.ote_hover_throttle, self.ote_valid,
+            self.period_s, self.compute_s,
+        )  # fmt: skip
+        return r
+
+    def __repr__(self) -> str:
+        return (
+            f"TickResult(t={self.t!r}, phase={self.phase.name}, level={self.level.name}, "
+            f"pilot={self.pilot!r}, armed={self.armed!r}, channels={self.channels!r})"
+        )
 
 
 NO_RATES = (0.0, 0.0, 0.0)
@@ -227,7 +269,10 @@ class FlightCore:
         self.fallback = FallbackController(cfg.fallback)
         self.ote = ThrottleEstimator(cfg.ote)
         self.encoder = RcEncoder(cfg.rates, cfg.drivers.fc)
-        self.prev_action = encode_action(CtbrCommand(0.0, NO_RATES, 1.0), scaling)
+        self.prev_action: list[float] = encode_action_values(
+            CtbrCommand(0.0, NO_RATES, 1.0), scaling
+        )
+        """The action applied last tick (normalised floats): ``a_{t-1}`` of the observation."""
         self.last_command = CtbrCommand(0.0, NO_RATES, 1.0)
         self.fc_status: FcStatus | None = None
         self._pilot_active = False
@@ -313,8 +358,8 @@ class FlightCore:
         if not self._pilot_active and math.isfinite(est.euler_f[2]):
             self.policy_frame_yaw = est.euler_f[2]
         frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
-        obs = build_observation(est, out.position_f, out.yaw, self.prev_action, frame_yaw)
-        raw, action, cmd, pilot_name = self._decide(t, est, obj, out, obs, safety)
+        obs_f = observation_values(est, out.position_f, out.yaw, self.prev_action, frame_yaw)
+        raw, obs, action, cmd, pilot_name = self._decide(t, est, obj, out, obs_f, safety)
         if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
             cmd, action, pilot_name = self._blind_descent(t, est)
         else:
@@ -322,10 +367,10 @@ class FlightCore:
         armed = out.armed and self.supervisor.level < Level.DISARM
         if out.phase not in FLYING_PHASES:
             cmd = CtbrCommand(0.0, NO_RATES, out.gripper)  # on the ground: motors at idle
-            action = encode_action(cmd, self.scaling)
+            action = encode_action_values(cmd, self.scaling)
         if not armed:
             cmd = CtbrCommand(0.0, NO_RATES, cmd.gripper)
-            action = encode_action(cmd, self.scaling)
+            action = encode_action_values(cmd, self.scaling)
             pilot_name = "off"
 
         airborne = est.position_f[2] - float(self.mission.home[2]) > 0.1
@@ -348,13 +393,13 @@ class FlightCore:
             level=self.supervisor.level,
             pilot=pilot_name,
             estimate=est,
-            observation=obs,
+            observation=obs_f if obs is None else obs,
             raw_action=raw,
             action=action,
             command=cmd,
             throttle=throttle,
             ote_gain=float(self.ote.gain),
-            desired_position=out.position,
+            desired_position=out.position_f,
             desired_yaw=out.yaw,
             reasons=safety.reasons,
             events=self._events,
@@ -410,9 +455,11 @@ class FlightCore:
         est: StateEstimate,
         obj,
         out: MissionOutput,
-        obs: np.ndarray,
+        obs_f: list[float],
         safety: SafetyState,
-    ) -> tuple[np.ndarray, np.ndarray, CtbrCommand, str]:
+    ) -> tuple[np.ndarray, np.ndarray | None, list[float], CtbrCommand, str]:
+        """(raw pilot output, the observation array if a pilot needed one, the applied
+        action, the command, who flew)."""
         use_pilot = (
             out.use_pilot and self.pilot is not None and self.supervisor.level == Level.NOMINAL
         )
@@ -421,15 +468,16 @@ class FlightCore:
                 self.pilot.reset(t, est, self.last_command.thrust)
                 self._pilot_active = True
                 self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
-            raw = self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
+            obs = np.array(obs_f)
+            prev = np.array(self.prev_action)
+            raw = self.pilot.act(PilotInput(t, est, obj, out, obs, prev))
             if type(raw) is not np.ndarray:
                 raw = np.asarray(raw)
             if raw.shape == (ACT_DIM,):
                 values = raw.tolist()
                 if all_finite(values):
                     clipped = clip_action_values(values)
-                    action = np.array(clipped)
-                    return raw, action, decode_action(clipped, self.scaling), self.pilot.name
+                    return raw, obs, clipped, decode_action(clipped, self.scaling), self.pilot.name
             self.nonfinite_actions += 1
             self._events.extend(
                 self.supervisor.assess(t, est, True, action_finite=False).transitions
@@ -448,7 +496,7 @@ class FlightCore:
             out.gripper,
         )
         values = encode_action_values(cmd, self.scaling)
-        return _NO_RAW, np.array(values), decode_action(values, self.scaling), "fallback"
+        return _NO_RAW, None, values, decode_action(values, self.scaling), "fallback"
 
     def _track_inertial(self, imu: list[ImuSample], est: StateEstimate) -> None:
         """Keep an attitude and velocity that survive a mocap loss.
@@ -494,7 +542,7 @@ class FlightCore:
             if a[2] > IMPACT_MPS2:
                 self._impact = True
 
-    def _blind_descent(self, t: float, est: StateEstimate) -> tuple[CtbrCommand, np.ndarray, str]:
+    def _blind_descent(self, t: float, est: StateEstimate) -> tuple[CtbrCommand, list[float], str]:
         """Level descent without mocap (BLIND_DESCENT), on the inertial attitude and
         velocity of :meth:`_track_inertial`. Horizontal speed is braked to zero first
         while the height is held, then the vertical speed is held at
@@ -547,7 +595,7 @@ class FlightCore:
             self.supervisor.kill(t, f"blind descent over ({why})")
             self._events.append(f"blind descent over ({why})")
         cmd = CtbrCommand(thrust, rates, self.last_command.gripper)
-        return cmd, encode_action(cmd, self.scaling), "blind"
+        return cmd, encode_action_values(cmd, self.scaling), "blind"
 
     def safe_channels(self, t: float) -> list[int]:
         """Channels for a tick whose step raised: if armed, a slow open-loop descent on the

@@ -360,7 +360,7 @@ def fly_sitl(
                     rt.loop.stop()
 
             def stop(r: Any) -> bool:
-                return r.t >= t_start and stop_when(dataclasses.replace(r, t=r.t - t_start))
+                return r.t >= t_start and stop_when(r.retimed(r.t - t_start))
 
             rt.extra_tasks.append(start_mission)
 

@@ -443,7 +443,7 @@ def run_wire_mission(
         t_start = 0.0
 
         def stop_when(r: Any) -> bool:
-            return watch(dataclasses.replace(r, t=r.t - t_start))
+            return watch(r.retimed(r.t - t_start))
 
         async def pump() -> None:
             while True:
