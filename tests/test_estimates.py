@@ -51,3 +51,51 @@ def test_a_command_holds_its_rates_as_floats_and_as_a_read_only_array() -> None:
     assert c.rates_f == (0.1, -0.2, 0.3) and c.rates.tolist() == [0.1, -0.2, 0.3]
     assert not c.rates.flags.writeable and c.rates is c.rates
     assert CtbrCommand(0.0, (1, 2, 3), 1.0).rates_f == (1.0, 2.0, 3.0)
+
+
+def test_mission_output_and_setpoint_hold_floats_with_read_only_arrays() -> None:
+    from swooper_rt.control.fallback import Setpoint
+    from swooper_rt.control.mission import MissionOutput, Phase
+
+    out = MissionOutput(Phase.HOVER, np.array([1.0, 2.0, 1.5]), 0.3, [0, 0, 0.5], False, True, 1.0)
+    assert out.position_f == (1.0, 2.0, 1.5) and out.velocity_f == (0.0, 0.0, 0.5)
+    assert type(out.velocity_f[0]) is float
+    assert out.position.tolist() == [1.0, 2.0, 1.5] and out.position is out.position
+    with pytest.raises(ValueError, match="read-only"):
+        out.velocity[0] = 1.0
+    sp = Setpoint((0.1, 0.2, 0.3), 1.0)
+    assert sp.velocity_f == sp.acceleration_f == (0.0, 0.0, 0.0)
+    sp = Setpoint(np.array([1.0, 2.0, 3.0]), 0.0, [1, 2, 3], np.ones(3))
+    assert sp.velocity_f == (1.0, 2.0, 3.0) and sp.acceleration.tolist() == [1.0, 1.0, 1.0]
+    assert not sp.position.flags.writeable
+    with pytest.raises(ValueError, match="3-vector"):
+        Setpoint([0.0, 1.0], 0.0)
+
+
+def test_tick_result_builds_its_arrays_on_first_read_and_retimes() -> None:
+    from swooper_rt.control.core import TickResult
+    from swooper_rt.control.mission import Phase
+    from swooper_rt.control.safety import Level
+
+    obs = [float(i) for i in range(17)]
+    policy_obs = np.arange(17.0)
+    r = TickResult(
+        2.0, [1500] * 8, 1.0, Phase.HOVER, Level.NOMINAL, "fallback", _state(), obs,
+        np.full(5, np.nan), [0.1, 0.0, 0.0, 0.0, 1.0], CtbrCommand(9.8, (0, 0, 0), 1.0),
+        0.3, 30.0, (1.0, 2.0, 1.0), 0.5,
+    )  # fmt: skip
+    assert r.observation.tolist() == obs and r.observation is r.observation
+    assert not r.observation.flags.writeable and r.observation.dtype == np.float64
+    assert r.action.tolist() == [0.1, 0.0, 0.0, 0.0, 1.0]
+    assert r.desired_position.tolist() == [1.0, 2.0, 1.0]
+    later = r.retimed(0.5)
+    assert later.t == 0.5 and r.t == 2.0
+    assert later.observation is r.observation and later.channels is r.channels
+    assert later.phase is Phase.HOVER and later.desired_yaw == 0.5
+    given = TickResult(
+        0.0, [], 1.0, Phase.APPROACH, Level.NOMINAL, "policy", _state(), policy_obs,
+        np.zeros(5), np.zeros(5), CtbrCommand(9.8, (0, 0, 0), 1.0), 0.3, 30.0,
+        np.zeros(3), 0.0,
+    )  # fmt: skip
+    assert given.observation is policy_obs  # an array handed over stays that array
+    assert "phase=APPROACH" in repr(given)

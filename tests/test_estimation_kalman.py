@@ -175,3 +175,23 @@ def test_prediction_does_not_mutate_and_backwards_time_is_a_zero_step() -> None:
     p00 = kf.P00
     kf.predict(kf.t + 0.1)
     assert p00 < kf.P00 and kf.t == before[0] + 0.1
+
+
+def test_float_forms_equal_the_sequence_forms_exactly() -> None:
+    """``predict_accel``/``update_xyz``/``predicted_position_accel`` are the tick's forms of
+    ``predict``/``update``/``predicted_position``: the same arithmetic, bit for bit."""
+    rng = np.random.default_rng(3)
+    a, b = ConstantVelocityKF(0.5, 0.001, 0.1), ConstantVelocityKF(0.5, 0.001, 0.1)
+    a.reset(0.0, [0.1, 0.2, 0.3])
+    b.reset(0.0, [0.1, 0.2, 0.3])
+    t = 0.0
+    for _ in range(200):
+        t += float(rng.uniform(0.002, 0.01))
+        acc = rng.normal(0.0, 2.0, 3).tolist()
+        z = rng.normal(0.0, 0.5, 3).tolist()
+        assert a.predicted_position(t, acc) == b.predicted_position_accel(t, *acc)
+        a.predict(t, acc)
+        b.predict_accel(t, *acc)
+        a.update(z)
+        b.update_xyz(*z)
+        assert (a.p, a.v, a.P00, a.P01, a.P11) == (b.p, b.v, b.P00, b.P01, b.P11)

@@ -69,6 +69,21 @@ def test_normalisation_matches_vecnormalize(tmp_path: Path) -> None:
     np.testing.assert_allclose(pol(x), reference_forward(ws, bs, xn), atol=1e-12)
 
 
+def test_normalised_clip_on_both_sides_and_for_non_finite_values(tmp_path: Path) -> None:
+    """The observation clip (minimum/maximum against bound arrays) gives what np.clip
+    gives: both bounds, infinities; NaN passes through (the core rejects the NaN action it
+    makes)."""
+    ws, bs = random_net(2)
+    mean, var = np.zeros(17), np.ones(17)
+    p = save_policy(tmp_path / "c.npz", ws, bs, ActionScaling(), {}, obs_mean=mean, obs_var=var)
+    pol = load_policy(p)
+    x = np.array([1e6, -1e6, np.inf, -np.inf, 3.0, -3.0, 10.0, -10.0, 0.0] + [0.5] * 8)
+    xn = np.clip((x - mean) / np.sqrt(var + 1e-8), -10, 10)
+    np.testing.assert_allclose(pol(x), reference_forward(ws, bs, xn), atol=1e-12)
+    x[4] = np.nan
+    assert np.isnan(pol(x)).all()
+
+
 def test_batch_equals_single(policy_file: Path) -> None:
     pol = load_policy(policy_file)
     xs = np.random.default_rng(3).standard_normal((10, 17))
