@@ -24,6 +24,7 @@ goes on (a laptop user without access to the latency device still flies a HIL mi
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import logging
@@ -100,22 +101,31 @@ def lock_memory(
     state (tests)."""
     root = os.geteuid() == 0 if is_root is None else is_root
     if memlock_limit is None:
-        memlock_limit = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
+        try:
+            memlock_limit = resource.getrlimit(resource.RLIMIT_MEMLOCK)[0]
+        except (OSError, ValueError, AttributeError) as exc:
+            return f"no memory lock limit to read ({exc})"
     if not root and memlock_limit != resource.RLIM_INFINITY:
         return f"RLIMIT_MEMLOCK is {memlock_limit} bytes: not locking (set LimitMEMLOCK=infinity)"
     if mlockall is None:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        mlockall = libc.mlockall
+        try:
+            mlockall = _libc().mlockall
+        except (OSError, AttributeError) as exc:
+            return f"no mlockall here ({exc})"
     if mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
         code = ctypes.get_errno()
         return f"mlockall failed: {os.strerror(code) if code else 'error'}"
     return None
 
 
+def _libc() -> ctypes.CDLL:
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
 def unlock_memory() -> None:
     """Undo :func:`lock_memory` (``munlockall``)."""
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-    libc.munlockall()
+    with contextlib.suppress(OSError, AttributeError):
+        _libc().munlockall()
 
 
 def scheduler_summary(pid: int = 0) -> str:
@@ -123,8 +133,8 @@ def scheduler_summary(pid: int = 0) -> str:
     thread), e.g. ``fifo 50`` or ``other nice 0``."""
     try:
         policy = os.sched_getscheduler(pid)
-    except OSError as exc:
-        return f"unknown ({exc.strerror})"
+    except (OSError, AttributeError) as exc:  # AttributeError: not Linux (macOS)
+        return f"unknown ({exc})"
     name = _POLICY_NAMES.get(policy, str(policy))
     if name in ("fifo", "rr"):
         return f"{name} {os.sched_getparam(pid).sched_priority}"
@@ -224,7 +234,7 @@ class RealtimeSession:
             )
         try:
             affinity = sorted(os.sched_getaffinity(0))
-        except OSError:
+        except (OSError, AttributeError):  # AttributeError: not Linux (macOS)
             affinity = []
         self.report = RealtimeReport(
             scheduler_summary(),

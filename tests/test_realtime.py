@@ -132,6 +132,16 @@ def test_session_refused_requests_are_noted(tmp_path: Path) -> None:
         assert off.request is None and report.cpu_latency_us is None and report.notes == []
 
 
+def test_session_on_a_host_without_linux_scheduling_calls(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """macOS has no sched_getscheduler/sched_getaffinity: a laptop's realtime HIL still runs."""
+    monkeypatch.delattr(os, "sched_getscheduler")
+    monkeypatch.delattr(os, "sched_getaffinity")
+    with RealtimeSession(None, True, sysfs=tmp_path, mlockall=lambda f: 0) as report:
+        assert report.scheduler.startswith("unknown") and report.affinity == []
+
+
 def test_config_section(tmp_path: Path, config_dir: Path) -> None:
     drone = load_config(config_dir / "drone.yaml")
     assert drone.realtime.cpu_latency_us == 0 and drone.realtime.lock_memory
