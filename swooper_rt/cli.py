@@ -14,7 +14,6 @@ or unreachable hardware (nothing moved).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import logging
 import os
 import sys
@@ -100,11 +99,12 @@ def cmd_fc(args: argparse.Namespace) -> int:
 
 def cmd_daemon(args: argparse.Namespace) -> int:
     from swooper_rt.app import run_daemon
+    from swooper_rt.clock import run_realtime
     from swooper_rt.drivers.base import DriverError
 
     cfg = _load(args.config)
     try:
-        return asyncio.run(run_daemon(cfg))
+        return run_realtime(run_daemon(cfg))
     except DriverError as exc:
         log.error("%s", exc)
         print(f"swooper-rt: {exc}", file=sys.stderr)

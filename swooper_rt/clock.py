@@ -15,8 +15,11 @@ from __future__ import annotations
 import asyncio
 import heapq
 import itertools
-from collections.abc import Callable
-from typing import Protocol
+import selectors
+from collections.abc import Callable, Coroutine
+from typing import Any, Protocol, TypeVar
+
+T = TypeVar("T")
 
 
 class Clock(Protocol):
@@ -50,6 +53,24 @@ class WallClock:
 
     async def sleep(self, dt: float) -> None:
         await asyncio.sleep(max(dt, 0.0))
+
+
+def precise_event_loop() -> asyncio.AbstractEventLoop:
+    """An event loop whose timers wake within a few tens of microseconds of their deadline.
+
+    The default selector on Linux, epoll, takes its timeout in whole milliseconds, rounded
+    up: a sleep until a tick's deadline wakes 0-1.5 ms late (0.6-1.0 ms median measured
+    here), and the tick period jitters by as much. ``select`` takes microseconds (0.1-0.2
+    ms late here, most of it the VM's wake-up). It watches only descriptors numbered below
+    1024 and scans them all on each call, which for the daemon's few sockets costs nothing."""
+    return asyncio.SelectorEventLoop(selectors.SelectSelector())
+
+
+def run_realtime(main: Coroutine[Any, Any, T]) -> T:
+    """``asyncio.run`` on a :func:`precise_event_loop`: for wall-clock runs (the daemon,
+    realtime HIL). Lockstep runs do not need it (their clock is simulated)."""
+    with asyncio.Runner(loop_factory=precise_event_loop) as runner:
+        return runner.run(main)
 
 
 class LockstepDeadlock(RuntimeError):

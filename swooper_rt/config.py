@@ -176,6 +176,15 @@ class EstimationConfig:
     """IMU samples with a gyro axis beyond this magnitude are rejected (rad/s)."""
     max_accel_mps2: float = rng(320.0, 10.0, 2000.0)
     """IMU samples with a specific-force axis beyond this magnitude are rejected (m/s^2)."""
+    late_pose_s: float = rng(0.002, 0.0, 1.0)
+    """A drone pose that arrives more than this later than the fastest recent ones (its
+    receive time minus its source time, against their running minimum) is dated by its
+    source time plus that minimum instead of by arrival. After a stall of the process or a
+    Wi-Fi hiccup the queued poses arrive within a millisecond; dated by arrival, poses a few
+    cm apart would be fused microseconds apart: tens of m/s of velocity."""
+    clock_offset_drift: float = rng(0.001, 0.0, 0.1)
+    """How fast (s per s of source time) that running minimum may rise: room for the drift
+    between the mocap clock and the runtime's (ppm), far too slow to absorb a backlog."""
 
 
 @dataclass(frozen=True)

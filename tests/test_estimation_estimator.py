@@ -341,3 +341,52 @@ def test_bench_runs_and_accepts_its_clean_track() -> None:
     out = bench(n=200)
     assert out["accepted_fraction"] == 1.0
     assert all(v > 0 for k, v in out.items() if k.endswith(("_median", "_p99")))
+
+
+def _fly_through_a_stall(cfg: EstimationConfig) -> tuple[Estimator, list[float]]:
+    """Poses at 150 Hz of a drone flying 1.5 m/s along x, IMU at 150 Hz (level, 1 g), then
+    a 150 ms stall of the receiver: the 22 poses and IMU samples queued meanwhile arrive
+    within 1 ms (dated by arrival: receive time - latency), then the stream goes on."""
+    est = Estimator(cfg, "drone", "box")
+    latency, v = 0.005, 1.5
+    speeds: list[float] = []
+    k = 0
+
+    def one(ts: float, t_recv: float) -> None:
+        est.add_mocap(pose(t_recv - latency, [v * ts, 0.0, 1.0], ts=ts))
+        assert est.add_imu(imu(t_recv))
+        speeds.append(float(np.linalg.norm(est.estimate(t_recv).velocity)))
+
+    for k in range(300):
+        one(k * DT, k * DT + latency)
+    stall_end = k * DT + 0.15
+    for j in range(1, 23):
+        one((k + j) * DT, stall_end + j * 5e-5)
+    for j in range(23, 150):
+        one((k + j) * DT, (k + j) * DT + latency)
+    return est, speeds
+
+
+def test_a_backlog_after_a_stall_is_dated_by_source_time_not_by_arrival() -> None:
+    est, speeds = _fly_through_a_stall(EstimationConfig())
+    assert max(abs(s - 1.5) for s in speeds[100:]) < 0.3
+    assert est.stats["drone.late"] >= 20  # the queued poses, and only about them
+    assert est.stats["drone.late"] <= 23
+    assert rejected(est) == {} and est.estimate(2.9).valid
+
+
+def test_without_the_redating_the_backlog_reads_as_tens_of_m_s() -> None:
+    """The same stream with re-dating off (late_pose_s at its maximum): the failure the
+    re-dating exists for (seen in a realtime HIL run: 91 m/s, then a geofence breach)."""
+    est, speeds = _fly_through_a_stall(EstimationConfig(late_pose_s=1.0))
+    assert max(speeds) > 10.0 and est.stats["drone.late"] == 0
+
+
+def test_the_offset_follows_clock_drift_without_redating_on_time_poses() -> None:
+    """The mocap clock running 50 ppm slow against the runtime's: every pose on time."""
+    est = Estimator(EstimationConfig(), "drone", "box")
+    for k in range(3000):
+        ts = k * DT
+        t_recv = ts * (1 + 5e-5) + 0.004 + (0.0008 if k % 7 == 0 else 0.0)  # plus jitter
+        assert est.add_mocap(pose(t_recv, [0.0, 0.0, 1.0], ts=ts))
+    assert est.stats["drone.late"] == 0

@@ -430,6 +430,7 @@ def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, An
         out["machine_interruptions"] = bench_machine_interruptions(
             0.2 if quick else 2.0, ticks["classical"]["median"]
         )
+        out["realtime_daemon"] = bench_realtime_daemon(cfg, 1.0 if quick else 10.0)
     if stages:
         out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
     return out
@@ -509,6 +510,68 @@ def bench_realtime(cfg: Any, seconds: float) -> dict[str, Any]:
         "cpu_percent_tick": 100.0 * compute / wall,
         "rss_mb": rss_mb(),
         "wall_s": wall,
+    }
+
+
+def bench_realtime_daemon(cfg: Any, seconds: float) -> dict[str, Any]:
+    """The daemon as on the drone, without a physics engine: the automatic mission on the
+    wall clock with the fake drivers (point-mass plant stepped at 240 Hz in the loop, a few
+    us a step), the realtime requests of ``cfg.realtime`` held as the daemon holds them.
+    Period jitter (tick starts), the loop's own compute figure, process CPU."""
+    import asyncio
+    import dataclasses
+
+    from swooper_rt.app import assemble, choose_pilot
+    from swooper_rt.clock import WallClock, run_realtime
+    from swooper_rt.drivers.fake import (
+        FakeFlightController,
+        FakeGripper,
+        FakeMocap,
+        PointMassPlant,
+    )
+    from swooper_rt.hil.runner import hil_config
+
+    cfg = hil_config(cfg, "classical")
+    cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
+    plant = PointMassPlant(hover_throttle=0.3)
+    plant.object_position = np.array([0.9, 0.05, 0.65])
+    clock = WallClock()
+    rt = assemble(
+        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
+        choose_pilot(cfg, "classical"), auto=True,
+    )  # fmt: skip
+    t0 = [0.0]  # the wall clock reads the running event loop: set in main()
+
+    async def physics() -> None:
+        while True:
+            await asyncio.sleep(1 / 240)
+            plant.step_to(clock.now() - t0[0])
+
+    rt.extra_tasks.append(physics)
+    starts: list[float] = []
+
+    def stop(r: Any) -> bool:
+        starts.append(r.t)
+        return r.t - t0[0] >= seconds
+
+    async def main() -> None:
+        t0[0] = clock.now()
+        await rt.start()
+        await rt.run(stop_when=stop)
+
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    run_realtime(main())
+    cpu, wall = time.process_time() - cpu0, time.perf_counter() - wall0
+    dev = np.abs(np.diff(np.asarray(starts)) - 1.0 / cfg.control.rate_hz) * 1e3
+    compute = np.asarray(rt.loop.stats.compute) * 1e6
+    return {
+        "ticks": len(starts),
+        "period_jitter_ms_p50": float(np.median(dev)),
+        "period_jitter_ms_p99": float(np.percentile(dev, 99)),
+        "compute_us_p50": float(np.median(compute)),
+        "compute_us_p99": float(np.percentile(compute, 99)),
+        "cpu_percent_process": 100.0 * cpu / wall,
+        "realtime": None if rt.realtime is None else rt.realtime.to_dict(),
     }
 
 
@@ -672,6 +735,10 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
         tick_to_wire_us_p99=res["tick_to_wire_bench"]["p99"],
         period_jitter_ms_p99=rt["period_jitter_ms_p99"],
+        daemon_jitter_ms_p99=installed["realtime_daemon"]["period_jitter_ms_p99"],
+        daemon_compute_us_p50=installed["realtime_daemon"]["compute_us_p50"],
+        daemon_compute_us_p99=installed["realtime_daemon"]["compute_us_p99"],
+        daemon_cpu_percent=installed["realtime_daemon"]["cpu_percent_process"],
         cpu_percent=rt["cpu_percent_process"],
         cpu_percent_tick=rt["cpu_percent_tick"],
         rss_mb=rt["rss_mb"],
@@ -719,7 +786,13 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['tick_pure_us_p99'])}", ""),
         ("tick-to-wire p50 / p99 (us)", f"{f(res['tick_to_wire_us_p50'])} / "
          f"{f(res['tick_to_wire_us_p99'])}", ""),
-        ("period jitter p99 (ms)", f(res["period_jitter_ms_p99"], 3), "<= 1 ms"),
+        ("realtime HIL (pybullet in the loop): period jitter p99 (ms)",
+         f(res["period_jitter_ms_p99"], 3), "<= 1 ms"),
+        ("daemon alone (fake drivers, no physics engine): period jitter p99 (ms)",
+         f(res["daemon_jitter_ms_p99"], 3), "<= 1 ms"),
+        ("daemon alone: loop compute p50 / p99 (us); process CPU (% of a core)",
+         f"{f(res['daemon_compute_us_p50'])} / {f(res['daemon_compute_us_p99'])}; "
+         f"{f(res['daemon_cpu_percent'])}", ""),
         ("CPU, process / tick only (% of a core)", f"{f(res['cpu_percent'])} / "
          f"{f(res['cpu_percent_tick'], 2)}", "<= 5%"),
         ("RSS (MB)", f(res["rss_mb"]), ""),

@@ -36,7 +36,7 @@ OBJECT_POSE_REASONS: Final = gates.POSE_REASONS[:6]
 
 def stats_keys() -> list[str]:
     """Every counter key :attr:`Estimator.stats` reports (all start at zero)."""
-    keys = ["drone.accepted", "drone.reinit", "drone.reinit_after_gap"]
+    keys = ["drone.accepted", "drone.late", "drone.reinit", "drone.reinit_after_gap"]
     keys += [f"drone.rejected.{r}" for r in gates.POSE_REASONS]
     keys += ["object.accepted", "object.reinit"]
     keys += [f"object.rejected.{r}" for r in OBJECT_POSE_REASONS]
@@ -74,12 +74,15 @@ class Estimator:
         self._rate_max = cfg.mocap_rate_max_hz
         self._propagate_attitude = cfg.propagate_attitude_with_gyro
         self._object_timeout = cfg.object_timeout_s
+        self._late = cfg.late_pose_s
+        self._drift = cfg.clock_offset_drift
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
         # the per-sample counters as native ints (a dictionary update per sample cost more
         # than some gates); :attr:`stats` merges them in
         self._drone_accepted = 0
+        self._late_poses = 0
         self._object_accepted = 0
         self._imu_accepted = 0
         self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
@@ -99,6 +102,10 @@ class Estimator:
         self._m_q: tuple[float, ...] = IDENTITY_QUAT
         self._m_q_prev: tuple[float, ...] | None = None
         self._m_dts = 0.0
+        # running minimum of (receive-based time - source time) over accepted drone poses:
+        # the fastest path from the mocap to here (s), and the source time it was last moved
+        self._offset = math.inf
+        self._offset_ts = 0.0
         # object mocap: last accepted pose
         self._o_t = -math.inf
         self._o_ts = -math.inf
@@ -169,12 +176,25 @@ class Estimator:
         reason, quat = gates.quaternion_gate(quat, self._quat_tol)
         return reason, pos, quat, t, ts
 
+    def _pose_offset(self, t: float, ts: float) -> float:
+        """The running minimum of ``t - ts`` with this pose (not stored): it may rise by
+        ``clock_offset_drift`` per second of source time, and falls at once."""
+        offset = self._offset
+        if offset != math.inf:
+            offset += self._drift * max(ts - self._offset_ts, 0.0)
+        d = t - ts
+        return d if d < offset else offset
+
     def _add_drone(self, sample: PoseSample) -> bool:
         counts = self._counts
-        reason, pos, q, t, ts = self._static_pose_gate(sample)
+        reason, pos, q, t_recv, ts = self._static_pose_gate(sample)
         if reason is not None:
             counts["drone.rejected." + reason] += 1
             return False
+        # the time the pose was valid at: by arrival, unless it came late (a backlog)
+        offset = self._pose_offset(t_recv, ts)
+        late = t_recv - ts - offset > self._late
+        t = ts + offset if late else t_recv
         kf = self.kf
         # silence (not a run of rejections) longer than the timeout voids the prediction
         after_gap = not kf.initialised or (
@@ -208,6 +228,8 @@ class Estimator:
         elif after_gap and kf.initialised:
             counts["drone.reinit_after_gap"] += 1
         if after_gap:
+            offset, t = t_recv - ts, t_recv  # a new start: its own path is the reference
+            late = False
             kf.reset(t, pos)
             self._rate.clear()
             self._m_q_prev = None
@@ -220,9 +242,12 @@ class Estimator:
             self._m_q_prev = self._m_q
             self._m_dts = ts - self._m_ts
         self._drone_run.clear()
-        self._rate.push(t, ts)
+        self._rate.push(t_recv, ts)
         self._m_t, self._m_ts, self._m_pos, self._m_q = t, ts, pos, q
+        self._offset, self._offset_ts = offset, ts
         self._drone_accepted += 1
+        if late:
+            self._late_poses += 1
         return True
 
     def _add_object(self, sample: PoseSample) -> bool:
@@ -261,6 +286,7 @@ class Estimator:
         """Counters (a copy): accepted and rejected-by-reason per source, re-initialisations."""
         out = dict(self._counts)
         out["drone.accepted"] = self._drone_accepted
+        out["drone.late"] = self._late_poses
         out["object.accepted"] = self._object_accepted
         out["imu.accepted"] = self._imu_accepted
         return out

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from swooper_rt.app import Runtime, assemble, choose_pilot
-from swooper_rt.clock import SimClock, WallClock
+from swooper_rt.clock import SimClock, WallClock, run_realtime
 from swooper_rt.config import Config, ConfigError, default_config_path, find_config, load_config
 from swooper_rt.control.core import TickResult
 from swooper_rt.control.mission import FLYING_PHASES, Phase
@@ -221,7 +221,7 @@ def run_mission(
                 await runner
 
     try:
-        asyncio.run(main())
+        run_realtime(main()) if realtime else asyncio.run(main())
         return score(rt, twin, watch, seed, time.perf_counter() - wall0, scenario)
     finally:
         twin.close()

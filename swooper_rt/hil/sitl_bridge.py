@@ -35,7 +35,7 @@ from collections.abc import Awaitable, Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from swooper_rt.app import Runtime, assemble, choose_pilot
-from swooper_rt.clock import WallClock
+from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import Config
 from swooper_rt.drivers import msp
 from swooper_rt.drivers.betaflight import BetaflightLink
@@ -368,7 +368,7 @@ def fly_sitl(
                 await rt.start()
                 await rt.run(stop_when=stop)
 
-            asyncio.run(main())
+            run_realtime(main())
             if not_ready:
                 raise not_ready[0]
             if script_failed:

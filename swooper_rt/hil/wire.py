@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from swooper_rt.app import assemble, choose_pilot
-from swooper_rt.clock import WallClock
+from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import (
     Config,
     GripperDriverConfig,
@@ -464,7 +464,7 @@ def run_wire_mission(
                 with contextlib.suppress(asyncio.CancelledError):
                     await pumping
 
-        asyncio.run(main())
+        run_realtime(main())
         proxy.finish(SHUTDOWN_TIMEOUT_S)
         result = score(rt, proxy, watch, seed, time.perf_counter() - wall0, scenario)  # type: ignore[arg-type]
         last = rt.loop.last
