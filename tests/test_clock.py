@@ -111,3 +111,46 @@ async def test_wall_clock_sleeps() -> None:
     t0 = c.now()
     await c.sleep_until(t0 + 0.02)
     assert c.now() >= t0 + 0.02
+
+
+def test_run_realtime_runs_on_a_microsecond_selector() -> None:
+    """Wall-clock runs use ``select`` (microsecond timeouts) rather than epoll (whole
+    milliseconds, rounded up: a tick woke 0.6-1.0 ms late, docs/performance.md)."""
+    import selectors
+
+    from swooper_rt.clock import precise_event_loop, run_realtime
+
+    async def probe() -> tuple[object, float]:
+        loop = asyncio.get_running_loop()
+        clock = WallClock()
+        t = clock.now()
+        await clock.sleep_until(t + 0.002)
+        return loop._selector, clock.now() - t  # type: ignore[attr-defined]
+
+    selector, waited = run_realtime(probe())
+    assert isinstance(selector, selectors.SelectSelector) and waited >= 0.002
+    loop = precise_event_loop()
+    try:
+        assert isinstance(loop._selector, selectors.SelectSelector)  # type: ignore[attr-defined]
+    finally:
+        loop.close()
+
+
+def test_realtime_hil_runs_on_the_precise_loop_and_lockstep_does_not(monkeypatch) -> None:
+    import dataclasses
+
+    import swooper_rt.hil.runner as runner
+    from swooper_rt.config import default_config_path, load_config
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    pytest.importorskip("pybullet")
+    calls: list[object] = []
+    real = runner.run_realtime
+    monkeypatch.setattr(runner, "run_realtime", lambda main: calls.append(main) or real(main))
+    cfg = load_config(default_config_path(True))
+    cfg = dataclasses.replace(cfg, hil=dataclasses.replace(cfg.hil, max_mission_s=0.5))
+    scenario = load_scenario(find_scenario("default"))
+    lockstep = runner.run_mission(cfg, scenario, 0, "classical")
+    assert calls == [] and lockstep.realtime is None
+    wall = runner.run_mission(cfg, scenario, 0, "classical", realtime=True)
+    assert len(calls) == 1 and wall.realtime is not None
