@@ -6,13 +6,11 @@ import asyncio
 import dataclasses
 from collections.abc import Callable, Sequence
 
-import numpy as np
-
-from swooper_rt.app import Runtime, assemble, choose_pilot
+from swooper_rt.app import Runtime
 from swooper_rt.clock import SimClock
 from swooper_rt.config import Config, load_config
 from swooper_rt.control.core import TickResult
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from swooper_rt.drivers.fake import PointMassPlant, fake_runtime
 from tests.conftest import CONFIG_DIR
 
 
@@ -27,15 +25,8 @@ def point_mass_runtime(
 ) -> tuple[Runtime, SimClock, PointMassPlant]:
     """The automatic mission (classical pilot) on the plant, an object on the table;
     ``dropouts``: mocap silent over these (start, end) times (s)."""
-    plant = PointMassPlant(hover_throttle=hover_throttle)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
     clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
-    mocap = FakeMocap(plant, cfg, dropouts=dropouts)
-    rt = assemble(
-        cfg, mocap, FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, measure_overruns=False,
-    )  # fmt: skip
+    rt, plant = fake_runtime(cfg, clock, dropouts, hover_throttle)
     return rt, clock, plant
 
 

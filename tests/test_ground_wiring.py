@@ -9,10 +9,10 @@ import json
 import numpy as np
 import pytest
 
-from swooper_rt.app import Runtime, assemble, choose_pilot
+from swooper_rt.app import Runtime
 from swooper_rt.clock import WallClock
 from swooper_rt.control.mission import Phase
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from swooper_rt.drivers.fake import PointMassPlant, fake_runtime
 from swooper_rt.ground.ctl import main as ctl_main
 from swooper_rt.ground.wiring import attach_ground_link
 from tests.test_loop_integration import fake_config
@@ -28,21 +28,7 @@ def ground_runtime(config_dir) -> tuple[Runtime, PointMassPlant]:
         status_rate_hz=20.0,
     )
     cfg = dataclasses.replace(cfg, ground=ground)
-    plant = PointMassPlant(hover_throttle=0.3)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = WallClock()
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), measure_overruns=False,
-    )  # fmt: skip
-
-    async def physics() -> None:
-        t0 = clock.now()
-        while True:
-            await asyncio.sleep(1 / 240)
-            plant.step_to(clock.now() - t0)
-
-    rt.extra_tasks.append(physics)
+    rt, plant = fake_runtime(cfg, WallClock(), auto=False)
     return rt, plant
 
 

@@ -518,36 +518,17 @@ def bench_realtime_daemon(cfg: Any, seconds: float) -> dict[str, Any]:
     wall clock with the fake drivers (point-mass plant stepped at 240 Hz in the loop, a few
     us a step), the realtime requests of ``cfg.realtime`` held as the daemon holds them.
     Period jitter (tick starts), the loop's own compute figure, process CPU."""
-    import asyncio
     import dataclasses
 
-    from swooper_rt.app import assemble, choose_pilot
     from swooper_rt.clock import WallClock, run_realtime
-    from swooper_rt.drivers.fake import (
-        FakeFlightController,
-        FakeGripper,
-        FakeMocap,
-        PointMassPlant,
-    )
+    from swooper_rt.drivers.fake import fake_runtime
     from swooper_rt.hil.runner import hil_config
 
     cfg = hil_config(cfg, "classical")
     cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
-    plant = PointMassPlant(hover_throttle=0.3)
-    plant.object_position = np.array([0.9, 0.05, 0.65])
     clock = WallClock()
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True,
-    )  # fmt: skip
+    rt, _ = fake_runtime(cfg, clock, measure_overruns=True)
     t0 = [0.0]  # the wall clock reads the running event loop: set in main()
-
-    async def physics() -> None:
-        while True:
-            await asyncio.sleep(1 / 240)
-            plant.step_to(clock.now() - t0[0])
-
-    rt.extra_tasks.append(physics)
     starts: list[float] = []
 
     def stop(r: Any) -> bool:

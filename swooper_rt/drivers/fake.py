@@ -257,3 +257,40 @@ class FakeGripper:
 
     def close(self) -> None:
         return None
+
+
+def fake_runtime(
+    cfg: Config,
+    clock: Clock,
+    dropouts: Sequence[tuple[float, float]] = (),
+    hover_throttle: float = 0.3,
+    auto: bool = True,
+    measure_overruns: bool = False,
+) -> tuple[Any, PointMassPlant]:
+    """A whole runtime (classical pilot) on these drivers over a point-mass plant, an
+    object on the table at (0.9, 0.05, 0.65) m; ``dropouts``: mocap silent over these
+    (start, end) times (s). On a :class:`SimClock` the plant steps with the clock; on a
+    wall clock a task steps it at 240 Hz. Returns ``(runtime, plant)``."""
+    import asyncio
+
+    from swooper_rt.app import assemble, choose_pilot
+
+    plant = PointMassPlant(hover_throttle=hover_throttle)
+    plant.object_position = np.array([0.9, 0.05, 0.65])
+    rt = assemble(
+        cfg, FakeMocap(plant, cfg, dropouts=dropouts), FakeFlightController(plant, cfg),
+        FakeGripper(plant), clock, choose_pilot(cfg, "classical"), auto=auto,
+        measure_overruns=measure_overruns,
+    )  # fmt: skip
+    if isinstance(clock, SimClock):
+        clock.add_advance_hook(lambda a, b: plant.step_to(b))
+    else:
+
+        async def physics() -> None:
+            t0 = clock.now()
+            while True:
+                await asyncio.sleep(1 / 240)
+                plant.step_to(clock.now() - t0)
+
+        rt.extra_tasks.append(physics)
+    return rt, plant
