@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import dataclasses
 import logging
 import os
 import resource
@@ -171,14 +172,7 @@ class RealtimeReport:
     """Each request the host refused, with the reason; and slow-clock governors."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "scheduler": self.scheduler,
-            "affinity": self.affinity,
-            "cpu_latency_us": self.cpu_latency_us,
-            "memory_locked": self.memory_locked,
-            "governors": self.governors,
-            "notes": self.notes,
-        }
+        return dataclasses.asdict(self)
 
     def line(self) -> str:
         gov = ", ".join(f"{g} on {cpus}" for g, cpus in self.governors.items()) or "none"
@@ -209,7 +203,6 @@ class RealtimeSession:
         self.sysfs = sysfs
         self._mlockall = mlockall
         self._locked = False
-        self.report: RealtimeReport | None = None
 
     def __enter__(self) -> RealtimeReport:
         notes: list[str] = []
@@ -236,7 +229,7 @@ class RealtimeSession:
             affinity = sorted(os.sched_getaffinity(0))
         except (OSError, AttributeError):  # AttributeError: not Linux (macOS)
             affinity = []
-        self.report = RealtimeReport(
+        report = RealtimeReport(
             scheduler_summary(),
             affinity,
             latency,
@@ -244,10 +237,10 @@ class RealtimeSession:
             governors,
             notes,
         )
-        log.info("realtime: %s", self.report.line())
+        log.info("realtime: %s", report.line())
         for note in notes:
             log.warning("realtime: %s", note)
-        return self.report
+        return report
 
     def __exit__(self, *exc: object) -> None:
         if self.request is not None:
@@ -261,15 +254,3 @@ def session_for(cfg: Any) -> RealtimeSession:
     """The session a config's ``realtime`` section asks for."""
     rt = cfg.realtime
     return RealtimeSession(rt.cpu_latency_us, rt.lock_memory)
-
-
-__all__ = [
-    "CPU_LATENCY_DEVICE",
-    "CpuLatencyRequest",
-    "RealtimeReport",
-    "RealtimeSession",
-    "cpu_governors",
-    "lock_memory",
-    "scheduler_summary",
-    "session_for",
-]

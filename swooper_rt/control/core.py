@@ -469,8 +469,7 @@ class FlightCore:
                 self._pilot_active = True
                 self._events.append(f"{self.pilot.name} takes over in {out.phase.value}")
             obs = np.array(obs_f)
-            prev = np.array(self.prev_action)
-            raw = self.pilot.act(PilotInput(t, est, obj, out, obs, prev))
+            raw = self.pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
             if type(raw) is not np.ndarray:
                 raw = np.asarray(raw)
             if raw.shape == (ACT_DIM,):

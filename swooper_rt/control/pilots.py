@@ -8,6 +8,7 @@ file's action scaling.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import ClassVar, Protocol
 
@@ -25,14 +26,15 @@ from swooper_rt.vecmath import dist3, norm3
 
 @dataclass(slots=True, init=False)
 class PilotInput:
-    """What a pilot sees in one tick. (``__init__`` written out so that it is compiled.)"""
+    """What a pilot sees in one tick: ``prev_action`` is the action applied last tick
+    (normalised; floats or an array). (``__init__`` written out so that it is compiled.)"""
 
     t: float
     est: StateEstimate
     obj: ObjectEstimate
     mission: MissionOutput
     observation: np.ndarray
-    prev_action: np.ndarray
+    prev_action: Sequence[float] | np.ndarray
 
     def __init__(
         self,
@@ -41,7 +43,7 @@ class PilotInput:
         obj: ObjectEstimate,
         mission: MissionOutput,
         observation: np.ndarray,
-        prev_action: np.ndarray,
+        prev_action: Sequence[float] | np.ndarray,
     ) -> None:
         self.t = t
         self.est = est
