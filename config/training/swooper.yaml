@@ -1,6 +1,6 @@
 # Two-stage PPO training of the bundled policy (keys: swooper_rt/training/config.py,
 # docs/training.md). Reward weights l1..l5 are the paper's (FACTS 1); the precision terms,
-# l6 0, l7 1, soft contacts and the stage-2 settings are issue 5's (docs/training.md, run V3F).
+# l6 0, l7 1, soft contacts and the stage-2 settings are run V3F's (docs/training.md).
 seed: 1
 n_envs: 128
 physics_hz: 240
