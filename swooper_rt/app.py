@@ -10,7 +10,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +26,7 @@ from swooper_rt.drivers.base import DriverError, FlightController, Gripper, Moca
 from swooper_rt.loop import ControlLoop, Sink
 from swooper_rt.realtime import RealtimeReport, session_for
 from swooper_rt.samples import Inbox
+from swooper_rt.stopping import StopControl, signal_handlers
 
 log = logging.getLogger("swooper_rt.app")
 
@@ -113,6 +113,8 @@ class Runtime:
     fc_info: dict = field(default_factory=dict)
     realtime: RealtimeReport | None = None
     """What the host granted the last wall-clock run (``cfg.realtime``); None in lockstep."""
+    stop: StopControl | None = None
+    """The stop requests (SIGTERM, SIGINT) of the last run: a landing in the air."""
 
     def command(self, name: str, target: tuple[float, float, float, float] | None = None):
         return self.core.command(OperatorCommand(name, target), self.clock.now())
@@ -132,6 +134,19 @@ class Runtime:
             await self._run(stop_when)
 
     async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:
+        stop = StopControl(
+            self.core.land_for_stop, self.clock.now, self.cfg.safety.stop_land_timeout_s
+        )
+        self.stop = stop
+
+        def until(r: TickResult) -> bool:
+            asked = stop_when is not None and stop_when(r)
+            return stop.done(r) or asked
+
+        with signal_handlers(stop.request):
+            await self._run_tasks(until)
+
+    async def _run_tasks(self, stop_when: Callable[[TickResult], bool]) -> None:
         tasks = [
             asyncio.create_task(self.mocap.run(self.inbox, self.clock), name="mocap"),
             asyncio.create_task(self.fc.run(self.inbox, self.clock), name="fc"),
@@ -260,16 +275,7 @@ async def _serve(rt: Runtime, wd: Any) -> int:
 
 
 async def _fly(rt: Runtime, wd: Any) -> int:
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(sig, stop.set)
-
-    async def wait_stop() -> None:
-        await stop.wait()
-        rt.loop.stop()
-
-    rt.extra_tasks.append(wait_stop)
+    """Run until SIGTERM/SIGINT: in the air, land first (``swooper_rt.stopping``)."""
     wd.ready("swooper-rt running")
     await rt.run()
     wd.stopping()

@@ -83,6 +83,12 @@ def cmd_check(args: argparse.Namespace) -> int:
         print("ground link ok: keys readable, CURVE configured for non-loopback binds")
     elif cfg.ground.enabled:
         print("ground link: keys not checked (add --deployment on the drone)")
+    if getattr(args, "check_scenario", None):
+        from swooper_rt.hil.scenario import find_scenario, load_scenarios
+
+        for sc in load_scenarios(find_scenario(args.check_scenario)):
+            sc.check(cfg.mission, cfg.safety)
+            print(f"scenario ok: {sc.name} (floor, geofence, reach)")
     if cfg.drivers.fc.kind == "twin" or (args.config and "hil" in Path(args.config).name):
         from swooper_rt.hil.airframe import load_airframe
 
@@ -162,6 +168,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--deployment",
         action="store_true",
         help="also check deployment files (ground-link keys), as the systemd unit does",
+    )
+    c.add_argument(
+        "--scenario",
+        dest="check_scenario",
+        help="also check a scenario (or set) against the config: floor, geofence, reach",
     )
     c.set_defaults(func=cmd_check)
     fc = sub.add_parser("fc", help="flight-controller tools")

@@ -231,6 +231,9 @@ class MissionConfig:
     """Timed fallback: grasp assumed this long after closing at the grasp point."""
     land_touchdown_height_m: float = rng(0.05, 0.0, 1.0)
     ground_height_m: float = rng(0.0, -10.0, 10.0)
+    max_reach_m: float = rng(3.0, 0.1, 50.0)
+    """Longest horizontal leg of a grasp (hover -> grasp point, grasp point -> terminal, m);
+    a farther target is refused (swooper_rt/geometry.py)."""
 
 
 @dataclass(frozen=True)
@@ -257,6 +260,10 @@ class SafetyConfig:
     blind_descent_max_s: float = rng(15.0, 0.5, 120.0)
     overrun_burst: int = rng(5, 1, 1000)
     """Overruns within one second that count as a fault."""
+    stop_land_timeout_s: float = rng(20.0, 1.0, 600.0)
+    """A stop (SIGTERM, SIGINT) in the air lands first; still flying this long after the
+    request (runtime clock, s), the daemon stops and the FC's failsafe takes over. The
+    systemd unit's ``TimeoutStopSec`` must exceed it plus the shutdown."""
 
 
 @dataclass(frozen=True)
@@ -597,6 +604,12 @@ def _cross_check(cfg: Config, file: str) -> None:
             "drivers.fc.rc_rate_hz",
             f"must be at least control.rate_hz ({cfg.control.rate_hz})",
         )
+    from swooper_rt.geometry import config_problems
+
+    problems = config_problems(cfg)
+    if problems:
+        key, message = problems[0]
+        raise ConfigError(file, key, message)
 
 
 def load_config(path: str | Path) -> Config:

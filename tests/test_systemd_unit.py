@@ -125,3 +125,14 @@ def test_udev_rule_gives_the_latency_device_to_the_daemon_group(unit):
     lines = [x for x in rule.splitlines() if x.strip() and not x.startswith("#")]
     assert lines == ['KERNEL=="cpu_dma_latency", GROUP="swooper", MODE="0660"']
     assert unit["Service"]["Group"] == ["swooper"]
+
+
+def test_stop_timeout_leaves_room_for_the_landing_and_the_shutdown() -> None:
+    """SIGTERM in flight lands first; systemd must not SIGKILL the daemon meanwhile."""
+    from swooper_rt.app import SHUTDOWN_STEP_S
+    from swooper_rt.config import load_config
+
+    cfg = load_config(UNIT.parent.parent / "config" / "drone.yaml")
+    stop_s = float(parse_unit(UNIT.read_text())["Service"]["TimeoutStopSec"][-1])
+    shutdown_s = 4 * SHUTDOWN_STEP_S  # tasks, mocap, FC, ground link
+    assert stop_s >= cfg.safety.stop_land_timeout_s + shutdown_s + 2.0

@@ -61,6 +61,7 @@ from swooper_rt.estimation.rotations import (
     quat_to_rotmat,
     rotmat_entries,
 )
+from swooper_rt.geometry import Airspace
 from swooper_rt.samples import (
     CtbrCommand,
     FcStatus,
@@ -264,7 +265,9 @@ class FlightCore:
         self.estimator = Estimator(
             cfg.estimation, cfg.drivers.mocap.drone_body, cfg.drivers.mocap.object_body
         )
-        self.mission = Mission(cfg.mission, auto=auto)
+        self.mission = Mission(
+            cfg.mission, auto=auto, airspace=Airspace.of(cfg.mission, cfg.safety)
+        )
         self.supervisor = Supervisor(cfg.safety, cfg.estimation, period)
         self.fallback = FallbackController(cfg.fallback)
         self.ote = ThrottleEstimator(cfg.ote)
@@ -318,6 +321,14 @@ class FlightCore:
         if cmd.name == "kill":
             self.supervisor.kill(t, "operator kill")
         return self.mission.command(cmd, ok, "; ".join(why))
+
+    def land_for_stop(self, t: float, reason: str) -> bool:
+        """A stop was requested (SIGTERM, SIGINT): in the air, a safety LAND (a drone next to
+        the table flies home first); True while a landing is needed, False on the ground."""
+        if self.mission.phase not in FLYING_PHASES:
+            return False
+        self.supervisor.require(Level.LAND, t, reason)
+        return True
 
     # ------------------------------------------------------------------ tick
 

@@ -23,11 +23,12 @@ from typing import Final
 
 import numpy as np
 
-from swooper_rt.config import MissionConfig
+from swooper_rt.config import MissionConfig, SafetyConfig
 from swooper_rt.control.contract import choose_grasp_yaw
 from swooper_rt.control.fallback import ZERO3_F
 from swooper_rt.estimates import Vec3, _FloatVectors
 from swooper_rt.estimation.rotations import rotmat_entries, wrap_angle
+from swooper_rt.geometry import Airspace, grasp_plan, grasp_problem
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist2, dist3, norm3, vec3
 
@@ -147,9 +148,13 @@ class _Targets:
 class Mission:
     """The mission state machine. ``auto`` runs arm -> ... -> land without commands (HIL)."""
 
-    def __init__(self, cfg: MissionConfig, auto: bool = False) -> None:
+    def __init__(
+        self, cfg: MissionConfig, auto: bool = False, airspace: Airspace | None = None
+    ) -> None:
         self.cfg = cfg
         self.auto = auto
+        self.airspace = airspace if airspace is not None else Airspace.of(cfg, SafetyConfig())
+        """Floor, geofence and reach every grasp is checked against (swooper_rt/geometry.py)."""
         self.phase = Phase.IDLE
         self.t_phase = 0.0
         self.hold_position = np.zeros(3)
@@ -226,6 +231,10 @@ class Mission:
                 return False, f"grasp needs HOVER, phase is {p.value}"
             if cmd.target is not None and not all(math.isfinite(v) for v in cmd.target):
                 return False, "target must be finite"
+            if cmd.target is not None:
+                why = self.grasp_problem(cmd.target[:3])
+                if why:
+                    return False, f"target refused: {why}"
             return True, "grasp requested"
         if cmd.name == "land":
             if p == Phase.LAND:
@@ -370,6 +379,10 @@ class Mission:
         else:
             self._events.append("grasp refused: object not tracked")
             return False
+        why = self.grasp_problem(pos)
+        if why:
+            self._events.append(f"grasp refused: {why}")
+            return False
         g = self.targets
         g.object_position = pos
         g.object_yaw = yaw
@@ -382,6 +395,13 @@ class Mission:
         self._confirm_since = self._close_since = None
         self._enter(Phase.APPROACH, t, "policy active: approach")
         return True
+
+    def grasp_problem(self, object_position: Sequence[float] | np.ndarray) -> str | None:
+        """Why a grasp of an object at ``object_position`` (m, world) cannot be flown from
+        the hover point (floor, geofence, reach), or None."""
+        terminal = self._terminal_override
+        plan = grasp_plan(object_position, self.cfg, None if terminal is None else terminal)
+        return grasp_problem(self.airspace, plan, vec3(self.hold_position))
 
     def set_terminal(self, terminal: np.ndarray) -> None:
         """Override the terminal point (world, m), e.g. from a HIL scenario."""
@@ -474,6 +494,10 @@ class Mission:
         elif p in (Phase.APPROACH, Phase.GRASP):
             assert g.grasp_point is not None
             if obj.valid and not g.override:
+                why = self.grasp_problem(obj.position_f)
+                if why and not self.grasped:
+                    self.abort(t, est, f"object moved out of reach: {why}")
+                    return
                 g.object_position = np.array(obj.position_f)
                 g.grasp_point = g.object_position + self._grasp_offset
                 if math.degrees(obj.tilt) > cfg.object_tilt_abort_deg and not self.grasped:

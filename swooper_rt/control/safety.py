@@ -126,6 +126,7 @@ class Supervisor:
         self._overruns: list[float] = []
         self.t_level = 0.0
         self.counts: dict[str, int] = {}
+        self._required: list[str] = []
 
     def reset(self, t: float) -> None:
         """Back to NOMINAL; only when disarmed on the ground."""
@@ -140,6 +141,13 @@ class Supervisor:
             self.level = level
             self.t_level = t
             self.score = 0.0
+
+    def require(self, level: Level, t: float, reason: str) -> None:
+        """Raise the ladder to at least ``level`` from outside the tick (a stop request);
+        the next :meth:`assess` reports the transition."""
+        state = SafetyState(self.level)
+        self._raise(state, level, t, reason)
+        self._required += state.transitions
 
     def kill(self, t: float, reason: str = "kill") -> SafetyState:
         state = SafetyState(self.level, [reason])
@@ -162,6 +170,9 @@ class Supervisor:
         self._t_last = t
         self.score = max(0.0, self.score - cfg.score_decay_per_s * dt)
         state = SafetyState(self.level)
+        if self._required:
+            state.transitions += self._required
+            self._required = []
         reasons = state.reasons
         if overrun:
             self._overruns.append(t)

@@ -58,6 +58,18 @@ class MissionResult:
     timing: dict[str, float] = field(default_factory=dict)
     realtime: dict[str, Any] | None = None
     """What the host granted a realtime run (swooper_rt/realtime.py); None in lockstep."""
+    stopped_by: str = ""
+    """The signal that stopped the mission (``SIGTERM``, ``SIGINT``); empty if none did."""
+
+    @property
+    def stopped_safely(self) -> bool:
+        """Stopped by a signal and landed (disarmed on the ground) without a crash."""
+        return (
+            bool(self.stopped_by)
+            and self.landed
+            and not self.crashed
+            and (self.final_phase in ("DISARMED", "IDLE"))
+        )
 
     def to_json(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -277,6 +289,7 @@ def score(
         events=watch.log + [f"{e.t:7.3f} twin {e.kind}" for e in events],
         timing={k: round(v, 3) for k, v in rt.loop.stats.summary().items()},
         realtime=None if rt.realtime is None else rt.realtime.to_dict(),
+        stopped_by=rt.stop.reason if rt.stop is not None else "",
     )
 
 
@@ -294,6 +307,10 @@ def _failure_reason(grasped: bool, carried: bool, landed: bool, crashed: bool, f
 
 def summary_text(r: MissionResult) -> str:
     verdict = "SUCCESS" if r.success else f"FAILED ({r.reason})"
+    if r.stopped_by:
+        verdict = f"STOPPED by {r.stopped_by}: " + (
+            "landed" if r.stopped_safely else f"did not land safely ({r.reason})"
+        )
     lines = [
         f"swooper-rt HIL mission: {verdict}",
         f"  scenario {r.scenario}  seed {r.seed}  controller {r.controller}",
@@ -318,6 +335,7 @@ def hil_main(args: argparse.Namespace) -> int:
     """Entry of ``swooper-rt --hil``: exit 0 success, 1 failed mission, 2 bad input."""
     cfg = load_config(find_config(args.config) if args.config else default_config_path(True))
     scenario = load_scenario(find_scenario(args.scenario))
+    scenario.check(cfg.mission, cfg.safety)  # before any process starts (--wire, --fc sitl)
     controller = args.controller or cfg.control.controller
     if controller == "policy" or args.policy:
         choice = choose_pilot(cfg, controller, args.policy)
@@ -348,7 +366,7 @@ def hil_main(args: argparse.Namespace) -> int:
         print(json.dumps(result.to_json()))
     else:
         print(summary_text(result))
-    return 0 if result.success else 1
+    return 0 if result.success or result.stopped_safely else 1
 
 
 def telemetry_sinks(args: argparse.Namespace, cfg: Config) -> list:

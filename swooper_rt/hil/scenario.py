@@ -21,11 +21,13 @@ from swooper_rt.config import (
     CONFIG_DIR,
     ConfigError,
     MissionConfig,
+    SafetyConfig,
     Vec3,
     _read_yaml,
     convert,
     rng,
 )
+from swooper_rt.geometry import Airspace, scene_problems
 from swooper_rt.hil.objects import ObjectSpec, load_object, object_spec_from_raw
 from swooper_rt.hil.world import Layout
 
@@ -122,10 +124,22 @@ class Scenario:
             table_size_xy=self.spec.table_size_m,
         )
 
-    def check(self, mission: MissionConfig) -> None:
-        """Raise ConfigError when the scene cannot be built with this mission config."""
+    def check(self, mission: MissionConfig, safety: SafetyConfig | None = None) -> None:
+        """Raise ConfigError when the scene cannot be built or flown with this mission and
+        safety config (floor, geofence, reach: swooper_rt/geometry.py), naming the key."""
         file = Path(self.source).name if self.source else "scenario"
+        air = Airspace.of(mission, safety if safety is not None else SafetyConfig())
+        hover, _ = self.hover_pose(mission)
+        home = (float(hover[0]), float(hover[1]), mission.ground_height_m)
         obj, _ = self.object_pose(mission)
+        terminal = self.terminal_point(mission)
+        keys = {
+            "home": "hover_xy_m",
+            "hover": "hover_xy_m",
+            "object": "object_position_m",
+            "grasp point": "object_position_m",
+            "terminal": "terminal_m" if self.spec.terminal_m is not None else "object_position_m",
+        }
         if obj[2] - self.obj.height_m / 2.0 < 0.0:
             raise ConfigError(
                 file,
@@ -133,6 +147,8 @@ class Scenario:
                 f"object bottom {obj[2] - self.obj.height_m / 2.0:.3f} m is below the ground "
                 f"(hover height {mission.hover_height_m} m)",
             )
+        for what, message in scene_problems(air, mission, home, obj, terminal):
+            raise ConfigError(file, keys[what], message)
 
 
 def _check_file(spec: ScenarioFile, file: str) -> None:

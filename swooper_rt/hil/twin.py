@@ -99,7 +99,7 @@ class Twin:
     ) -> None:
         """``start_time`` is the runtime clock's time at the twin's t = 0 (a WallClock's
         ``now()`` in realtime mode); every time the twin takes or reports is on that clock."""
-        scenario.check(cfg.mission)
+        scenario.check(cfg.mission, cfg.safety)
         self.start_time = start_time
         self.cfg = cfg
         self.scenario = scenario

@@ -402,6 +402,9 @@ def start_twin_process(
 
 def child_main(fd: int) -> int:
     """Entry of the twin process started by :func:`start_twin_process`."""
+    # a Ctrl-C reaches the whole foreground process group: the twin keeps flying while
+    # the daemon lands, and stops when the daemon says so
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     conn = multiprocessing.connection.Connection(fd)
     try:
         msg = conn.recv()
