@@ -215,3 +215,32 @@ def test_second_sigterm_of_realtime_hil_stops_at_once_with_the_summary(tmp_path:
     assert json.loads(out)["stopped_by"] == "SIGTERM"
     assert dt < 10.0
     assert (log / "summary.json").is_file()
+
+
+@pytest.mark.slow
+def test_sigterm_with_curve_keys_exits_0_with_the_summary(tmp_path: Path) -> None:
+    """The deployment's link (CURVE on) used to end every stop in EBADF from select()."""
+    from swooper_rt.ground.keys import create_keypair
+
+    keys = tmp_path / "keys"
+    keys.mkdir()
+    create_keypair(keys, "drone")
+    create_keypair(keys, "ground")
+    cfg = tmp_path / "hil_curve.yaml"
+    cfg.write_text(
+        f"base: {ROOT / 'config' / 'hil.yaml'}\n"
+        "ground:\n  command_bind: tcp://127.0.0.1:*\n  status_bind: tcp://127.0.0.1:*\n"
+        f"  server_secret_key: {keys / 'drone.key_secret'}\n"
+        f"  authorized_keys: [{keys / 'ground.key'}]\n"
+    )
+    log = tmp_path / "flight"
+    code, out, err, _ = _signal_process(
+        ["--config", str(cfg), "--hil", "--ground", "--json", "--log", str(log)],
+        "CURVE on",
+        [signal.SIGTERM],
+        tmp_path,
+    )
+    assert code == 0, err[-3000:]
+    assert "Bad file descriptor" not in err and "Traceback" not in err
+    assert json.loads(out)["stopped_by"] == "SIGTERM"
+    assert (log / "summary.json").is_file()

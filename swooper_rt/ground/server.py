@@ -29,7 +29,7 @@ from typing import Any
 
 import zmq
 import zmq.asyncio
-from zmq.auth.asyncio import AsyncioAuthenticator
+from zmq.auth.base import Authenticator
 
 from swooper_rt.config import ConfigError, GroundConfig
 from swooper_rt.ground.keys import KeyFileError, load_public_key, load_secret_keypair
@@ -190,6 +190,37 @@ class _KeyList:
         return ok
 
 
+class _LoopAuthenticator(Authenticator):
+    """ZAP on the event loop, stopped in order: the task polling the ZAP socket ends before
+    the socket closes. (pyzmq's ``AsyncioAuthenticator.stop`` closes the socket under a
+    pending poll, whose descriptor stays registered with the loop: on the daemon's
+    ``select`` loop every stop then ended in ``OSError: [Errno 9] Bad file descriptor``.)"""
+
+    def start(self) -> None:
+        super().start()
+        self._poller = zmq.asyncio.Poller()
+        self._poller.register(self.zap_socket, zmq.POLLIN)
+        self._task: asyncio.Task[None] | None = asyncio.create_task(
+            self._serve(), name="ground-zap"
+        )
+
+    async def _serve(self) -> None:
+        while True:
+            events = dict(await self._poller.poll())
+            if self.zap_socket in events:
+                await self.handle_zap_message(self.zap_socket.recv_multipart())
+
+    async def aclose(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            await asyncio.sleep(0)  # the poll's done-callbacks remove its reader
+            self._poller.unregister(self.zap_socket)
+        super().stop()
+
+
 @dataclass
 class _Cached:
     payload: bytes
@@ -223,7 +254,7 @@ class CommandServer:
         self.counters = ServerCounters()
         self.security: LinkSecurity | None = None
         self._ctx: zmq.asyncio.Context | None = None
-        self._auth: AsyncioAuthenticator | None = None
+        self._auth: _LoopAuthenticator | None = None
         self._cmd: zmq.asyncio.Socket | None = None
         self._pub: zmq.asyncio.Socket | None = None
         self._pub_sync: zmq.Socket | None = None
@@ -261,7 +292,7 @@ class CommandServer:
         self._ctx = zmq.asyncio.Context()
         try:
             if self.security.curve:
-                self._auth = AsyncioAuthenticator(self._ctx)
+                self._auth = _LoopAuthenticator(self._ctx)
                 self._auth.start()
                 self._auth.configure_curve_callback(
                     ZAP_DOMAIN, _KeyList(self.security.authorized, self.counters)
@@ -328,7 +359,7 @@ class CommandServer:
                 sock.close(0)
         self._cmd = self._pub = self._pub_sync = None
         if self._auth is not None:
-            self._auth.stop()
+            await self._auth.aclose()
             self._auth = None
         if self._ctx is not None:
             self._ctx.term()
