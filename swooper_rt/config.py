@@ -23,6 +23,9 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
 
+from swooper_rt.files import FileRefused, read_text
+from swooper_rt.yamlfile import MAX_YAML_BYTES, YamlRefused, load_yaml
+
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
 
 
@@ -481,6 +484,8 @@ def convert(value: Any, tp: Any, file: str, path: str, meta: dict | None = None)
             raise ConfigError(file, path, f"expected true or false, got {_describe(value)}")
         return value
     if tp is int:
+        if isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
+            value = int(value)  # 1e6 written for 1000000
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(file, path, f"expected an integer, got {_describe(value)}")
         _check_range(value, meta, file, path)
@@ -538,16 +543,16 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def _read_yaml(path: Path, display: str) -> dict:
+    """The top-level mapping of a YAML file, read bounded and strictly (swooper_rt/yamlfile.py:
+    size, nesting, repeated keys, YAML 1.2 numbers)."""
     try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(display, "", "file not found") from None
-    except UnicodeDecodeError as exc:
-        raise ConfigError(display, "", f"not UTF-8 text (byte {exc.start})") from None
-    except OSError as exc:
-        raise ConfigError(display, "", f"cannot read: {exc.strerror}") from None
+        text = read_text(path, MAX_YAML_BYTES, "config")
+    except FileRefused as exc:
+        raise ConfigError(display, "", str(exc).split(": ", 1)[-1]) from None
     try:
-        raw = yaml.safe_load(text)
+        raw = load_yaml(text)
+    except YamlRefused as exc:
+        raise ConfigError(display, exc.key, str(exc)) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

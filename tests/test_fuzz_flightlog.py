@@ -164,7 +164,8 @@ def test_garbage_summary_json_is_survived(flown: Path, tmp_path: Path, capsys) -
     for k, text in enumerate(["", "{", "[1, 2]", "null", '{"ticks": "many"}', "\x00\x01"]):
         log = fresh_copy(flown, tmp_path, k)
         (log / "summary.json").write_text(text)
-        assert replay(log, capsys) in (0, 2)
+        # a summary that does not read means the end of the flight cannot be vouched for
+        assert replay(log, capsys) in (0, 1, 2)
         shutil.rmtree(log)
 
 

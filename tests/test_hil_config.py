@@ -62,7 +62,14 @@ def test_quadratic_thrust_curve_inverts() -> None:
     ],
 )
 def test_airframe_errors_name_file_and_key(tmp_path: Path, edit: str, key: str) -> None:
-    p = write(tmp_path, "bad_frame.yaml", AIRFRAME.read_text() + "\n" + edit + "\n")
+    import yaml
+
+    frame, change = yaml.safe_load(AIRFRAME.read_text()), yaml.safe_load(edit)
+    for k, v in change.items():  # the edit replaces the key (a repeated key is its own error)
+        frame[k] = (
+            {**frame[k], **v} if isinstance(v, dict) and isinstance(frame.get(k), dict) else v
+        )
+    p = write(tmp_path, "bad_frame.yaml", yaml.safe_dump(frame))
     with pytest.raises(ConfigError) as err:
         load_airframe(p)
     assert err.value.file == "bad_frame.yaml"

@@ -163,7 +163,7 @@ def test_bad_files_are_refused(policy_file: Path, tmp_path: Path, mutate, messag
 def test_not_an_npz(tmp_path: Path) -> None:
     p = tmp_path / "junk.npz"
     p.write_bytes(b"this is not a zip file")
-    with pytest.raises(PolicyError, match=r"junk\.npz: not a readable"):
+    with pytest.raises(PolicyError, match=r"junk\.npz: not an .npz archive"):
         load_policy(p)
     with pytest.raises(PolicyError, match="file not found"):
         load_policy(tmp_path / "missing.npz")

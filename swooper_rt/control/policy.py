@@ -48,7 +48,10 @@ from swooper_rt.control.contract import (
     OBS_LAYOUT,
     ActionScaling,
 )
+from swooper_rt.files import FileRefused, load_npz
 
+MAX_POLICY_BYTES = 16 * 1024 * 1024
+"""Largest policy file, and largest inflated member (bytes); the paper's net is ~45 kB."""
 FORMAT = "swooper-policy"
 FORMAT_VERSION = 1
 BUNDLED_NAME = "swooper-v5.npz"
@@ -175,13 +178,12 @@ def _require(cond: bool, path: str | Path, message: str) -> None:
 def load_policy(path: str | Path) -> Policy:
     """Load a policy file and verify it completely (see module docstring)."""
     path = Path(path)
-    if path.is_file() and not zipfile.is_zipfile(path):
-        raise PolicyError(path, "not a readable .npz policy file (not a zip archive)")
     try:
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {k: np.array(npz[k]) for k in npz.files}
-    except FileNotFoundError:
-        raise PolicyError(path, "file not found") from None
+        arrays = load_npz(
+            path, MAX_POLICY_BYTES, MAX_POLICY_BYTES, 4 * MAX_POLICY_BYTES, 64, "policy"
+        )
+    except FileRefused as exc:
+        raise PolicyError(path, str(exc).split(": ", 1)[-1]) from None
     except (
         OSError, ValueError, TypeError, zipfile.BadZipFile, EOFError, SyntaxError,
         tokenize.TokenError,

@@ -19,13 +19,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from swooper_rt.config import ConfigError, default_config_path, find_config, load_config
-from swooper_rt.evaluation.faults import load_campaign
-from swooper_rt.evaluation.runner import plan_trials, run_trials, summarize
-from swooper_rt.evaluation.sets import load_scenario_set, unique_names
-from swooper_rt.hil.scenario import SCENARIOS_DIR
+from swooper_rt.config import (
+    CONFIG_DIR,
+    ConfigError,
+    default_config_path,
+    find_config,
+    load_config,
+)
 
-FAULTS_DIR = SCENARIOS_DIR / "faults"
+# the twin's modules (pybullet) are imported by ``eval`` itself, not by the CLI's parser
+FAULTS_DIR = CONFIG_DIR / "scenarios" / "faults"
 
 
 def add_eval_parser(sub: Any) -> argparse.ArgumentParser:
@@ -73,6 +76,21 @@ def _campaign_path(name: str) -> Path:
     raise ConfigError(name, "", "no such fault campaign file")
 
 
+def check_out_dir(out: str) -> Path:
+    """The ``--out`` directory, created now: a path that is a file or cannot be created or
+    written is an error before any trial runs."""
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ConfigError("--out", "", f"{out} exists and is not a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--out", "", f"cannot create {out}: {exc.strerror}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise ConfigError("--out", "", f"{out} is not writable")
+    return path
+
+
 def _controllers(args: argparse.Namespace, default: str) -> list[str]:
     if args.compare:
         return ["policy", "classical"]
@@ -91,6 +109,13 @@ def _check_policy(args: argparse.Namespace, cfg: Any, controllers: list[str]) ->
 
 def eval_main(args: argparse.Namespace) -> int:
     """Entry of ``swooper-rt eval``."""
+    from swooper_rt.evaluation.faults import load_campaign
+    from swooper_rt.evaluation.runner import plan_trials, run_trials, summarize
+    from swooper_rt.evaluation.sets import load_scenario_set, unique_names
+
+    out_dir = check_out_dir(args.out) if args.out else None
+    if args.workers < 1:
+        raise ConfigError("--workers", "", f"expected at least 1, got {args.workers}")
     config_path = getattr(args, "config", None)
     cfg = load_config(find_config(config_path) if config_path else default_config_path(True))
     controllers = _controllers(args, cfg.control.controller)
@@ -123,10 +148,10 @@ def eval_main(args: argparse.Namespace) -> int:
         seed=args.seed, randomize=not args.no_randomize, controllers=controllers,
         scenarios=args.faults or args.scenarios,
     )  # fmt: skip
-    if args.out:
+    if out_dir is not None:
         from swooper_rt.evaluation.report import write_outputs
 
-        write_outputs(records, summary, Path(args.out), title)
+        write_outputs(records, summary, out_dir, title)
     if args.json:
         print(json.dumps(summary))
     else:

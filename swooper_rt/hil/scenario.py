@@ -190,9 +190,17 @@ def find_scenario(name_or_path: str) -> Path:
     return p
 
 
-def load_scenarios(path: str | Path) -> list[Scenario]:
-    """All scenarios of a scenario file (one) or a set file (its list, in order)."""
+MAX_SCENARIOS = 10000
+"""Most scenarios one set may expand to (sets may list sets)."""
+
+
+def load_scenarios(path: str | Path, _within: tuple[Path, ...] = ()) -> list[Scenario]:
+    """All scenarios of a scenario file (one) or a set file (its list, in order). A set
+    that lists itself, directly or through other sets, is an error."""
     path = Path(path)
+    if path.resolve() in _within:
+        chain = " -> ".join(p.name for p in (*_within, path.resolve()))
+        raise ConfigError(path.name, "scenarios", f"a set that includes itself ({chain})")
     raw = _read_yaml(path, path.name)
     if "scenarios" not in raw:
         return [scenario_from_raw(raw, path.name, path.parent, str(path.resolve()))]
@@ -209,7 +217,9 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         sub = path.parent / item
         if not sub.is_file():
             raise ConfigError(path.name, f"scenarios[{i}]", f"file not found: {item}")
-        out += load_scenarios(sub)
+        out += load_scenarios(sub, (*_within, path.resolve()))
+        if len(out) > MAX_SCENARIOS:
+            raise ConfigError(path.name, "scenarios", f"expands to more than {MAX_SCENARIOS}")
     return out
 
 

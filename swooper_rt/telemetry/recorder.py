@@ -47,6 +47,7 @@ import numpy as np
 
 from swooper_rt import __version__
 from swooper_rt.config import Config
+from swooper_rt.files import FileRefused, load_npz, read_text
 from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, TickSnapshot
 from swooper_rt.telemetry.worker import BackgroundSink
 
@@ -275,9 +276,36 @@ class FlightLog:
     text: dict[str, np.ndarray]
     summary: dict[str, Any] | None = None
     bad_chunks: list[str] = field(default_factory=list)
+    """Damaged chunks (``name: why``) and ``summary.json`` when unreadable."""
+    missing_chunks: list[str] = field(default_factory=list)
+    """Chunk files the numbering (and ``summary.json``'s count) says should be there."""
 
     def __len__(self) -> int:
         return int(self.ticks["tick"].shape[0])
+
+    def lost_ticks(self) -> list[tuple[int, int]]:
+        """Ranges ``(first, last)`` of tick numbers not in the log (dropped by the recorder,
+        or in a missing or damaged chunk). Ticks count from 0; the end is known from
+        ``summary.json`` (a log whose recorder was killed can only show gaps before its
+        last tick)."""
+        k = np.unique(self.ticks["tick"].astype(np.int64))
+        end = len(k) and int(k[-1]) + 1
+        if self.summary is not None and isinstance(self.summary.get("ticks_offered"), int):
+            end = max(end, int(self.summary["ticks_offered"]))
+        out: list[tuple[int, int]] = []
+        expect = 0
+        for t in k.tolist():
+            if t > expect:
+                out.append((expect, t - 1))
+            expect = t + 1
+        if end > expect:
+            out.append((expect, end - 1))
+        return out
+
+    @property
+    def intact(self) -> bool:
+        """Nothing is missing: every chunk read, every tick present, closed cleanly."""
+        return self.complete and not (self.bad_chunks or self.missing_chunks or self.lost_ticks())
 
     @property
     def complete(self) -> bool:
@@ -333,11 +361,25 @@ CHUNK_GROUPS = (
 """Arrays that are rows of one table: within a chunk they must have the same length."""
 
 
-def _chunk_problem(arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, ...]]) -> str | None:
-    """Why one chunk's arrays cannot be read as rows of the log, or None.
+ROW_SHAPES: dict[str, tuple[int, ...]] = {
+    **{n: (() if w == 1 else (w,)) for n, w in FIELDS},
+    "channels": (MAX_CHANNELS,),
+    "mocap_position": (3,),
+    "mocap_quaternion": (4,),
+    "imu_gyro": (3,),
+    "imu_accel": (3,),
+}
+"""Row shape (``shape[1:]``) of each array of a chunk; every other array is 1-d."""
+MAX_CHUNK_BYTES = 64 * 1024 * 1024
+"""Largest chunk file, and largest inflated array in it (bytes); a 3000-tick chunk is ~5 MB."""
+MAX_JSON_BYTES = 8 * 1024 * 1024
+"""Largest ``meta.json`` / ``summary.json`` read (bytes)."""
 
-    ``shapes`` holds each key's row shape (``shape[1:]``) from the chunks accepted
-    before; a chunk must match it so that the chunks concatenate."""
+
+def _chunk_problem(arrays: dict[str, np.ndarray]) -> str | None:
+    """Why one chunk's arrays cannot be read as rows of the log, or None. Shapes are
+    checked against the format (:data:`ROW_SHAPES`), not against other chunks, so one
+    bad chunk cannot make the good ones look wrong."""
     for group in CHUNK_GROUPS:
         lengths = set()
         for key in group:
@@ -349,8 +391,8 @@ def _chunk_problem(arrays: dict[str, np.ndarray], shapes: dict[str, tuple[int, .
             want_kind = "U" if key in TEXT_ARRAYS else "biuf"
             if a.dtype.kind not in want_kind:
                 return f"array {key!r} has dtype {a.dtype}"
-            if key in shapes and a.shape[1:] != shapes[key]:
-                return f"array {key!r} rows are {a.shape[1:]}, earlier chunks {shapes[key]}"
+            if a.shape[1:] != ROW_SHAPES.get(key, ()):
+                return f"array {key!r} rows are {a.shape[1:]}, expected {ROW_SHAPES.get(key, ())}"
             lengths.add(a.shape[0])
         if len(lengths) > 1:
             return f"arrays {group[0]!r}.. have different lengths {sorted(lengths)}"
@@ -383,20 +425,26 @@ def read_log(path: str | Path) -> FlightLog:
     """Read a flight log directory; unreadable or inconsistent chunks are skipped and
     listed in ``bad_chunks``."""
     path = Path(path)
+    if not path.is_dir():
+        raise LogError(f"{path}: not a flight log directory")
     try:
-        meta = json.loads((path / "meta.json").read_text())
-    except (OSError, ValueError) as exc:
-        raise LogError(f"{path}: not a flight log (meta.json: {exc})") from None
+        meta = json.loads(read_text(path / "meta.json", MAX_JSON_BYTES, "meta.json"))
+    except (FileRefused, ValueError) as exc:
+        raise LogError(f"{path}: not a flight log ({exc})") from None
     if (problem := _meta_problem(meta)) is not None:
         raise LogError(f"{path}: {problem}")
     parts: list[dict[str, np.ndarray]] = []
     bad: list[str] = []
-    shapes: dict[str, tuple[int, ...]] = {}
+    numbers: set[int] = set()
     for chunk in sorted(path.glob(CHUNK_GLOB)):
+        number = chunk.name[len("chunk-") : -len(".npz")]
+        if number.isdigit():
+            numbers.add(int(number))
         try:
-            with np.load(chunk, allow_pickle=False) as z:
-                arrays = {k: z[k] for k in z.files}
-            problem = _chunk_problem(arrays, shapes)
+            arrays = load_npz(chunk, MAX_CHUNK_BYTES, MAX_CHUNK_BYTES, 4 * MAX_CHUNK_BYTES)
+            problem = _chunk_problem(arrays)
+        except FileRefused as exc:
+            problem = str(exc).split(": ", 1)[-1]
         except Exception as exc:
             problem = str(exc) or type(exc).__name__
         if problem is not None:
@@ -404,18 +452,26 @@ def read_log(path: str | Path) -> FlightLog:
             log.warning("flight log %s: chunk %s unreadable: %s", path, chunk.name, problem)
             continue
         parts.append(arrays)
-        shapes.update({k: a.shape[1:] for k, a in arrays.items()})
     summary = None
     if (path / "summary.json").exists():
         try:
-            summary = json.loads((path / "summary.json").read_text())
-        except ValueError:
-            bad.append("summary.json unreadable")
+            summary = json.loads(read_text(path / "summary.json", MAX_JSON_BYTES, "summary"))
+            if not isinstance(summary, dict):
+                raise ValueError("not an object")
+        except (FileRefused, ValueError) as exc:
+            summary = None
+            bad.append(f"summary.json unreadable ({exc})")
+    count = summary.get("chunks") if summary is not None else None
+    n_expected = max([*numbers, -1]) + 1
+    if isinstance(count, int) and not isinstance(count, bool):
+        n_expected = max(n_expected, count)
+    missing = [f"chunk-{i:06d}.npz" for i in range(n_expected) if i not in numbers]
     if not parts:
         empty = {k: np.empty(0) for k in TICK_KEYS}
         empty["tick"] = np.empty(0, dtype=np.int64)
         empty["channels"] = np.empty((0, MAX_CHANNELS), dtype=np.uint16)
-        return FlightLog(path, meta, empty, {}, {}, _concat([], TEXT_KEYS), summary, bad)
+        text = _concat([], TEXT_KEYS)
+        return FlightLog(path, meta, empty, {}, {}, text, summary, bad, missing)
     return FlightLog(
         path,
         meta,
@@ -425,4 +481,5 @@ def read_log(path: str | Path) -> FlightLog:
         _concat(parts, TEXT_KEYS),
         summary,
         bad,
+        missing,
     )

@@ -10,8 +10,12 @@ The policy is the one named in ``meta.json`` (its weights sha256 must match
 the recorded one) unless ``--policy FILE`` overrides it.
 ``--rerun-save FILE.rrd`` also converts the log into a rerun recording.
 
-Exit codes: 0 all policy ticks match, 1 a mismatch (the first is printed),
-2 the log or the policy cannot be used.
+Nothing lost goes unsaid: every missing or damaged chunk is listed, with the ticks
+lost (by range), and every intact chunk is still replayed.
+
+Exit codes: 0 every tick is there and every policy tick matches; 1 a mismatch (the first
+is printed) or data lost (missing or damaged chunks, missing ticks, a log not closed
+cleanly); 2 the log or the policy cannot be used.
 """
 
 from __future__ import annotations
@@ -52,11 +56,12 @@ class ReplayResult:
     skipped: dict[str, int] = field(default_factory=dict)
     """Ticks not flown by the policy, by pilot name."""
     gaps: int = 0
-    """Ticks missing from the log (dropped by the recorder)."""
+    """Ticks missing from the log (dropped by the recorder, or in a lost chunk)."""
     mismatch: Mismatch | None = None
 
     @property
     def ok(self) -> bool:
+        """No replayed tick differed (see :func:`lost_text` for what was not there)."""
         return self.mismatch is None
 
 
@@ -70,7 +75,7 @@ def replay_log(flight: FlightLog, policy: Callable[[np.ndarray], np.ndarray]) ->
     pilots = ticks["pilot"]
     obs, raw, applied = ticks["observation"], ticks["raw_action"], ticks["action"]
     k = ticks["tick"]
-    gaps = int(k[-1] - k[0] + 1 - len(k)) if len(k) else 0
+    gaps = sum(b - a + 1 for a, b in flight.lost_ticks())
     result = ReplayResult(len(flight), 0, gaps=gaps)
     skipped: Counter[str] = Counter()
     for i in range(len(flight)):
@@ -142,16 +147,38 @@ def log_to_rrd(flight: FlightLog, path: str | Path) -> int:
     return n
 
 
+def _ranges(ranges: list[tuple[int, int]], limit: int = 8) -> str:
+    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in ranges[:limit])
+    return text + (f" and {len(ranges) - limit} more" if len(ranges) > limit else "")
+
+
+def lost_text(flight: FlightLog) -> list[str]:
+    """One line per kind of data the log lacks; empty when it is intact."""
+    lines = [f"  missing chunk {name}" for name in flight.missing_chunks]
+    lines += [f"  damaged chunk {text}" for text in flight.bad_chunks]
+    lost = flight.lost_ticks()
+    if lost:
+        n = sum(b - a + 1 for a, b in lost)
+        dropped = (flight.summary or {}).get("ticks_dropped", 0)
+        why = f", {dropped} dropped by the recorder" if dropped else ""
+        lines.append(f"  {n} ticks lost{why}: ticks {_ranges(lost)}")
+    if not flight.complete:
+        lines.append(
+            "  log not closed cleanly (the recorder was killed): ticks after the last chunk "
+            "are unknown"
+        )
+    return lines
+
+
 def summary_text(flight: FlightLog, r: ReplayResult) -> str:
     skipped = ", ".join(f"{n} {p}" for p, n in sorted(r.skipped.items())) or "none"
+    lost = lost_text(flight)
+    verdict = "MISMATCH" if not r.ok else "DATA LOST" if lost else "OK"
     lines = [
-        f"swooper-rt replay {flight.path}: {'OK' if r.ok else 'MISMATCH'}",
+        f"swooper-rt replay {flight.path}: {verdict}",
         f"  {r.ticks} ticks, {r.checked} policy ticks checked, skipped: {skipped}",
+        *lost,
     ]
-    if r.gaps:
-        lines.append(f"  {r.gaps} ticks missing from the log (dropped while recording)")
-    if not flight.complete:
-        lines.append("  log not closed cleanly (the recorder was killed); read what was flushed")
     if r.mismatch is not None:
         m = r.mismatch
         lines.append(
@@ -178,7 +205,7 @@ def replay_main(args: argparse.Namespace, out: TextIO | None = None) -> int:
         print(f"swooper-rt replay: {exc}", file=sys.stderr)
         return 2
     print(summary_text(flight, r), file=out)
-    return 0 if r.ok else 1
+    return 0 if r.ok and not lost_text(flight) else 1
 
 
 class _NoPolicy:
