@@ -239,10 +239,8 @@ def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
 
 async def run_daemon(cfg: Config) -> int:
     """The drone daemon: hardware drivers, wall clock, ground link, until SIGTERM/SIGINT."""
-    import swooper_rt
     from swooper_rt.watchdog import Watchdog
 
-    log.info("tick modules: %s", swooper_rt.COMPILED_WHY)
     choice = choose_pilot(cfg)
     if choice.error:
         log.error("policy refused, the drone will not arm: %s", choice.error)

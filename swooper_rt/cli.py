@@ -59,12 +59,10 @@ def _load(path: str | None, hil: bool = False) -> Config:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate the config (and its policy) without touching hardware."""
-    import swooper_rt
     from swooper_rt.app import choose_pilot, policy_path
 
     cfg = _load(args.config)
     print(f"config ok: {cfg.source}")
-    print(f"tick modules: {swooper_rt.COMPILED_WHY}")
     if cfg.control.controller == "policy":
         choice = choose_pilot(cfg)
         if choice.error:

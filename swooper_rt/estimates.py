@@ -1,8 +1,6 @@
 """What the tick derives each period: the drone's state, the object's pose, the command.
 
-SI and the project's frames (see :mod:`swooper_rt.samples`). Compiled with the tick
-(``setup.py``), so every ``__init__`` is written out (a dataclass-generated one would run
-interpreted) and the types are checked when an estimate is built.
+SI and the project's frames (see :mod:`swooper_rt.samples`).
 
 The estimates hold their vectors as tuples of Python floats (``position_f``,
 ``velocity_f``, ...), which is what the tick computes with; the NumPy arrays of the same

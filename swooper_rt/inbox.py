@@ -1,7 +1,6 @@
 """The samples the driver tasks deliver between two control ticks (see :mod:`.samples`).
 
-Not compiled with the tick (the loop drains it, the tick never calls it), so it can be
-subclassed (the fault injectors wrap it).
+The loop drains it, the tick never calls it; the fault injectors subclass it.
 """
 
 from __future__ import annotations

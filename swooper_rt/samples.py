@@ -1,13 +1,10 @@
 """Plain data passed between drivers, estimation and control.
 
-The samples that come off the wire (poses, IMU, FC status) are defined here, compiled with
-the tick (``setup.py``: the tick reads their fields natively, several per sample, 15
-samples a tick). A malformed pose or IMU sample must still be constructible, then counted
-and dropped by the estimator: their fields are typed ``Any`` (a compiled class checks
-declared types on construction) and the comments give what a driver delivers. Not
-frozen (a compiled frozen dataclass cannot be unpickled): treat a sample as read-only.
-The estimates and the command the tick derives are in :mod:`swooper_rt.estimates` and are
-re-exported here.
+The samples that come off the wire (poses, IMU, FC status) are defined here. A malformed
+pose or IMU sample must still be constructible, then counted and dropped by the
+estimator: their fields are typed ``Any`` and the comments give what a driver delivers.
+Treat a sample as read-only. The estimates and the command the tick derives are in
+:mod:`swooper_rt.estimates` and are re-exported here.
 
 Everything here is SI and in the project's frames (see docs/architecture.md):
 world = mocap frame, right-handed, z up; body = FLU (x forward, y left, z up).
@@ -23,8 +20,7 @@ from typing import Any
 
 import numpy as np
 
-# what the tick derives (compiled with it), and the drivers' inbox (interpreted: fault
-# injectors subclass it): re-exported, the one import place stays here
+# what the tick derives, and the drivers' inbox: re-exported, the one import place stays here
 from swooper_rt.estimates import CtbrCommand, ObjectEstimate, StateEstimate
 from swooper_rt.inbox import Inbox
 

@@ -16,7 +16,7 @@ KEYS = (
     "policy_us_median", "policy_bundled_us_median", "sb3_predict_us_median", "torch_us_median",
     "tick_us_p99",
     "tick_to_wire_us_p99", "period_jitter_ms_p99", "cpu_percent", "rss_mb", "hil_rtf",
-    "tick_policy_us_p99", "tick_stages_us", "tick_pure_us_p99", "compiled",
+    "tick_policy_us_p99", "tick_stages_us",
     "tick_us_per_tick_median_p99", "machine_floor_us_p99", "tick_paced_us_p99",
     "machine_gaps_per_s_over_20us", "machine_gaps_per_s_over_50us", "machine_lost_percent",
     "machine_tick_hit_percent", "daemon_jitter_ms_p99", "daemon_compute_us_p99",

@@ -17,7 +17,7 @@ class _Node:
 
 
 class _WatchedCore:
-    """The loop's core, flagging while a step runs (a compiled core cannot be patched)."""
+    """The loop's core, flagging while a step runs."""
 
     def __init__(self, core) -> None:
         self._core = core

@@ -100,7 +100,7 @@ def test_step_exception_is_contained(config_dir) -> None:
     rt, _, _ = point_mass_runtime(cfg)
 
     class Exploding:
-        """The core, except that its step raises (the core may be compiled: no patching)."""
+        """The core, except that its step raises."""
 
         def __init__(self, core) -> None:
             self._core = core

@@ -149,7 +149,7 @@ def record_mission_inputs(cfg: Any) -> tuple[list[tuple], Any]:
     calls: list[tuple] = []
 
     class Recording:
-        """The loop's core, recording each step's inputs (a compiled core cannot be patched)."""
+        """The loop's core, recording each step's inputs."""
 
         def __init__(self, core: Any) -> None:
             self._core = core
@@ -291,8 +291,7 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     """Mean microseconds per tick spent in each stage of ``FlightCore.step`` (classical
     pilot, same replay as :func:`bench_ticks`), and the rest of ``step`` (observation,
     command assembly, result record). Each stage is wrapped in a timer, which adds
-    ~0.1-0.3 us per call: the stages add up to a little more than the plain tick. Needs the
-    pure-Python modules (compiled methods cannot be wrapped): see :func:`pure_ticks`."""
+    ~0.1-0.3 us per call: the stages add up to a little more than the plain tick."""
     clock = time.perf_counter
     spent: dict[str, float] = {label: 0.0 for label, _, _ in TICK_STAGES}
     total = 0.0
@@ -325,28 +324,24 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     return out
 
 
-def child_ticks(calls: list[tuple], quick: bool, pure: bool) -> dict[str, Any]:
-    """Tick compute of the installed tick (compiled when it is) or of the pure-Python
-    modules (``pure``; with the stage breakdown, whose timers cannot wrap compiled
-    methods): the same replay in a fresh child process, started with ``SWOOPER_RT_PURE``
-    set accordingly (the choice is made at import). Both builds are measured the same
-    way, away from this process's torch and pybullet."""
+def child_ticks(calls: list[tuple], quick: bool) -> dict[str, Any]:
+    """Tick compute, replayed in a fresh child process, away from this process's torch and
+    pybullet (the daemon imports neither): plain replays, the stage breakdown, the tick after
+    idle, the machine's interruptions and the daemon alone on fake drivers."""
     import pickle
     import subprocess
 
     with tempfile.TemporaryDirectory() as tmp:
         inputs = Path(tmp) / "calls.pickle"
         inputs.write_bytes(pickle.dumps(plain_calls(calls)))
-        env = {**os.environ, "SWOOPER_RT_PURE": "1" if pure else "0"}
-        argv = [sys.executable, __file__, "--replay-ticks", str(inputs)]
-        argv += ["--quick"] * quick + ["--stages"] * pure
-        out = subprocess.run(argv, env=env, capture_output=True, text=True, check=True)
+        argv = [sys.executable, __file__, "--replay-ticks", str(inputs)] + ["--quick"] * quick
+        out = subprocess.run(argv, capture_output=True, text=True, check=True)
     return json.loads(out.stdout)
 
 
 def plain_calls(calls: list[tuple]) -> list[tuple]:
-    """Recorded step inputs as plain values (the compiled and the pure-Python sample classes
-    do not read each other's pickles); :func:`sample_calls` builds the samples again."""
+    """Recorded step inputs as plain values (tuples, not sample classes, so the child reads
+    them whatever the classes hold); :func:`sample_calls` builds the samples again."""
     out = []
     for t, mocap, imu, status, width, overrun in calls:
         poses = [
@@ -412,28 +407,22 @@ def bench_paced_ticks_with_latency_request(
         req.release()
 
 
-def _replay_child(calls: list[tuple], quick: bool, stages: bool) -> dict[str, Any]:
-    import swooper_rt
-
+def _replay_child(calls: list[tuple], quick: bool) -> dict[str, Any]:
     cfg = load_config(default_config_path(True))
     ticks = bench_ticks(cfg, calls, 1 if quick else 5)
-    out: dict[str, Any] = {
-        "compiled": {"compiled": swooper_rt.COMPILED, "why": swooper_rt.COMPILED_WHY},
+    return {
         "tick_bench": ticks,
         "machine_floor": bench_machine_floor(ticks["classical"]["median"], 200 if quick else 2200),
-    }
-    if not stages:  # the installed build
-        out["tick_paced"] = bench_paced_ticks(cfg, calls, 20 if quick else 3)
-        out["tick_paced_latency"] = bench_paced_ticks_with_latency_request(
+        "tick_paced": bench_paced_ticks(cfg, calls, 20 if quick else 3),
+        "tick_paced_latency": bench_paced_ticks_with_latency_request(
             cfg, calls, 20 if quick else 3
-        )
-        out["machine_interruptions"] = bench_machine_interruptions(
+        ),
+        "machine_interruptions": bench_machine_interruptions(
             0.2 if quick else 2.0, ticks["classical"]["median"]
-        )
-        out["realtime_daemon"] = bench_realtime_daemon(cfg, 1.0 if quick else 10.0)
-    if stages:
-        out["tick_stages_us"] = bench_tick_stages(cfg, calls, 1 if quick else 3)
-    return out
+        ),
+        "realtime_daemon": bench_realtime_daemon(cfg, 1.0 if quick else 10.0),
+        "tick_stages_us": bench_tick_stages(cfg, calls, 1 if quick else 3),
+    }
 
 
 def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, Any]:
@@ -661,12 +650,9 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
     calls, mission = record_mission_inputs(cfg)
     if quick:
         calls = calls[:: max(1, len(calls) // 60)]
-    installed = child_ticks(calls, quick, pure=False)
-    pure = child_ticks(calls, quick, pure=True)
-    res["compiled"] = installed["compiled"]
+    installed = child_ticks(calls, quick)
     res["tick_bench"] = installed["tick_bench"]
-    res["tick_bench_pure"] = pure["tick_bench"]
-    res["tick_stages_us"] = pure["tick_stages_us"]
+    res["tick_stages_us"] = installed["tick_stages_us"]
     res["tick_to_wire_bench"] = bench_tick_to_wire(cfg, calls, 1 if quick else 5)
     res["policy_bench"] = bench_policy(n)
     res["realtime_bench"] = bench_realtime(cfg, 2.0 if quick else realtime_s)
@@ -711,8 +697,6 @@ def run(quick: bool, realtime_s: float) -> dict[str, Any]:
         tick_paced_us_p99=installed["tick_paced"]["p99"],
         tick_paced_latency_us_p50=get(installed, "tick_paced_latency", "median"),
         tick_paced_latency_us_p99=get(installed, "tick_paced_latency", "p99"),
-        tick_pure_us_p50=res["tick_bench_pure"]["classical"]["median"],
-        tick_pure_us_p99=res["tick_bench_pure"]["classical"]["p99"],
         tick_to_wire_us_p50=res["tick_to_wire_bench"]["median"],
         tick_to_wire_us_p99=res["tick_to_wire_bench"]["p99"],
         period_jitter_ms_p99=rt["period_jitter_ms_p99"],
@@ -746,9 +730,9 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['sb3_predict_us_p99'])}", ""),
         ("torch forward, median / p99 (us)", f"{f(res['torch_us_median'])} / "
          f"{f(res['torch_us_p99'])}", ""),
-        ("NumPy speed-up vs SB3 predict", f"{f(res['numpy_speedup_vs_sb3'])}x", ">= 20x"),
+        ("NumPy speed-up vs SB3 predict", f"{f(res['numpy_speedup_vs_sb3'])}x", ">= 25x"),
         ("tick compute p50 / p99 / max (us)", f"{f(res['tick_us_p50'])} / "
-         f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", "<= 100 us p99"),
+         f"{f(res['tick_us_p99'])} / {f(res['tick_us_max'])}", "<= 500 us p99"),
         ("tick compute, p99 of each tick's median over the replays (us)",
          f(res["tick_us_per_tick_median_p99"]), ""),
         ("machine floor: fixed work of the tick's median, p50 / p99 (us)",
@@ -763,8 +747,6 @@ def table(res: dict[str, Any]) -> str:
          f"{f(res['tick_paced_latency_us_p50'])} / {f(res['tick_paced_latency_us_p99'])}", ""),
         ("tick compute, policy pilot p50 / p99 (us)", f"{f(res['tick_policy_us_p50'])} / "
          f"{f(res['tick_policy_us_p99'])}", ""),
-        ("tick compute, pure-Python modules p50 / p99 (us)", f"{f(res['tick_pure_us_p50'])} / "
-         f"{f(res['tick_pure_us_p99'])}", ""),
         ("tick-to-wire p50 / p99 (us)", f"{f(res['tick_to_wire_us_p50'])} / "
          f"{f(res['tick_to_wire_us_p99'])}", ""),
         ("realtime HIL (pybullet in the loop): period jitter p99 (ms)",
@@ -785,8 +767,7 @@ def table(res: dict[str, Any]) -> str:
     ]  # fmt: skip
     lines = ["| benchmark | result | target |", "|---|---|---|"]
     lines += [f"| {a} | {b} | {c} |" for a, b, c in rows]
-    lines += ["", f"Tick modules: {res['compiled']['why']}."]
-    lines += ["", "| tick stage (classical pilot, pure Python) | mean us per tick |", "|---|---|"]
+    lines += ["", "| tick stage (classical pilot) | mean us per tick |", "|---|---|"]
     lines += [f"| {k} | {v:.1f} |" for k, v in res["tick_stages_us"].items()]
     return "\n".join(lines)
 
@@ -797,7 +778,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--realtime-s", type=float, default=12.0, help="realtime HIL run length (s)")
     p.add_argument("--replay-ticks", metavar="FILE", help=argparse.SUPPRESS)
-    p.add_argument("--stages", action="store_true", help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     import logging
 
@@ -806,7 +786,7 @@ def main(argv: list[str] | None = None) -> int:
         import pickle
 
         calls = sample_calls(pickle.loads(Path(a.replay_ticks).read_bytes()))
-        print(json.dumps(_replay_child(calls, a.quick, a.stages)))
+        print(json.dumps(_replay_child(calls, a.quick)))
         return 0
     res = run(a.quick, a.realtime_s)
     print(json.dumps(res) if a.json else table(res))

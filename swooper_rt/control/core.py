@@ -110,8 +110,7 @@ class TickResult:
 
     ``observation``, ``action`` and ``desired_position`` are arrays; the tick hands them over
     as floats where it computed floats, and each array is built on first read (read-only),
-    after the RC frame has gone out: in the sinks, not in the tick. (``__init__`` written
-    out so that it is compiled.)"""
+    after the RC frame has gone out: in the sinks, not in the tick."""
 
     t: float
     channels: list[int]

@@ -29,8 +29,7 @@ E_Z: Final = np.array([0.0, 0.0, 1.0])
 
 
 ZERO3_F: Vec3 = (0.0, 0.0, 0.0)
-"""The zero 3-vector as floats: the default feed-forward. (Not ``Final``: mypyc reads a
-``Final`` float tuple as unset, see docs/architecture.md.)"""
+"""The zero 3-vector as floats: the default feed-forward."""
 
 
 class Setpoint(_FloatVectors):

@@ -80,7 +80,7 @@ class ThrottleEstimator:
         self.gain_max = cfg.gain_max_frac * self.gain0
         self._p0 = (cfg.initial_gain_std_frac * self.gain0) ** 2
         self._r = cfg.accel_noise_mps2**2
-        # the per-sample settings, read once (a compiled tick reads its own fields natively)
+        # the per-sample settings, read once
         self._delay = cfg.delay_s
         self._max_command_age = cfg.max_command_age_s
         self._min_throttle = cfg.min_throttle_update

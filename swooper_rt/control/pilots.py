@@ -27,7 +27,7 @@ from swooper_rt.vecmath import dist3, norm3
 @dataclass(slots=True, init=False)
 class PilotInput:
     """What a pilot sees in one tick: ``prev_action`` is the action applied last tick
-    (normalised; floats or an array). (``__init__`` written out so that it is compiled.)"""
+    (normalised; floats or an array)."""
 
     t: float
     est: StateEstimate
@@ -147,7 +147,7 @@ class ClassicalPilot:
         "speed_mps", "lead_m", "close_lead_s", "overshoot_m", "brake_m", "settle_m",
         "settle_max_s", "pregrasp_speed_mps", "carry_speed_mps",
     )  # fmt: skip
-    """The tuning keyword arguments of ``__init__`` (compiled: no signature to inspect)."""
+    """The tuning keyword arguments of ``__init__``."""
 
     def __init__(
         self,

@@ -41,7 +41,7 @@ class Level(IntEnum):
 
 @dataclass(slots=True, init=False)
 class SafetyState:
-    """One tick's assessment. (``__init__`` written out so that it is compiled.)"""
+    """One tick's assessment."""
 
     level: Level
     reasons: list[str]

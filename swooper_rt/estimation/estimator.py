@@ -59,8 +59,7 @@ class Estimator:
         self.cfg = cfg
         self.drone_body = drone_body
         self.object_body = object_body
-        # the per-sample limits, read once (the config is frozen; a compiled tick reads
-        # these natively, a config attribute is a dictionary lookup)
+        # the per-sample limits, read once (the config is frozen)
         self._timeout = cfg.mocap_timeout_s
         self._imu_timeout = cfg.imu_timeout_s
         self._imu_aided = cfg.imu_aided

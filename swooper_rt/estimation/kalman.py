@@ -9,7 +9,7 @@ For a step ``dt`` the discrete model is::
 
 The three axes see the same ``dt``, ``q``, ``r`` and prior, so they share one
 2x2 covariance ``[[P00, P01], [P01, P11]]``; only the means are per axis. All
-arithmetic is on plain floats (no per-call NumPy allocation; unboxed when compiled).
+arithmetic is on plain floats (no per-call NumPy allocation).
 """
 
 from __future__ import annotations
