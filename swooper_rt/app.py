@@ -230,10 +230,17 @@ def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
 
         sinks.append(RerunSink.from_args(argparse.Namespace(), cfg))
     if t.log_dir:
-        from swooper_rt.telemetry.recorder import FlightRecorder
+        from swooper_rt.config import ConfigError
+        from swooper_rt.telemetry.recorder import FlightRecorder, LogError
 
         run_dir = cfg.resolve(t.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S")
-        sinks.append(FlightRecorder.open_dir(run_dir, cfg, policy_file=policy_file))
+        try:
+            sinks.append(FlightRecorder.open_dir(run_dir, cfg, policy_file=policy_file))
+        except (OSError, LogError) as exc:
+            where = Path(cfg.source).name if cfg.source else "config"
+            why = getattr(exc, "strerror", None) or str(exc)
+            msg = f"cannot record into {run_dir}: {why}"
+            raise ConfigError(where, "telemetry.log_dir", msg) from None
     return sinks
 
 

@@ -151,13 +151,37 @@ def format_text(r: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+BAUDRATES = (9600, 2_000_000)
+"""Baud rates accepted (the config's ``drivers.fc.baudrate`` range)."""
+MAX_TIMEOUT_S = 600.0
+
+
+def usage_problem(port: str, timeout_s: float, baudrate: int) -> str | None:
+    """Why these options cannot work, before anything is opened, or None."""
+    if port.startswith("loop://"):
+        return "loop:// has no file descriptor for the event loop: use a device or socket://"
+    if not BAUDRATES[0] <= baudrate <= BAUDRATES[1]:
+        return f"--baudrate must be in {BAUDRATES[0]}..{BAUDRATES[1]}, got {baudrate}"
+    if not 0.1 <= timeout_s <= MAX_TIMEOUT_S:  # also false for NaN
+        return f"--timeout must be 0.1 to {MAX_TIMEOUT_S:g} s, got {timeout_s}"
+    return None
+
+
 def run(port: str, as_json: bool, timeout_s: float = 3.0, baudrate: int = 115200) -> int:
-    """Print the FC report (text or one JSON object); 0 when the FC answered, 2 when not."""
+    """Print the FC report (text or one JSON object); 0 when the FC answered, 2 when not
+    (one line on stderr: unreachable, silent, or answering what Betaflight would not)."""
+    problem = usage_problem(port, timeout_s, baudrate)
+    if problem is not None:
+        print(f"swooper-rt fc info: {problem}", file=sys.stderr)
+        return 2
     try:
         report = asyncio.run(asyncio.wait_for(gather(port, timeout_s, baudrate), timeout_s))
     except (DriverError, TimeoutError, OSError) as e:
         reason = str(e) or "timed out"
         print(f"swooper-rt fc info: cannot talk to the FC on {port}: {reason}", file=sys.stderr)
+        return 2
+    except (msp.MspDecodeError, ValueError, KeyError, IndexError) as e:
+        print(f"swooper-rt fc info: the FC on {port} answered malformed data: {e}", file=sys.stderr)
         return 2
     print(json.dumps(report) if as_json else format_text(report))
     return 0

@@ -155,3 +155,35 @@ def load_npz(
             except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
                 raise FileRefused(f"{member}: damaged ({exc})") from None
     return out
+
+
+def output_file_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` cannot be written as a new or replaced file, or None: it names a
+    directory, or its folder does not exist or is not writable."""
+    p = Path(path)
+    if p.is_dir():
+        return f"{p} is a directory, not a file"
+    if p.exists() and not p.is_file():
+        return f"{p} exists and is not a regular file"
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        return f"folder {parent} does not exist"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"folder {parent} is not writable"
+    return None
+
+
+def output_dir_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why ``path`` cannot be written into as a directory, or None: it exists and is no
+    writable directory, or it does not exist and its folder is missing or not writable."""
+    p = Path(path)
+    if p.exists():
+        if not p.is_dir():
+            return f"{p} exists and is not a directory"
+        return None if os.access(p, os.W_OK | os.X_OK) else f"{p} is not writable"
+    parent = p.parent
+    if not parent.is_dir():
+        return f"folder {parent} does not exist"
+    if not os.access(parent, os.W_OK | os.X_OK):
+        return f"folder {parent} is not writable"
+    return None

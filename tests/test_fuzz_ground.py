@@ -5,7 +5,7 @@ and replays of many earlier requests in shuffled order.
 Properties: the server never raises; every payload is counted once; what is not a
 valid request is answered with a rejection and never reaches the handler; a valid
 request is executed once however often, and in whatever order, it is replayed within
-the reply cache (:data:`REPLY_CACHE_SIZE` requests per server).
+the reply cache (:data:`MAX_REMEMBERED` requests per server).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import json
 import math
 import os
 import random
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from hypothesis import strategies as st
 from swooper_rt.config import GroundConfig
 from swooper_rt.ground import Command, CommandServer, Reply
 from swooper_rt.ground.protocol import COMMANDS, ProtocolError, encode_request, parse_request
-from swooper_rt.ground.server import REPLY_CACHE_SIZE
+from swooper_rt.ground.server import MAX_REMEMBERED
 
 EXAMPLES = int(os.environ.get("SWOOPER_FUZZ_EXAMPLES", "100"))
 FUZZ = settings(
@@ -80,11 +81,12 @@ def mutated_request(draw: st.DrawFn) -> bytes:
         "v": 1,
         "id": draw(st.from_regex(r"[A-Za-z0-9_.:-]{1,64}", fullmatch=True)),
         "cmd": draw(st.sampled_from(COMMANDS)),
+        "t": time.time(),
     }
     if obj["cmd"] == "grasp" and draw(st.booleans()):
         obj["target"] = {"position": [0.9, 0.0, 0.6], "yaw": 0.0}
     key = draw(
-        st.sampled_from(["v", "id", "cmd", "target", "extra", "target.position", "target.yaw"])
+        st.sampled_from(["v", "id", "cmd", "t", "target", "extra", "target.position", "target.yaw"])
     )
     action = draw(st.sampled_from(["drop", "set"]))
     value = draw(json_values)
@@ -237,7 +239,7 @@ async def test_shuffled_replays_of_many_requests_are_never_executed_twice(served
         f"req-{k}" for k in range(n) if COMMANDS[k % len(COMMANDS)] != "status"
     }
     assert server.counters.duplicates == 2 * n
-    assert n < REPLY_CACHE_SIZE, "replays here stay inside the reply cache window"
+    assert n < MAX_REMEMBERED, "replays here stay inside the reply cache window"
 
 
 async def test_huge_but_finite_target_values_are_rejected_over_zmq(served) -> None:
@@ -246,7 +248,8 @@ async def test_huge_but_finite_target_values_are_rejected_over_zmq(served) -> No
         b'{"v":1,"id":"h1","cmd":"grasp","target":{"position":[1e308,0,0],"yaw":0}}',
         b'{"v":1,"id":"h2","cmd":"grasp","target":{"position":[0,0,0],"yaw":1e308}}',
         b'{"v":1,"id":"h3","cmd":"grasp","target":{"position":[' + b"9" * 3000 + b',0,0],"yaw":0}}',
-        b'{"v":1,"id":"h4","cmd":"grasp","target":{"position":[0,0,0],"yaw":-1e-320}}',
+        b'{"v":1,"id":"h4","cmd":"grasp","t":%.3f,' % time.time()
+        + b'"target":{"position":[0,0,0],"yaw":-1e-320}}',
         b'{"v":' + b"1" + b"0" * 2000 + b',"id":"h5","cmd":"arm"}',
     ]
     c = Dealer(server.command_endpoint)

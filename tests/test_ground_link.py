@@ -13,6 +13,7 @@ import math
 import os
 import stat
 import sys
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 
@@ -403,7 +404,11 @@ async def test_handler_failure_is_a_rejection_not_a_crash(keydir):
 
 async def test_grasp_target_reaches_the_handler(served, keydir):
     server, handler = served
-    raw = b'{"v":1,"id":"g","cmd":"grasp","target":{"position":[1.5,-0.25,0.8],"yaw":1.0}}'
+    raw = (
+        b'{"v":1,"id":"g","cmd":"grasp","t":%.3f,"target":{"position":[1.5,-0.25,0.8],'
+        % (time.time())
+        + b'"yaw":1.0}}'
+    )
     c = Client(server.command_endpoint, keydir, "ground")
     try:
         assert (await c.ask(raw))["accepted"] is True

@@ -28,14 +28,14 @@ from swooper_rt.ground.protocol import (
 
 
 def req(**fields) -> bytes:
-    obj = {"v": 1, "id": "r1", "cmd": "arm", **fields}
+    obj = {"v": 1, "id": "r1", "cmd": "arm", "t": 1718000000.0, **fields}
     return json.dumps(obj).encode()
 
 
 @pytest.mark.parametrize("name", COMMANDS)
 def test_every_command_round_trips(name):
-    cmd = parse_request(encode_request(name, "abc-1"), client="KEY")
-    assert cmd == Command(name=name, request_id="abc-1", client="KEY")
+    cmd = parse_request(encode_request(name, "abc-1", sent_unix=5.0), client="KEY")
+    assert cmd == Command(name=name, request_id="abc-1", client="KEY", sent_unix=5.0)
 
 
 def test_grasp_target_round_trips():

@@ -40,7 +40,9 @@ def add_eval_parser(sub: Any) -> argparse.ArgumentParser:
     )
     e.add_argument("--faults", help="fault campaign file or name (config/scenarios/faults)")
     e.add_argument("--trials", type=int, help="trials per scenario (default 20, or the campaign's)")
-    e.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    from swooper_rt.cli import seed_value
+
+    e.add_argument("--seed", type=seed_value, default=0, help="base seed (default 0)")
     e.add_argument("--controller", choices=("policy", "classical"), help="pilot for the grasp")
     e.add_argument("--policy", help="policy file (.npz) for the policy controller")
     e.add_argument("--compare", action="store_true", help="fly policy and classical side by side")

@@ -87,6 +87,7 @@ class GroundClient:
 
     def _socket(self, kind: int, endpoint: str) -> tuple[zmq.Socket, zmq.Socket]:
         sock = self._ctx.socket(kind)
+        self._sockets.append(sock)  # closed by close() even if connect fails below
         sock.setsockopt(zmq.LINGER, 0)
         if self.server_key is not None and self.client_keys is not None:
             sock.setsockopt(zmq.CURVE_SERVERKEY, self.server_key)
@@ -97,8 +98,11 @@ class GroundClient:
             | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
             | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
         )
-        sock.connect(endpoint)
-        self._sockets += [sock, monitor]
+        self._sockets.append(monitor)
+        try:
+            sock.connect(endpoint)
+        except zmq.ZMQError as exc:
+            raise LinkError(f"cannot connect to {endpoint!r}: {exc}") from None
         return sock, monitor
 
     def _wait(self, sock: zmq.Socket, monitor: zmq.Socket, what: str) -> None:
@@ -162,6 +166,20 @@ class GroundClient:
 # --------------------------------------------------------------------------- CLI
 
 
+MAX_TIMEOUT_S = 3600.0
+
+
+def _timeout(text: str) -> float:
+    """A ``--timeout``: a finite number of seconds in [0.01, 3600] (every wait is bounded)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not 0.01 <= value <= MAX_TIMEOUT_S:  # also false for NaN
+        raise argparse.ArgumentTypeError(f"expected 0.01 to {MAX_TIMEOUT_S:g} s, got {text}")
+    return value
+
+
 def _common_options() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(add_help=False)
     s = argparse.SUPPRESS
@@ -173,7 +191,9 @@ def _common_options() -> argparse.ArgumentParser:
     )
     p.add_argument("--server-key", default=s, help="drone public key: z85 or .key file")
     p.add_argument("--key", default=s, help="this station's secret key file (.key_secret)")
-    p.add_argument("--timeout", type=float, default=s, help="seconds to wait (default 2)")
+    p.add_argument(
+        "--timeout", type=_timeout, default=s, help="seconds to wait, 0.01-3600 (default 2)"
+    )
     p.add_argument("--json", action="store_true", default=s, help="print the raw JSON reply")
     return p
 
@@ -245,7 +265,10 @@ def _print_reply(reply: dict[str, Any], as_json: bool, out: TextIO) -> None:
 
 
 def _run_keys(args: argparse.Namespace, out: TextIO) -> int:
-    public, secret = create_keypair(args.dir, args.name, force=args.force)
+    try:
+        public, secret = create_keypair(args.dir, args.name, force=args.force)
+    except OSError as exc:
+        raise KeyFileError(f"cannot write keys into {args.dir}: {exc.strerror or exc}") from None
     key = load_public_key(str(public)).decode()
     if getattr(args, "json", False):
         info = {"public_key": key, "public_file": str(public), "secret_file": str(secret)}
@@ -299,10 +322,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     try:
-        return run(args)
+        code = run(args)
+        sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+        return code
     except (LinkError, KeyFileError, ProtocolError, ValueError, zmq.ZMQError) as exc:
         print(f"swooper-ctl: {exc}", file=sys.stderr)
         return EXIT_ERROR
+    except BrokenPipeError:
+        # the reader went away (``swooper-ctl status | head -2``): nothing more to say
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_ACCEPTED
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -8,11 +8,15 @@ characters) or the path of such a file, relative to the config's folder.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import stat
 from pathlib import Path
 
 import zmq
 import zmq.auth
+
+from swooper_rt.files import FileRefused, read_bytes
 
 Z85_KEY_LENGTH = 40
 
@@ -56,13 +60,29 @@ def create_keypair(directory: Path, name: str, *, force: bool = False) -> tuple[
     return Path(pub_name), Path(sec_name)
 
 
+MAX_KEY_FILE_BYTES = 4096
+"""Largest key file read (a ZMQ certificate is ~300 bytes)."""
+
+
 def _load(path: Path) -> tuple[bytes, bytes | None]:
+    """(public, secret or None) of a ZMQ certificate file (ZPL ``public-key = "..."`` and
+    ``secret-key = "..."`` lines), read bounded: a FIFO or a device is refused unread."""
     try:
-        public, secret = zmq.auth.load_certificate(path)
-    except OSError as exc:
-        raise KeyFileError(f"cannot read key file {path}: {exc.strerror or exc}") from None
-    except ValueError as exc:
-        raise KeyFileError(f"{path} is not a ZMQ certificate: {exc}") from None
+        text = read_bytes(path, MAX_KEY_FILE_BYTES, "key file")
+    except FileRefused as exc:
+        raise KeyFileError(str(exc)) from None
+    public = secret = None
+    for line in text.splitlines():
+        line = line.strip()
+        for name in (b"public-key", b"secret-key"):
+            if line.startswith(name) and b"=" in line:
+                value = line.split(b"=", 1)[1].strip(b" \t'\"")
+                if name == b"public-key":
+                    public = value
+                else:
+                    secret = value
+    if public is None:
+        raise KeyFileError(f"{path} is not a ZMQ certificate: no public-key")
     if not is_z85_key(public.decode("ascii", "replace")):
         raise KeyFileError(f"{path} holds a malformed public key")
     return public, secret
@@ -86,8 +106,17 @@ def load_public_key(spec: str, base_dir: Path | None = None) -> bytes:
 
 
 def load_secret_keypair(path: Path) -> tuple[bytes, bytes]:
-    """(public, secret) z85 keys from a ``.key_secret`` file."""
-    public, secret = _load(path.expanduser())
+    """(public, secret) z85 keys from a ``.key_secret`` file; refused when other users may
+    read or write it (mode ``o+r`` or ``o+w``: ``chmod 0640`` or ``0600`` it)."""
+    path = path.expanduser()
+    with contextlib.suppress(OSError):
+        mode = path.stat().st_mode
+        if mode & (stat.S_IROTH | stat.S_IWOTH):
+            raise KeyFileError(
+                f"{path} is readable or writable by every user (mode {mode & 0o777:04o}): "
+                "a secret key must not be; chmod 0640 (or 0600) it"
+            )
+    public, secret = _load(path)
     if secret is None or not is_z85_key(secret.decode("ascii", "replace")):
         raise KeyFileError(f"{path} holds no secret key (it is a public key file?)")
     return public, secret

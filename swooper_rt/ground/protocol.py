@@ -6,13 +6,15 @@ parses them, and an operator can read them with any tool.
 
 Request (ground -> drone)::
 
-    {"v": 1, "id": "3f2a...", "cmd": "grasp",
+    {"v": 1, "id": "3f2a...", "cmd": "grasp", "t": 1718000000.25,
      "target": {"position": [x, y, z], "yaw": yaw}}   # target: grasp only, optional
 
 ``position`` is the object position in metres (world frame, z up), ``yaw`` the
 object yaw in radians. ``id`` (1-64 characters of ``[A-Za-z0-9_.:-]``) names
-the request; the server answers a repeated id from its cache instead of
-executing the command again.
+the request; ``t`` is the sender's wall clock when it sent it (Unix seconds). The
+server executes a request only within its replay window of ``t`` and remembers every
+request of that window: a repeated id is answered from that memory, an older request
+is refused, so a replayed or reordered request is never executed twice.
 
 Reply (drone -> ground)::
 
@@ -34,6 +36,7 @@ import enum
 import json
 import math
 import re
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
@@ -51,7 +54,7 @@ COMMANDS: tuple[str, ...] = get_args(CommandName)
 REPLY_KEYS = ("v", "id", "cmd", "accepted", "reason", "phase")
 
 _ID_PATTERN = re.compile(r"[A-Za-z0-9_.:\-]{1,64}")
-_REQUEST_KEYS = frozenset({"v", "id", "cmd", "target"})
+_REQUEST_KEYS = frozenset({"v", "id", "cmd", "t", "target"})
 _TARGET_KEYS = frozenset({"position", "yaw"})
 
 
@@ -89,6 +92,8 @@ class Command:
     request_id: str
     client: str = "anonymous"
     target: GraspTarget | None = None
+    sent_unix: float = math.nan
+    """The sender's wall clock when it sent the request (Unix seconds)."""
 
 
 @dataclass(frozen=True)
@@ -242,6 +247,9 @@ def parse_request(raw: bytes, client: str = "anonymous") -> Command:
         name = obj["cmd"]
         shown = repr(name[:32]) if isinstance(name, str) else type(name).__name__
         raise fail(f"unknown command {shown} (known: {', '.join(COMMANDS)})")
+    sent = obj.get("t")
+    if not _is_number(sent) or not math.isfinite(float(sent)):
+        raise fail("missing or non-numeric send time 't' (Unix seconds)")
     target = None
     if "target" in obj:
         if cmd != "grasp":
@@ -250,12 +258,25 @@ def parse_request(raw: bytes, client: str = "anonymous") -> Command:
             target = _parse_target(obj["target"])
         except ProtocolError as exc:
             raise fail(exc.reason) from None
-    return Command(name=cmd, request_id=rid, client=client, target=target)  # type: ignore[arg-type]
+    return Command(
+        name=cmd,  # type: ignore[arg-type]
+        request_id=rid,
+        client=client,
+        target=target,
+        sent_unix=float(sent),
+    )
 
 
-def encode_request(name: str, request_id: str, target: GraspTarget | None = None) -> bytes:
-    """The request frame for command ``name`` (validated like the server will)."""
-    obj: dict[str, Any] = {"v": PROTOCOL_VERSION, "id": request_id, "cmd": name}
+def encode_request(
+    name: str,
+    request_id: str,
+    target: GraspTarget | None = None,
+    sent_unix: float | None = None,
+) -> bytes:
+    """The request frame for command ``name`` (validated like the server will), sent at
+    ``sent_unix`` (default: now)."""
+    t = time.time() if sent_unix is None else sent_unix
+    obj: dict[str, Any] = {"v": PROTOCOL_VERSION, "id": request_id, "cmd": name, "t": t}
     if target is not None:
         obj["target"] = {"position": list(target.position), "yaw": target.yaw}
     raw = dumps(obj)

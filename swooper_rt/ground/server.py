@@ -3,9 +3,15 @@
 Commands arrive on ``ground.command_bind`` (clients use REQ, or DEALER with an
 empty delimiter frame), are validated by :mod:`.protocol` and handed to the
 ``handler`` one at a time on the event loop. ``status`` is answered here from
-``status_provider`` without calling the handler. A request id seen before
-from the same client is answered from a bounded cache, so a retried or
-replayed request is never executed twice.
+``status_provider`` without calling the handler. A request is executed only within
+:data:`REPLAY_WINDOW_S` of its send time (``t``, the sender's wall clock), and every
+request of that window is remembered: a repeated id from the same client is answered
+from that memory, a request older than the window is refused. So a retried, replayed or
+reordered request is never executed twice, however many others came between (the
+memory forgets a request only once a replay of it would be refused as stale; it is
+bounded by :data:`MAX_REMEMBERED`, beyond which new requests are refused, not old ones
+forgotten). The window needs the drone's and the ground station's clocks within a few
+seconds of each other (NTP; the unit waits for ``time-sync.target``).
 
 With ``ground.server_secret_key`` set, both sockets are CURVE servers and
 pyzmq's ZAP authenticator admits only the public keys in
@@ -49,7 +55,10 @@ log = logging.getLogger(__name__)
 ZAP_DOMAIN = "swooper"
 MAX_WIRE_BYTES = 65536
 """libzmq drops the connection of a peer that sends a frame larger than this."""
-REPLY_CACHE_SIZE = 1024
+REPLAY_WINDOW_S = 30.0
+"""A request is executed only if its send time is within this of the drone's clock (s)."""
+MAX_REMEMBERED = 4096
+"""Most requests remembered at once (one window's worth): beyond it, requests are refused."""
 STATUS_HWM = 16
 
 CommandHandler = Callable[[Command], Reply]
@@ -68,6 +77,10 @@ class ServerCounters:
     """Malformed requests: bad envelope, JSON, types, values, unknown command, too large."""
     duplicates: int = 0
     """Repeated request ids answered from the cache."""
+    stale: int = 0
+    """Requests sent outside the replay window (replays, or a clock far off): refused."""
+    busy: int = 0
+    """Requests refused because the window's memory was full."""
     id_conflicts: int = 0
     """A known request id with a different body: refused."""
     handler_errors: int = 0
@@ -225,6 +238,7 @@ class _LoopAuthenticator(Authenticator):
 class _Cached:
     payload: bytes
     reply: bytes
+    sent_unix: float
 
 
 class CommandServer:
@@ -260,6 +274,9 @@ class CommandServer:
         self._pub_sync: zmq.Socket | None = None
         self._tasks: list[asyncio.Task[None]] = []
         self._cache: OrderedDict[tuple[str, str], _Cached] = OrderedDict()
+        offset = time.time() - time.monotonic()
+        self.clock: Callable[[], float] = lambda: offset + time.monotonic()
+        """The drone's wall clock for the replay window: set at start, never going back."""
         self._status_seq = 0
         self._closed = asyncio.Event()
 
@@ -415,18 +432,44 @@ class CommandServer:
         if cached is not None:
             if cached.payload == payload:
                 self.counters.duplicates += 1
-                self._cache.move_to_end(key)
                 return cached.reply
             self.counters.id_conflicts += 1
             return self._reject_bytes(
                 "request id already used for a different request", cmd.request_id, cmd.name
             )
+        now = self.clock()
+        age = now - cmd.sent_unix
+        if abs(age) > REPLAY_WINDOW_S:
+            self.counters.stale += 1
+            log.warning("ground link: stale %s from %s (%.1f s)", cmd.name, client[:8], age)
+            return self._reject_bytes(
+                f"request sent {age:+.1f} s from the drone's clock, outside the "
+                f"{REPLAY_WINDOW_S:g} s window: a replay, or the clocks differ (check time sync)",
+                cmd.request_id,
+                cmd.name,
+            )
+        self._forget_stale(now)
+        if len(self._cache) >= MAX_REMEMBERED:
+            self.counters.busy += 1
+            return self._reject_bytes(
+                f"more than {MAX_REMEMBERED} requests within {REPLAY_WINDOW_S:g} s: refused",
+                cmd.request_id,
+                cmd.name,
+            )
         reply = self._execute(cmd)
         out = encode_reply(reply, cmd.request_id, cmd.name)
-        self._cache[key] = _Cached(payload, out)
-        while len(self._cache) > REPLY_CACHE_SIZE:
-            self._cache.popitem(last=False)
+        self._cache[key] = _Cached(payload, out, cmd.sent_unix)
         return out
+
+    def _forget_stale(self, now: float) -> None:
+        """Drop remembered requests (oldest arrival first) that a replay could no longer
+        pass the window with."""
+        cache = self._cache
+        while cache:
+            key, first = next(iter(cache.items()))
+            if first.sent_unix >= now - REPLAY_WINDOW_S:
+                return
+            del cache[key]
 
     def _execute(self, cmd: Command) -> Reply:
         if cmd.name == "status":

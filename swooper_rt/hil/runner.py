@@ -22,6 +22,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -333,6 +334,9 @@ def summary_text(r: MissionResult) -> str:
 
 def hil_main(args: argparse.Namespace) -> int:
     """Entry of ``swooper-rt --hil``: exit 0 success, 1 failed mission, 2 bad input."""
+    from swooper_rt.hil.world import require_pybullet
+
+    require_pybullet()  # here, not in the twin's own process (--wire) or after the checks
     cfg = load_config(find_config(args.config) if args.config else default_config_path(True))
     scenario = load_scenario(find_scenario(args.scenario))
     scenario.check(cfg.mission, cfg.safety)  # before any process starts (--wire, --fc sitl)
@@ -385,6 +389,16 @@ def telemetry_sinks(args: argparse.Namespace, cfg: Config) -> list:
             log_queue_size=max(tcfg.log_queue_size, whole),
         )
     cfg = dataclasses.replace(hil_config(cfg, args.controller), telemetry=tcfg)
+    from swooper_rt.files import output_dir_problem, output_file_problem
+
+    # outputs are checked before anything is built: a bad path is an error, not a traceback
+    if args.rerun_save and (why := output_file_problem(args.rerun_save)):
+        raise ConfigError("--rerun-save", "", why)
+    log_dir = getattr(args, "log", None)
+    if log_dir and (why := output_dir_problem(log_dir)):
+        raise ConfigError("--log", "", why)
+    if log_dir and (Path(log_dir) / "meta.json").exists():
+        raise ConfigError("--log", "", f"{log_dir} already holds a flight log: choose a new one")
     wants_rerun = args.rerun or args.rerun_connect or args.rerun_save
     if wants_rerun:
         from swooper_rt.telemetry.rerun_sink import RerunSink

@@ -37,6 +37,12 @@ class PybulletMissing(RuntimeError):
     """pybullet is not installed (extra 'hil')."""
 
 
+def require_pybullet() -> None:
+    """Raise :class:`PybulletMissing` when pybullet cannot be imported."""
+    if p is None:
+        raise PybulletMissing("the HIL twin needs pybullet: pip install 'swooper-rt[hil]'")
+
+
 @dataclass(frozen=True)
 class Layout:
     """Where things stand at t = 0 (world frame, m and rad)."""
@@ -73,8 +79,7 @@ class World:
     ) -> None:
         """``gui`` opens pybullet's viewer; ``visuals`` (default: as ``gui``) builds the
         coloured visual shapes."""
-        if p is None:
-            raise PybulletMissing("the HIL twin needs pybullet: pip install 'swooper-rt[hil]'")
+        require_pybullet()
         self.airframe = airframe
         self.obj_spec = obj
         self.layout = layout
