@@ -73,6 +73,12 @@ def choose_pilot(
             policy = load_policy(policy_path(cfg, policy_file))
         except PolicyError as exc:
             error = str(exc)
+        if policy is not None and policy.control_rate_hz != cfg.control.rate_hz:
+            error = (
+                f"{Path(policy.path).name}: trained for {policy.control_rate_hz:g} Hz, "
+                f"control.rate_hz is {cfg.control.rate_hz:g} Hz"
+            )
+            policy = None
     scaling = policy.scaling if policy is not None else ActionScaling()
     if controller == "policy":
         pilot: Pilot | None = PolicyPilot(policy) if policy is not None else None

@@ -94,7 +94,8 @@ def cmd_check(args: argparse.Namespace) -> int:
             return 2
         assert choice.policy is not None
         print(
-            f"policy ok: {policy_path(cfg)} (sha256 {choice.policy.sha256[:12]}, self-test passed)"
+            f"policy ok: {policy_path(cfg)} (policy_sha256 {choice.policy.sha256}: weights, "
+            "scaling, frame, layout, rate; self-test passed)"
         )
     else:
         print(f"controller: {cfg.control.controller} (no policy needed)")

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from swooper_rt.control.contract import ActionScaling
-from swooper_rt.control.policy import Policy, PolicyError, load_policy, save_policy, weights_digest
+from swooper_rt.control.policy import Policy, PolicyError, load_policy, policy_digest, save_policy
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLES = int(os.environ.get("SWOOPER_FUZZ_EXAMPLES", "25"))
@@ -211,7 +211,7 @@ def test_array_mutations_are_refused(
         kind, a, name = mutate_arrays(arrays, rnd)
         m = copy.deepcopy(manifest)
         if recompute_digest:
-            m["weights_sha256"] = weights_digest(a)
+            m["policy_sha256"] = policy_digest(a, m)
         bad = write_parts(tmp_path / f"arr{k}.npz", a, m)
         try:
             r = outcome(bad)
@@ -252,7 +252,7 @@ def test_string_weights_with_matching_digest_are_a_policy_error(
 ) -> None:
     arrays, manifest = read_parts(policy_file)
     arrays["w0"] = arrays["w0"].astype("U4")
-    manifest["weights_sha256"] = weights_digest(arrays)
+    manifest["policy_sha256"] = policy_digest(arrays, manifest)
     bad = write_parts(tmp_path / "strw.npz", arrays, manifest)
     with pytest.raises(PolicyError, match=r"strw\.npz"):
         load_policy(bad)

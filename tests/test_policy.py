@@ -14,8 +14,8 @@ from swooper_rt.control.policy import (
     MlpPolicy,
     PolicyError,
     load_policy,
+    policy_digest,
     save_policy,
-    weights_digest,
 )
 
 
@@ -104,12 +104,12 @@ def rewrite(src: Path, dst: Path, mutate) -> Path:
 
 def _nan(a, m):
     a["w1"][3, 4] = np.nan
-    m["weights_sha256"] = weights_digest(a)
+    m["policy_sha256"] = policy_digest(a, m)
 
 
 def _shape(a, m):
     a["w1"] = a["w1"][:, :60]
-    m["weights_sha256"] = weights_digest(a)
+    m["policy_sha256"] = policy_digest(a, m)
 
 
 def _tamper(a, m):
@@ -145,7 +145,7 @@ def _frame(a, m):
     [
         (_nan, "non-finite"),
         (_shape, "shape"),
-        (_tamper, "sha256 mismatch"),
+        (_tamper, "policy_sha256 mismatch"),
         (_selftest, "self-test failed"),
         (_version, "unknown format_version 99"),
         (_layout, "obs_layout"),
@@ -184,7 +184,15 @@ def test_observation_frame_is_declared_and_files_without_it_are_hand_over(
     ws, bs = random_net(2)
     p = save_policy(tmp_path / "d.npz", ws, bs, ActionScaling(), {}, obs_frame="desired")
     assert load_policy(p).obs_frame == "desired"
-    old = rewrite(p, tmp_path / "old.npz", lambda a, m: m.pop("obs_frame"))
+    edited = rewrite(p, tmp_path / "edited.npz", lambda a, m: m.pop("obs_frame"))
+    with pytest.raises(PolicyError, match="policy_sha256 mismatch"):
+        load_policy(edited)  # the frame is inside the digest
+
+    def drop_frame(a, m):
+        m.pop("obs_frame")
+        m["policy_sha256"] = policy_digest(a, m)
+
+    old = rewrite(p, tmp_path / "old.npz", drop_frame)
     assert load_policy(old).obs_frame == "handover"  # files from before the key existed
     with pytest.raises(ValueError, match="obs_frame"):
         save_policy(tmp_path / "x.npz", ws, bs, ActionScaling(), {}, obs_frame="world")

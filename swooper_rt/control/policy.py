@@ -14,7 +14,10 @@ SB3), optionally ``obs_mean`` and ``obs_var`` (SB3 VecNormalize), and a
   ``p - p_d`` and ``v`` are turned to, ``"handover"`` (the default, files without the
   key) or ``"desired"``,
 - ``provenance`` (tool, commit, seed, steps, wall_time_s, created, ...),
-- ``weights_sha256`` (:func:`weights_digest`),
+- ``policy_sha256`` (:func:`policy_digest`): one digest over everything that shapes the
+  policy's behaviour: the arrays (weights, normalisation) and the manifest's
+  :data:`BEHAVIOUR_KEYS` (layouts, action scaling, control rate, activation, hidden sizes,
+  normalisation settings, observation frame); provenance and self-test are outside it,
 - ``self_test``: ``inputs`` (observations), ``outputs`` (raw network outputs
   before clipping) and ``atol``.
 
@@ -26,6 +29,7 @@ self-test. A policy that does not load cannot arm.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -53,7 +57,24 @@ from swooper_rt.files import FileRefused, load_npz
 MAX_POLICY_BYTES = 16 * 1024 * 1024
 """Largest policy file, and largest inflated member (bytes); the paper's net is ~45 kB."""
 FORMAT = "swooper-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: ``policy_sha256`` covers the manifest's behaviour too (1 had ``weights_sha256``, over
+the arrays only: a manifest edited to 10x the rate scale still loaded). A version-1 file is
+refused; ``python tools/redigest_policy.py FILE`` upgrades one whose weights digest and
+self-test still verify."""
+BEHAVIOUR_KEYS = (
+    "format",
+    "format_version",
+    "obs_layout",
+    "action_layout",
+    "action_scaling",
+    "control_rate_hz",
+    "activation",
+    "hidden",
+    "obs_normalization",
+    "obs_frame",
+)
+"""Manifest entries that shape the policy's behaviour: inside :func:`policy_digest`."""
 BUNDLED_NAME = "swooper-v5.npz"
 
 
@@ -68,11 +89,26 @@ class PolicyError(ValueError):
 def weights_digest(arrays: Mapping[str, np.ndarray]) -> str:
     """sha256 over every numeric array of the file, in name order (name, dtype, shape, bytes)."""
     h = hashlib.sha256()
+    _hash_arrays(h, arrays)
+    return h.hexdigest()
+
+
+def _hash_arrays(h: Any, arrays: Mapping[str, np.ndarray]) -> None:
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name], dtype="<f8")
         h.update(name.encode())
         h.update(str(a.shape).encode())
         h.update(a.tobytes())
+
+
+def policy_digest(arrays: Mapping[str, np.ndarray], manifest: Mapping[str, Any]) -> str:
+    """sha256 over what shapes the policy's behaviour: every numeric array (as
+    :func:`weights_digest`) and the manifest's :data:`BEHAVIOUR_KEYS` as canonical JSON
+    (sorted keys; a missing key is hashed as null)."""
+    h = hashlib.sha256(b"swooper-policy-behaviour\n")
+    _hash_arrays(h, arrays)
+    behaviour = {k: manifest.get(k) for k in BEHAVIOUR_KEYS}
+    h.update(json.dumps(behaviour, sort_keys=True, separators=(",", ":")).encode())
     return h.hexdigest()
 
 
@@ -210,6 +246,12 @@ def _verify(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
     _require(isinstance(manifest, dict), path, "manifest must be a JSON object")
     _require(manifest.get("format") == FORMAT, path, f"format must be {FORMAT!r}")
     _require(
+        manifest.get("format_version") != 1,
+        path,
+        "format_version 1: its digest covers the weights only, not the manifest; "
+        "re-digest it with tools/redigest_policy.py",
+    )
+    _require(
         manifest.get("format_version") == FORMAT_VERSION,
         path,
         f"unknown format_version {manifest.get('format_version')!r}"
@@ -228,7 +270,7 @@ def _verify(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
         "action_layout differs from the runtime's action contract",
     )
     _require(manifest.get("activation") == "tanh", path, "activation must be 'tanh'")
-    for key in ("control_rate_hz", "provenance", "weights_sha256", "self_test", "action_scaling"):
+    for key in ("control_rate_hz", "provenance", "policy_sha256", "self_test", "action_scaling"):
         _require(key in manifest, path, f"manifest lacks {key!r}")
     _require(
         manifest.get("obs_frame", HANDOVER_FRAME) in OBS_FRAMES,
@@ -282,11 +324,11 @@ def _verify(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
         _require(mean.shape == (OBS_DIM,) and var.shape == (OBS_DIM,), path, "obs_mean/var shape")
         _require(bool(np.all(np.isfinite(mean)) and np.all(var >= 0)), path, "obs_mean/var invalid")
 
-    digest = weights_digest(arrays)
+    digest = policy_digest(arrays, manifest)
     _require(
-        manifest["weights_sha256"] == digest,
+        manifest["policy_sha256"] == digest,
         path,
-        "weights_sha256 mismatch (file altered or corrupt)",
+        "policy_sha256 mismatch: weights or behaviour settings altered, or the file corrupt",
     )
     mlp = MlpPolicy(
         weights,
@@ -377,15 +419,49 @@ def save_policy(
         "obs_normalization": {"enabled": normalised, "clip": obs_clip, "epsilon": obs_epsilon},
         "obs_frame": obs_frame,
         "provenance": dict(provenance),
-        "weights_sha256": weights_digest(arrays),
         "self_test": {
             "inputs": inputs.tolist(),
             "outputs": mlp.forward_batch(inputs).tolist(),
             "atol": 1e-9,
         },
     }
+    manifest["policy_sha256"] = policy_digest(arrays, manifest)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("wb") as fh:
         np.savez(fh, manifest=np.array(json.dumps(manifest)), **arrays)
     return path
+
+
+def redigest_policy(path: str | Path) -> Policy:
+    """Upgrade a version-1 policy file in place to :data:`FORMAT_VERSION` (``policy_sha256``
+    over the arrays and the behaviour keys) and return it loaded. Refused unless its
+    version-1 ``weights_sha256`` still matches its arrays; the upgraded file must then pass
+    :func:`load_policy` (self-test included). A current file is only verified."""
+    path = Path(path)
+    try:
+        arrays = load_npz(path, MAX_POLICY_BYTES, MAX_POLICY_BYTES, 4 * MAX_POLICY_BYTES, 64)
+        manifest = json.loads(str(arrays.pop("manifest")))
+    except (FileRefused, KeyError, ValueError) as exc:
+        raise PolicyError(path, f"cannot be read for re-digesting ({exc})") from None
+    if manifest.get("format_version") == FORMAT_VERSION:
+        return load_policy(path)
+    _require(manifest.get("format_version") == 1, path, "not a version-1 policy file")
+    _require(
+        manifest.get("weights_sha256") == weights_digest(arrays),
+        path,
+        "weights_sha256 does not match the weights: not re-digesting an altered file",
+    )
+    manifest.pop("weights_sha256")
+    manifest["format_version"] = FORMAT_VERSION
+    manifest["policy_sha256"] = policy_digest(arrays, manifest)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as fh:
+        np.savez(fh, manifest=np.array(json.dumps(manifest)), **arrays)
+    try:
+        policy = load_policy(tmp)
+    except PolicyError:
+        tmp.unlink()
+        raise
+    tmp.replace(path)
+    return dataclasses.replace(policy, path=str(path))

@@ -95,7 +95,8 @@ def file_sha256(path: Path) -> str:
 
 
 def policy_record(policy_file: str | None) -> dict[str, Any] | None:
-    """Path, file sha256 and weights sha256 of the policy flown (None when no policy)."""
+    """Path, file sha256 and behaviour digest (``policy_sha256``) of the policy flown (None
+    when no policy)."""
     if not policy_file:
         return None
     path = Path(policy_file).resolve()
@@ -104,7 +105,7 @@ def policy_record(policy_file: str | None) -> dict[str, Any] | None:
         rec["file_sha256"] = file_sha256(path)
         from swooper_rt.control.policy import load_policy
 
-        rec["weights_sha256"] = load_policy(path).sha256
+        rec["policy_sha256"] = load_policy(path).sha256
     except Exception as exc:
         rec["error"] = str(exc)
     return rec

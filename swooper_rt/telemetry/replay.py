@@ -111,10 +111,10 @@ def policy_for(flight: FlightLog, override: str | None = None) -> Policy:
     if not isinstance(rec, dict) or not isinstance(rec.get("path"), str) or not rec["path"]:
         raise LogError(f"{flight.path}: no policy recorded (flown without one); use --policy")
     policy = load_policy(rec["path"])
-    want = rec.get("weights_sha256")
+    want = rec.get("policy_sha256") or rec.get("weights_sha256")
     if isinstance(want, str) and want and policy.sha256 != want:
         raise LogError(
-            f"{rec['path']}: weights sha256 {policy.sha256[:12]} differs from the recorded"
+            f"{rec['path']}: policy sha256 {policy.sha256[:12]} differs from the recorded"
             f" {want[:12]}; the file changed since the flight (use --policy to force one)"
         )
     return policy
