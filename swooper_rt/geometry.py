@@ -26,6 +26,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+Point = Sequence[float] | np.ndarray
+"""A point (m, world): any 3-sequence of numbers, or a NumPy array."""
+
 if TYPE_CHECKING:
     from swooper_rt.config import Config, MissionConfig, SafetyConfig
 
@@ -39,7 +44,7 @@ COLUMN_CLEARANCE_M = 0.3
 _AXES = "xyz"
 
 
-def _fmt(p: Sequence[float]) -> str:
+def _fmt(p: Point) -> str:
     return "[" + ", ".join(f"{float(v):.2f}" for v in p) + "]"
 
 
@@ -62,7 +67,7 @@ class Airspace:
             float(mission.max_reach_m),
         )
 
-    def flight_point_problem(self, p: Sequence[float]) -> str | None:
+    def flight_point_problem(self, p: Point) -> str | None:
         """Why the drone cannot fly to ``p`` (m, world), or None when it can."""
         if len(p) != 3 or not all(math.isfinite(float(v)) for v in p):
             return f"{list(p)} is not a finite 3-d point"
@@ -81,7 +86,7 @@ class Airspace:
                 )
         return None
 
-    def object_problem(self, p: Sequence[float]) -> str | None:
+    def object_problem(self, p: Point) -> str | None:
         """Why an object centred at ``p`` (m, world) cannot be grasped, or None."""
         if len(p) != 3 or not all(math.isfinite(float(v)) for v in p):
             return f"{list(p)} is not a finite 3-d point"
@@ -95,7 +100,7 @@ class Airspace:
                 )
         return None
 
-    def reach_problem(self, a: Sequence[float], b: Sequence[float], what: str) -> str | None:
+    def reach_problem(self, a: Point, b: Point, what: str) -> str | None:
         """Why the leg ``a`` -> ``b`` (m, world) is too long, or None."""
         d = math.hypot(float(b[0]) - float(a[0]), float(b[1]) - float(a[1]))
         if d > self.reach_m:
@@ -113,9 +118,9 @@ class GraspPlan:
 
 
 def grasp_plan(
-    object_position: Sequence[float],
+    object_position: Point,
     mission: MissionConfig,
-    terminal: Sequence[float] | None = None,
+    terminal: Point | None = None,
 ) -> GraspPlan:
     """The grasp point (object + ``grasp_offset_m``) and the terminal point (``terminal``,
     else object + ``terminal_offset_m``) of a grasp of an object at ``object_position``."""
@@ -128,7 +133,7 @@ def grasp_plan(
     return GraspPlan(o, g, t)  # type: ignore[arg-type]
 
 
-def grasp_problem(air: Airspace, plan: GraspPlan, start: Sequence[float]) -> str | None:
+def grasp_problem(air: Airspace, plan: GraspPlan, start: Point) -> str | None:
     """Why the grasp ``plan`` cannot be flown from ``start`` (m, world), or None."""
     why = air.object_problem(plan.object_position)
     if why:
@@ -227,9 +232,9 @@ def config_problems(cfg: Config) -> list[tuple[str, str]]:
 def scene_problems(
     air: Airspace,
     mission: MissionConfig,
-    home: Sequence[float],
-    object_position: Sequence[float],
-    terminal: Sequence[float] | None,
+    home: Point,
+    object_position: Point,
+    terminal: Point | None,
 ) -> list[tuple[str, str]]:
     """``(what, message)`` for a scene: ``what`` is ``home``, ``hover``, ``object``,
     ``grasp point`` or ``terminal``. ``home`` is where the drone takes off (on the floor),
