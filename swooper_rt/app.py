@@ -262,14 +262,16 @@ async def run_daemon(cfg: Config) -> int:
     sinks = daemon_sinks(cfg, choice.policy.path if choice.policy is not None else None)
     rt = assemble(cfg, mocap, fc, gripper, WallClock(), choice, sinks=sinks, kick=wd.kick)
     try:
-        return await _serve(rt, wd)
+        return await serve(rt, wd)
     finally:
         for s in sinks:
             with contextlib.suppress(Exception):
                 s.close()
 
 
-async def _serve(rt: Runtime, wd: Any) -> int:
+async def serve(rt: Runtime, wd: Any) -> int:
+    """The daemon's life of an assembled runtime: start the drivers and the ground link,
+    report ready, fly until SIGTERM/SIGINT (in the air: land first), exit code 0."""
     cfg = rt.cfg
     await rt.start()
     server = None

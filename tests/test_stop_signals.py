@@ -244,3 +244,30 @@ def test_sigterm_with_curve_keys_exits_0_with_the_summary(tmp_path: Path) -> Non
     assert "Bad file descriptor" not in err and "Traceback" not in err
     assert json.loads(out)["stopped_by"] == "SIGTERM"
     assert (log / "summary.json").is_file()
+
+
+def test_the_daemon_lands_on_sigterm_and_returns_0() -> None:
+    """The daemon's own path (``app.serve``: start, ready, fly until stopped) on the fake
+    drivers over the point-mass plant, wall clock, a real SIGTERM from between two ticks."""
+    from swooper_rt.app import serve
+    from swooper_rt.clock import WallClock, run_realtime
+    from swooper_rt.drivers.fake import fake_runtime
+    from swooper_rt.watchdog import Watchdog
+    from tests.pointmass import fake_config
+
+    rt, plant = fake_runtime(fake_config(), WallClock())
+    seen: list = []
+
+    def sink(r: TickResult) -> None:
+        if r.phase == Phase.HOVER and not seen:
+            seen.append(r.t)
+            os.kill(os.getpid(), signal.SIGTERM)
+        seen[1:] = [r] if seen else []
+
+    rt.loop.sinks.append(sink)
+    t0 = time.monotonic()
+    assert run_realtime(serve(rt, Watchdog.from_env({}))) == 0
+    last = seen[-1]
+    assert seen and last.phase == Phase.DISARMED and not last.armed
+    assert plant.p[2] < 0.05 and time.monotonic() - t0 < 30
+    assert rt.stop is not None and rt.stop.reason == "SIGTERM" and not rt.stop.timed_out
