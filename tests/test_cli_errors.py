@@ -194,3 +194,13 @@ def test_ctl_output_into_a_closed_pipe(tmp_path: Path) -> None:
     proc.stdout.close()  # before anything is read
     err = proc.stderr.read().decode()
     assert proc.wait(20) == 0 and "Traceback" not in err and "BrokenPipe" not in err, err
+
+
+def test_neighbours_eval_workers_and_replay_outputs(tmp_path: Path) -> None:
+    pytest.importorskip("pybullet")
+    p, _ = run("rt", "eval", "--scenarios", "table1_a", "--trials", "1", "--workers", "0")
+    clean_error(p, "--workers")
+    p, _ = run("rt", "replay", str(tmp_path), "--rerun-save", str(tmp_path))
+    clean_error(p, "--rerun-save", "directory")
+    p, _ = run("rt", "eval", "--seed", "-5")
+    clean_error(p, "--seed")
