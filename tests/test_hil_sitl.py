@@ -7,6 +7,7 @@ flock of :data:`swooper_rt.drivers.sitl.LOCK_PATH` (taken by SitlProcess).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
 import socket
@@ -14,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -28,13 +30,14 @@ from swooper_rt.drivers.sitl import (
     STATE_PORT,
     HostLock,
     find_sitl_binary,
+    raise_process_priority,
     state_timestamp,
 )
 from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.sitl_bridge import SITL_PIDS, ExternalMotorFc, fly_sitl, pid_payload
-from swooper_rt.hil.sitl_physics import SitlPhysics, raise_process_priority
+from swooper_rt.hil.sitl_physics import SitlPhysics
 from tests.conftest import CONFIG_DIR
 
 pytestmark = [pytest.mark.hil, pytest.mark.sitl]
@@ -146,54 +149,66 @@ class FakeFirmware:
         self.tx.close()
 
 
-def run_for(physics: SitlPhysics, seconds: float) -> None:
-    t = threading.Thread(target=physics.run, args=(1e9, False), daemon=True)
+def run_for(physics: SitlPhysics, seconds: float, until: Callable[[], bool] = lambda: True) -> None:
+    """Run the loop for ``seconds``, and on until ``until()`` holds (at most 20 s), at the
+    realtime priority it flies with where the host permits: on a loaded host a loop at
+    normal priority falls behind its 1 kHz physics and sends fewer packets the further it
+    falls (16 in 20 s, measured with four busy loops on two cores)."""
+    t = threading.Thread(target=physics.run, args=(1e9, True), daemon=True)
     t.start()
     time.sleep(seconds)
+    deadline = time.monotonic() + 20.0
+    while not until() and time.monotonic() < deadline:
+        time.sleep(0.02)
     physics.stop()
     t.join(5.0)
 
 
 def test_physics_process_loop_exchanges_state_and_motors_over_loopback() -> None:
     """The loop without firmware: packet layout, pinned clock, motor order, bad packets."""
-    lock = HostLock()
-    lock.acquire(300.0)
-    fw = FakeFirmware()
     cfg = hil_config(load_config(CONFIG_DIR / "hil.yaml"), None)
-    physics = SitlPhysics(cfg, load_scenario(find_scenario("default")), 0)
-    try:
-        fw.thread.start()
-        fw.motors = (0.2, 0.3, 0.4, 0.1)
-        run_for(physics, 0.3)
-        assert physics.motors.commands == pytest.approx((0.1, 0.2, 0.3, 0.4), abs=1e-6)
-        assert len(fw.packets) > 50 and physics.motor_packets > 50
-        t = np.array([p[0] for p in fw.packets])
-        assert np.allclose(np.diff(t), 0.025)
-        resting = np.array(fw.packets[-1])
-        assert resting[1:4] == pytest.approx([0.0, 0.0, 0.0], abs=0.05)  # gyro, rad/s
-        assert resting[6] == pytest.approx(-9.80665, abs=0.3)  # negated FLU specific force
-        assert resting[7:11] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=0.01)
-        assert resting[16] == pytest.approx(physics.twin.truth().position[2], abs=0.01)
+    with contextlib.ExitStack() as stack:
+        lock = HostLock()
+        lock.acquire(300.0)
+        stack.callback(lock.release)
+        fw = FakeFirmware()
+        stack.callback(fw.close)
+        physics = SitlPhysics(cfg, load_scenario(find_scenario("default")), 0)
+        stack.callback(physics.close)
+        _exchange_state_and_motors(physics, fw)
 
-        fw.motors = (0.9, 0.9, 0.9, 0.9)
-        run_for(physics, 0.5)
-        assert any(e.kind == "takeoff" for e in physics.twin.events)
-        assert physics.twin.truth().velocity[2] > 0.5
 
-        fw.raw = b"short"
-        n_bad = physics.bad_motor_packets
-        run_for(physics, 0.1)
-        fw.raw = MOTOR_FORMAT.pack(math.nan, 0.5, 0.5, 0.5)
-        run_for(physics, 0.1)
-        assert physics.bad_motor_packets > n_bad
-        assert physics.motors.commands_rejected > 0
-        assert physics.motors.commands == pytest.approx((0.9, 0.9, 0.9, 0.9), abs=1e-6)
-        stats = physics.stats()
-        assert stats["state_packets"] >= len(fw.packets) and stats["priority"] == "none"
-    finally:
-        fw.close()
-        physics.close()
-        lock.release()
+def _exchange_state_and_motors(physics: SitlPhysics, fw: FakeFirmware) -> None:
+    fw.thread.start()
+    fw.motors = (0.2, 0.3, 0.4, 0.1)
+    run_for(physics, 0.3, lambda: len(fw.packets) > 50 and physics.motor_packets > 50)
+    assert physics.motors.commands == pytest.approx((0.1, 0.2, 0.3, 0.4), abs=1e-6)
+    assert len(fw.packets) > 50 and physics.motor_packets > 50
+    t = np.array([p[0] for p in fw.packets])
+    assert np.allclose(np.diff(t), 0.025)
+    resting = np.array(fw.packets[-1])
+    assert resting[1:4] == pytest.approx([0.0, 0.0, 0.0], abs=0.05)  # gyro, rad/s
+    assert resting[6] == pytest.approx(-9.80665, abs=0.3)  # negated FLU specific force
+    assert resting[7:11] == pytest.approx([1.0, 0.0, 0.0, 0.0], abs=0.01)
+    assert resting[16] == pytest.approx(physics.twin.truth().position[2], abs=0.01)
+
+    fw.motors = (0.9, 0.9, 0.9, 0.9)
+    run_for(physics, 0.5)
+    assert any(e.kind == "takeoff" for e in physics.twin.events)
+    assert physics.twin.truth().velocity[2] > 0.5
+
+    fw.raw = b"short"
+    n_bad = physics.bad_motor_packets
+    run_for(physics, 0.1, lambda: physics.bad_motor_packets > n_bad)
+    fw.raw = MOTOR_FORMAT.pack(math.nan, 0.5, 0.5, 0.5)
+    n_rejected = physics.motors.commands_rejected
+    run_for(physics, 0.1, lambda: physics.motors.commands_rejected > n_rejected)
+    assert physics.bad_motor_packets > n_bad
+    assert physics.motors.commands_rejected > 0
+    assert physics.motors.commands == pytest.approx((0.9, 0.9, 0.9, 0.9), abs=1e-6)
+    stats = physics.stats()
+    assert stats["state_packets"] >= len(fw.packets)
+    assert stats["priority"] in ("fifo", "nice", "none")
 
 
 @needs_sitl

@@ -42,12 +42,6 @@ pytestmark = [
 G = 9.80665
 
 
-@pytest.fixture(scope="module")
-def rig() -> SitlRig:
-    with SitlRig() as r:
-        yield r
-
-
 def _cfg(rig: SitlRig, **kw: object) -> FcDriverConfig:
     base = dict(port=rig.url, acc_1g_lsb=256.0, request_timeout_s=0.2, retries=2)
     base.update(kw)
@@ -189,22 +183,46 @@ async def test_attitude_signs(rig: SitlRig, euler_deg: tuple[float, float, float
     assert np.all(np.abs(err) <= tol), np.degrees(err)
 
 
+async def _transactions_per_s(link: BetaflightLink, n: int = 30) -> float:
+    """How many MSP transactions per second the firmware serves right now, one at a time."""
+    t0 = time.monotonic()
+    for _ in range(n):
+        await link.request(Cmd.RAW_IMU)
+    return n / (time.monotonic() - t0)
+
+
 async def test_scheduler_rates_against_firmware(rig: SitlRig) -> None:
     # The SITL's TCP UART flushes every 10 ms: about 95 transactions/s in all.
     link = await _link(rig, rc_rate_hz=50.0, imu_rate_hz=25.0, status_rate_hz=5.0)
     link.set_rc([1500, 1500, 1000, 1500, 1000, 1000, 1000, 1000])
+    capacity_before = await _transactions_per_s(link)
     inbox = Inbox()
     t0 = time.monotonic()
     task = asyncio.create_task(link.run(inbox, WallClock()))
     await asyncio.sleep(2.0)
+    elapsed = time.monotonic() - t0
+    s = dict(link.stats)
     await link.close()
     await task
-    elapsed = time.monotonic() - t0
-    s = link.stats
-    # Never above the configured rates; below them only by what a loaded host costs.
-    assert 0.8 * 50.0 * elapsed <= s["rc_sent"] <= 50.0 * elapsed + 2
-    assert 0.8 * 25.0 * elapsed <= s["imu_samples"] <= 25.0 * elapsed + 2
-    assert s["status_updates"] >= 0.8 * 5.0 * 2.0
+    link = await _link(rig)
+    try:
+        capacity = min(capacity_before, await _transactions_per_s(link))
+    finally:
+        await link.close()
+    # Never above the configured rates. Below them only by what the firmware could serve,
+    # measured before and after in the same run: unloaded it answers ~95 transactions/s
+    # and both rates fit (75/s); on a loaded host it answers fewer (39-41/s with busy
+    # loops on both cores). RC goes first when due and a late RC slot is rescheduled a
+    # period after now, so an overloaded link still gives RC at least every other
+    # transaction and the reads what is left.
+    served = s["replies"]
+    assert s["rc_sent"] <= 50.0 * elapsed + 2 and s["imu_samples"] <= 25.0 * elapsed + 2
+    if capacity >= 1.2 * 75.0:
+        assert s["rc_sent"] >= 0.8 * 50.0 * elapsed, (s, elapsed)
+        assert s["imu_samples"] >= 0.8 * 25.0 * elapsed, (s, elapsed)
+        assert s["status_updates"] >= 0.8 * 5.0 * elapsed, (s, elapsed)
+    else:
+        assert s["rc_sent"] >= 0.8 * served / 2.0 and s["imu_samples"] > 0, (s, elapsed)
     assert s["timeouts"] == 0 and s["msp_checksum_errors"] == 0
     assert inbox.imu[-1].accel[2] == pytest.approx(G, abs=0.05)
 
@@ -266,3 +284,17 @@ def test_firmware_clock_stays_on_wall_time_when_the_firmware_is_descheduled(rig:
         fw1, wall1 = _firmware_time_s(c), time.monotonic()
     assert fw0 == pytest.approx(1_800_000_000, abs=60.0)
     assert (fw1 - fw0) / (wall1 - wall0) == pytest.approx(1.0, abs=0.05)
+
+
+def test_a_rig_whose_firmware_died_is_booted_and_provisioned_again(rig: SitlRig) -> None:
+    """What the ``rig`` fixture does before each test: a dead firmware (here killed) does not
+    take the following tests with it."""
+    boots = rig.boots
+    assert rig.process.proc is not None
+    os.kill(rig.process.proc.pid, signal.SIGKILL)
+    rig.process.proc.wait(5.0)
+    rig.ensure_running()
+    assert rig.boots == boots + 1 and rig.bridge.running
+    with MspClient(rig.url) as c:
+        ranges = msp.decode_mode_ranges(c.request(Cmd.MODE_RANGES).payload)
+    assert ranges[0] == msp.ModeRange(0, 0, 32, 48)

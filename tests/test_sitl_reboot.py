@@ -8,7 +8,6 @@ the second one's opens, and the flight's result comes from the second session.
 from __future__ import annotations
 
 import asyncio
-import sys
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -20,6 +19,7 @@ from swooper_rt.drivers.base import DriverError
 from swooper_rt.drivers.sitl import SitlError, SitlProcess
 from swooper_rt.hil import sitl_bridge
 from swooper_rt.hil.sitl_bridge import FcNotReady, fly_sitl
+from tests.sitl_standin import standin_firmware
 
 
 class FakeRuntime:
@@ -120,45 +120,17 @@ def test_a_firmware_that_exits_at_boot_is_reported_at_once(tmp_path: Path) -> No
     stand_in = tmp_path / "sitl"
     stand_in.write_text("#!/bin/sh\necho '[system]Init...'\nkill -SEGV $$\n")
     stand_in.chmod(0o755)
-    process = SitlProcess(tmp_path / "state", binary=stand_in)
+    process = SitlProcess(tmp_path / "state", binary=stand_in, priority=False)
     t0 = time.monotonic()
     with pytest.raises(SitlError, match=r"exited \(firmware: killed by SIGSEGV\).*Init"):
         process.start(timeout_s=20.0)
     assert time.monotonic() - t0 < 5.0
-    assert process.proc is None and process.lock._fd is None
-
-
-STALLING_FIRMWARE = """
-import pathlib, socket
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.msp import ApiVersion, Cmd, Status
-
-boots = pathlib.Path("boots")
-boot = int(boots.read_text()) + 1 if boots.exists() else 1
-boots.write_text(str(boot))
-stalled = boot <= STALLED_BOOTS
-srv = socket.create_server(("127.0.0.1", 5761))
-status = Status(0 if stalled else 125, 0, 35, 0, 0, 0, None, None, 29, 512, 0, None, None)
-replies = {
-    Cmd.API_VERSION: msp.encode_api_version(ApiVersion(0, 1, 47)),
-    Cmd.STATUS: msp.encode_status(status, extended=False),
-}
-while True:
-    conn, _ = srv.accept()
-    parser = msp.MspParser()
-    while data := conn.recv(512):
-        for frame in parser.feed(data):
-            conn.sendall(msp.encode(frame.cmd, replies[frame.cmd], direction=">"))
-    conn.close()
-"""
+    assert process.proc is None and not process.lock.held
 
 
 def _stalling_firmware(tmp_path: Path, stalled_boots: int) -> SitlProcess:
-    stand_in = tmp_path / "sitl"
-    script = STALLING_FIRMWARE.replace("STALLED_BOOTS", str(stalled_boots))
-    stand_in.write_text(f"#!{sys.executable}\n{script}")
-    stand_in.chmod(0o755)
-    return SitlProcess(tmp_path / "state", binary=stand_in)
+    binary, state = standin_firmware(tmp_path, stalled_boots=stalled_boots)
+    return SitlProcess(state, binary=binary, priority=False)
 
 
 def test_a_boot_whose_pid_loop_never_runs_is_booted_again(tmp_path: Path) -> None:
@@ -177,4 +149,4 @@ def test_a_firmware_that_always_stalls_is_an_error_naming_every_boot(tmp_path: P
     process = _stalling_firmware(tmp_path, stalled_boots=99)
     with pytest.raises(SitlError, match=r"boot 1: scheduler stalled.*boot 2: scheduler stalled"):
         process.start(timeout_s=10.0, attempts=2)
-    assert process.proc is None and process.lock._fd is None
+    assert process.proc is None and not process.lock.held

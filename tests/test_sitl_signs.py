@@ -47,12 +47,6 @@ def torque_indicators(m: tuple[float, ...]) -> np.ndarray:
     return np.array([(m3 + m4) - (m1 + m2), (m1 + m3) - (m2 + m4), (m1 + m4) - (m2 + m3)])
 
 
-@pytest.fixture(scope="module")
-def rig() -> SitlRig:
-    with SitlRig() as r:
-        yield r
-
-
 class Pilot:
     """Runs the link and flies one stimulus at a time."""
 
@@ -97,36 +91,57 @@ class Pilot:
                 if attempt == attempts - 1:
                     raise
 
+    async def inputs_reached(self, frame: list[int], gyro: np.ndarray) -> None:
+        """Until the firmware reads the stimulus' sticks (MSP_RC) and gyro (RAW_IMU): on a
+        loaded host one can reach it well before the other, and the rate error between
+        them would count as the stimulus' response."""
+        sticks = (frame[0], frame[1], frame[3])  # AETR -> the firmware's R, P, Y
+
+        async def arrived() -> bool:
+            rc = msp.decode_rc((await self.link.request(Cmd.RC)).payload)
+            raw = msp.decode_raw_imu((await self.link.request(Cmd.RAW_IMU)).payload)
+            measured = np.radians(np.array(raw.gyro) / 16.384)
+            return rc[:3] == sticks and bool(np.all(np.abs(measured - gyro) < 0.05))
+
+        deadline = time.monotonic() + 2.0
+        while not await arrived():
+            assert time.monotonic() < deadline, "the stimulus did not reach the firmware"
+            await asyncio.sleep(0.01)
+
     async def respond(self, rates: np.ndarray, gyro: np.ndarray) -> np.ndarray:
-        """Torque indicators 0.25 s after commanding ``rates`` while the gyro reads ``gyro``."""
+        """Torque indicators 0.25 s after ``rates`` and ``gyro`` reached the firmware."""
         return (await self.respond_over_time(rates, gyro))[0]
 
     async def respond_over_time(
-        self, rates: np.ndarray, gyro: np.ndarray
+        self, rates: np.ndarray, gyro: np.ndarray, early_s: float = 0.25, late_s: float = 0.5
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Torque indicators 0.25 s and 0.5 s after the stimulus (no physics: the I-term
-        integrates any rate error, so the indicator grows unless setpoint and gyro agree).
+        """Torque indicators ``early_s`` and ``late_s`` after the stimulus reached the
+        firmware (no physics: the I-term integrates any rate error, so the indicator grows
+        unless setpoint and gyro agree).
 
         Exactly zero on every axis at both times means no motor packet reflected the
         stimulus (a realtime stall of the firmware on a busy host, seen once in CI), not a
         sign: that is flown once more. A wrong sign is non-zero and never retried."""
         for _ in range(2):
-            early, late = await self._respond_once(rates, gyro)
+            early, late = await self._respond_once(rates, gyro, early_s, late_s)
             if np.any(early != 0.0) or np.any(late != 0.0):
                 break
         return early, late
 
     async def _respond_once(
-        self, rates: np.ndarray, gyro: np.ndarray
+        self, rates: np.ndarray, gyro: np.ndarray, early_s: float, late_s: float
     ) -> tuple[np.ndarray, np.ndarray]:
         await self.arm()
         self.link.set_rc(self.encoder.encode(THROTTLE, np.zeros(3), armed=True))
         await asyncio.sleep(0.15)
         self.rig.bridge.set_state(SimState(gyro=gyro))
-        self.link.set_rc(self.encoder.encode(THROTTLE, rates, armed=True))
-        await asyncio.sleep(0.25)
+        frame = self.encoder.encode(THROTTLE, rates, armed=True)
+        self.link.set_rc(frame)
+        await self.inputs_reached(frame, gyro)
+        t0 = time.monotonic()
+        await asyncio.sleep(early_s)
         early = torque_indicators(self.rig.bridge.motors)
-        await asyncio.sleep(0.25)
+        await asyncio.sleep(max(0.0, t0 + late_s - time.monotonic()))
         late = torque_indicators(self.rig.bridge.motors)
         await self.disarm()
         return early, late
@@ -190,11 +205,13 @@ async def test_commanded_rate_met_by_gyro_needs_no_torque(pilot: Pilot, axis: in
     Open loop the rate error integrates (the indicator grows); matched, only
     the start transient (RC smoothing lags the gyro step) remains and stays
     put. With a sign error on either side the matched error would double.
+    The stimulus is a quarter of the sign tests': at 1 rad/s the yaw mixer saturates
+    within 50 ms open loop, and a saturated indicator does not grow (measured).
     """
     rates = np.zeros(3)
-    rates[axis] = RATE
-    open_early, open_late = await pilot.respond_over_time(rates, np.zeros(3))
-    m_early, m_late = await pilot.respond_over_time(rates, rates)
+    rates[axis] = RATE / 4.0
+    open_early, open_late = await pilot.respond_over_time(rates, np.zeros(3), 0.1, 0.3)
+    m_early, m_late = await pilot.respond_over_time(rates, rates, 0.1, 0.3)
     open_growth = open_late[axis] - open_early[axis]
     assert open_growth > 0.02, (open_early, open_late)
     assert abs(m_late[axis] - m_early[axis]) < 0.3 * open_growth, (m_early, m_late)

@@ -42,6 +42,7 @@ from swooper_rt.drivers.betaflight import BetaflightLink
 from swooper_rt.drivers.mocap import ZmqMocap
 from swooper_rt.drivers.msp import Cmd
 from swooper_rt.drivers.sitl import (
+    NICE_FALLBACK,
     MspClient,
     SitlError,
     SitlProcess,
@@ -51,10 +52,8 @@ from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.sitl_physics import (
-    NICE_FALLBACK,
     ExternalMotorFc,
     attach_external_motors,
-    raise_process_priority,
     sim_state,
     start_physics_process,
 )
@@ -178,7 +177,9 @@ class SitlSession:
         self.scenario = scenario
         self.seed = seed
         self.realtime_priority = realtime_priority
-        self.process = SitlProcess(lock_timeout_s=cfg.hil.wire_ready_timeout_s * 5)
+        self.process = SitlProcess(
+            lock_timeout_s=cfg.hil.wire_ready_timeout_s * 5, priority=realtime_priority
+        )
         self.physics: subprocess.Popen[bytes] | None = None
         self.twin: TwinProxy | None = None
         self.mocap_endpoint = ""
@@ -191,9 +192,7 @@ class SitlSession:
             timeout_s = self.cfg.hil.wire_ready_timeout_s
             self.process.start(timeout_s=timeout_s)
             self.rate_fields = provision_sitl(self.process.url)
-            assert self.process.proc is not None
-            if self.realtime_priority:
-                self.priority = raise_process_priority(self.process.proc.pid)
+            self.priority = self.process.priority_granted
             self.physics, conn, self.mocap_endpoint = start_physics_process(
                 twin_cfg, self.scenario, self.seed, self.realtime_priority
             )
@@ -238,17 +237,25 @@ class SitlSession:
         return rt
 
     def close(self) -> None:
-        if self.twin is not None:
-            self.twin.finish(SHUTDOWN_TIMEOUT_S)
-            self.twin.conn.close()
-        if self.physics is not None:
+        """Stop the physics process and the firmware; the host lock is released whatever
+        fails on the way (a SITL user that keeps it makes every later one wait)."""
+        try:
+            if self.twin is not None:
+                try:
+                    self.twin.finish(SHUTDOWN_TIMEOUT_S)
+                finally:
+                    self.twin.conn.close()
+        finally:
             try:
-                self.physics.wait(SHUTDOWN_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                self.physics.kill()
-                self.physics.wait(2.0)
-            self.physics = None
-        self.process.stop()
+                if self.physics is not None:
+                    physics, self.physics = self.physics, None
+                    try:
+                        physics.wait(SHUTDOWN_TIMEOUT_S)
+                    except subprocess.TimeoutExpired:
+                        physics.kill()
+                        physics.wait(2.0)
+            finally:
+                self.process.stop()
 
     def __exit__(self, *exc: object) -> None:
         self.close()

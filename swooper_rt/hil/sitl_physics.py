@@ -57,6 +57,7 @@ from swooper_rt.drivers.sitl import (
     SitlError,
     motors_in_betaflight_order,
     pack_state,
+    raise_priority,
     state_timestamp,
 )
 from swooper_rt.hil.airframe import MOTOR_SPIN_YAW, Airframe
@@ -68,9 +69,6 @@ from swooper_rt.hil.wire import MocapPublisher
 PHYSICS_HZ = 1000.0
 """Physics and state-packet rate (Hz); pybullet DIRECT steps this scene in ~40 µs."""
 TRUTH_RATE_HZ = 30.0
-RT_PRIORITY = 10
-"""SCHED_FIFO priority for the physics loop and the SITL threads (low among RT priorities)."""
-NICE_FALLBACK = -10
 MIN_SLEEP_S = 0.0002
 """Every loop iteration sleeps at least this long, so a late loop never spins at RT priority."""
 READY_TIMEOUT_S = 60.0
@@ -161,30 +159,6 @@ def sim_state(twin: Twin) -> SimState:
         velocity=truth.velocity,
         position=truth.position,
     )
-
-
-def raise_priority(tid: int = 0) -> str:
-    """Put thread ``tid`` (0 = the caller) on SCHED_FIFO, else nice -10; what was granted:
-    ``"fifo"``, ``"nice"`` or ``"none"``."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
-        return "fifo"
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, tid, NICE_FALLBACK)
-        return "nice"
-    return "none"
-
-
-def raise_process_priority(pid: int) -> str:
-    """:func:`raise_priority` for every thread of process ``pid`` (Linux ``/proc``); the
-    weakest grant among them, ``"none"`` where threads cannot be listed."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return "none"
-    order = ("none", "nice", "fifo")
-    granted = [raise_priority(t) for t in tids]
-    return min(granted, key=order.index) if granted else "none"
 
 
 def percentile_ms(values: Sequence[float], q: float) -> float:
