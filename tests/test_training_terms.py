@@ -123,6 +123,9 @@ def test_phase_rewards_are_powers_of_l5() -> None:
     assert list(phase_reward(hit, 1, W)) == [10.0, 0.0]
     assert phase_reward(hit, 2, W)[0] == 100.0
     assert phase_reward(hit, 3, W)[0] == 1000.0
+    ablation = dataclasses.replace(W, phase_rewards=False)  # the r_phase ablation
+    assert list(phase_reward(hit, 1, ablation)) == [0.0, 0.0]
+    assert phase_reward(hit, 3, ablation).shape == (2,)
 
 
 def test_grasp_speed_reward_hand_computed() -> None:

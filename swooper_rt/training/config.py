@@ -65,6 +65,8 @@ class RewardConfig:
     """Speed (m/s) above which the grasp-speed term pays no more."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
+    phase_rewards: bool = True
+    """Stage 2 pays the phase rewards l5^i (false: the paper's r_phase ablation)."""
 
 
 @dataclass(frozen=True)

@@ -54,7 +54,10 @@ def fly_reward(
 
 
 def phase_reward(newly_done: np.ndarray, phase_index: int, w: RewardConfig) -> np.ndarray:
-    """``l5 ** phase_index`` where phase ``phase_index`` (1, 2, 3) completed this step."""
+    """``l5 ** phase_index`` where phase ``phase_index`` (1, 2, 3) completed this step (0
+    everywhere with ``phase_rewards`` false: the r_phase ablation)."""
+    if not w.phase_rewards:
+        return np.zeros(np.shape(newly_done))
     return np.where(newly_done, w.l5**phase_index, 0.0)
 
 
