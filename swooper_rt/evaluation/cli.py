@@ -5,6 +5,7 @@
     swooper-rt eval --scenarios table1_a --swoop-speeds 0.8,1.0,1.2,1.4,1.6 --out results/speed
     swooper-rt eval --faults campaign --trials 20 --out results/faults
     swooper-rt eval --scenarios table1 --compare --policy my.npz
+    swooper-rt eval --scenarios table1 --trials 20 --ray auto      # trials on a Ray cluster
 
 Exit codes: 0 the evaluation ran (and, for a fault campaign, every trial ended in an
 expected state without an uncontrolled crash), 1 a fault trial did not, 2 bad input.
@@ -51,6 +52,12 @@ def add_eval_parser(sub: Any) -> argparse.ArgumentParser:
         "--swoop-speeds", help="comma-separated swoop speeds (m/s) of the classical pilot"
     )
     e.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    e.add_argument(
+        "--ray",
+        metavar="ADDRESS",
+        help="fly the trials as Ray tasks: 'local' (a Ray of --workers CPUs here), or an"
+        " existing cluster (auto, HOST:PORT, ray://HOST:10001)",
+    )
     e.add_argument("--out", help="directory for report.md, results.csv, summary.json and plots")
     e.add_argument("--json", action="store_true", help="print one JSON object with the summary")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -144,7 +151,9 @@ def eval_main(args: argparse.Namespace) -> int:
             swoop_speeds=_speeds(args.swoop_speeds), fault=fault,
         )  # fmt: skip
         title = f"Evaluation of {args.scenarios}"
-    records = run_trials(plan, args.workers, progress=not args.no_progress, desc="eval")
+    records = run_trials(
+        plan, args.workers, progress=not args.no_progress, desc="eval", ray_address=args.ray
+    )
     summary = summarize(records)
     summary.update(
         seed=args.seed, randomize=not args.no_randomize, controllers=controllers,

@@ -175,19 +175,31 @@ def run_trials(
     workers: int = 2,
     progress: bool = True,
     desc: str = "eval",
+    ray_address: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Fly all trials (in a pool of ``workers`` processes; 1 = in this process), results in
-    trial order. A progress bar goes to stderr."""
+    """Fly all trials (in a pool of ``workers`` processes; 1 = in this process; or, with
+    ``ray_address``, as Ray tasks: ``"local"`` a Ray of ``workers`` CPUs here, else an
+    existing cluster), results in trial order. A progress bar goes to stderr."""
     bar = _progress(len(trials), desc) if progress else None
     results: list[dict[str, Any] | None] = [None] * len(trials)
     try:
-        if workers <= 1:
+        if ray_address is not None:
+            from swooper_rt import distributed
+
+            with distributed.ray_session(ray_address, workers, "--ray"):
+                for o in distributed.run_unordered(run_trial, trials):
+                    if o.error:
+                        raise RuntimeError(f"trial {o.index} failed on Ray: {o.error}")
+                    results[o.index] = o.value
+                    if bar is not None:
+                        bar.update(1)
+        elif workers <= 1:
             for i, t in enumerate(trials):
                 results[i] = run_trial(t)
                 if bar is not None:
                     bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
                 futures = {pool.submit(run_trial, t): i for i, t in enumerate(trials)}
                 for f in as_completed(futures):
                     results[futures[f]] = f.result()
@@ -197,6 +209,17 @@ def run_trials(
         if bar is not None:
             bar.close()
     return [r for r in results if r is not None]
+
+
+def _pool_context() -> Any:
+    """The pool's start method: the platform's, but ``spawn`` while this process is
+    connected to Ray (a child forked from Ray's gRPC threads crashes when it exits)."""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        import multiprocessing
+
+        return multiprocessing.get_context("spawn")
+    return None
 
 
 def _progress(total: int, desc: str) -> Any:

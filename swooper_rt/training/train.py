@@ -16,6 +16,7 @@ import csv
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -372,8 +373,14 @@ def finish(
     }
     scaling = action_scaling(cfg)
     policy = export_model(model, out / "policy.npz", scaling, vn, provenance, cfg.control_hz)
-    summary = {"policy": str(policy), "steps": steps, "wall_time_s": walls, "last": rows[-1:]}
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    summary = {
+        "policy": str(policy), "stage": stage, "steps": steps, "wall_time_s": walls,
+        "last": rows[-1:],
+    }  # fmt: skip
+    # written last and whole: a sweep takes a run with this file (and this config) as done
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps({**summary, "config": config_dict(cfg)}, indent=2, default=str))
+    os.replace(tmp, out / "summary.json")
     return summary
 
 
