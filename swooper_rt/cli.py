@@ -61,6 +61,7 @@ OPTIONAL_MODULES = {
     "motioncapture": "ground",
     "matplotlib": "eval",
     "tqdm": "eval",
+    "ray": "sweep",
 }
 """Modules of the optional extras (pyproject.toml) -> the extra that installs them."""
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import socket
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -67,6 +68,8 @@ def ray_session(
     if ray.is_initialized():
         yield ray
         return
+    if not is_local(address):
+        check_reachable(str(address), flag)
     try:
         if is_local(address):
             ray.init(
@@ -86,6 +89,23 @@ def ray_session(
         yield ray
     finally:
         ray.shutdown()
+
+
+CONNECT_TIMEOUT_S = 5.0
+"""How long a cluster's address may take to accept a TCP connection (Ray's own connect
+retries for about ten minutes)."""
+
+
+def check_reachable(address: str, flag: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """A ``HOST:PORT`` or ``ray://HOST:PORT`` address must accept a TCP connection within
+    ``timeout_s``; ConfigError otherwise. Other forms (``auto``) are left to Ray."""
+    host, sep, port = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise ConfigError(flag, "", f"no Ray at {address}: {exc.strerror or exc}") from None
 
 
 @dataclass(frozen=True)

@@ -143,6 +143,21 @@ def test_a_bad_sweep_exits_2_before_anything_trains(tmp_path: Path, capsys) -> N
     assert "--out" in capsys.readouterr().err
 
 
+def test_a_cluster_address_that_does_not_answer_is_refused_quickly(capsys) -> None:
+    import socket
+
+    with socket.socket() as s:  # a loopback port with nobody listening
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    from swooper_rt.distributed import check_reachable
+
+    for address in (f"127.0.0.1:{port}", f"ray://127.0.0.1:{port}"):
+        with pytest.raises(ConfigError) as err:
+            check_reachable(address, "--address", timeout_s=2.0)
+        assert err.value.file == "--address" and "no Ray at" in err.value.message
+    check_reachable("auto", "--address")  # left to Ray
+
+
 # --------------------------------------------------------------------------- restarts and failures
 
 

@@ -168,7 +168,8 @@ def plot_fig4(rows: Sequence[dict[str, Any]], path: Path, title: str = "") -> Pa
         labelled: set[str] = set()
         for b in bands(rows, metric):
             x = b.steps / 1e6
-            name = None if b.setting in labelled else f"{b.setting} ({b.seeds} seeds)"
+            seeds = f"{b.seeds} seed" + ("s" if b.seeds != 1 else "")
+            name = None if b.setting in labelled else f"{b.setting} ({seeds})"
             labelled.add(b.setting)
             style = "--" if b.stage == "1" else "-"
             ax.plot(x, b.mean, style, color=colour[b.setting], label=name)

@@ -516,6 +516,10 @@ def sweep_main(
         _steps(steps, "--steps", "")
     if serial and address is not None:
         raise ConfigError("--serial", "", "runs here, one after another: drop --address")
+    if not _local(address):
+        from swooper_rt.distributed import check_reachable
+
+        check_reachable(str(address), "--address")
     from swooper_rt.evaluation.cli import check_out_dir
 
     sweep = load_sweep(sweep_file)
