@@ -7,8 +7,9 @@
     swooper-rt replay LOG [--policy F]    re-run a flight log through its policy, bit for bit
     swooper-rt eval [options]             Monte-Carlo HIL evaluation, fault campaigns
 
-Exit codes: 0 ok / mission success, 1 mission failed, 2 bad config, bad policy
-or unreachable hardware (nothing moved).
+Exit codes: 0 ok / mission success / stopped by SIGTERM or SIGINT after landing, 1 mission
+failed, 2 bad config, bad policy, bad option or unreachable hardware (one line; nothing
+moved).
 """
 
 from __future__ import annotations
