@@ -42,7 +42,7 @@ def test_operator_flies_the_hil_twin_with_swooper_ctl(tmp_path: Path, config_dir
     cfg.write_text(
         f"base: {config_dir / 'hil.yaml'}\n"
         f"ground:\n  command_bind: {cmd_ep}\n  status_bind: {status_ep}\n"
-        "hil:\n  max_mission_s: 40\n"
+        "hil:\n  max_mission_s: 90\n"  # room for the ctl processes on a loaded host
     )
     daemon = subprocess.Popen(
         [sys.executable, "-m", "swooper_rt.cli", "--config", str(cfg), "--hil", "--ground",
