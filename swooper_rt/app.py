@@ -229,8 +229,15 @@ def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
     import argparse
     import time
 
+    from swooper_rt.files import output_file_problem
+
     sinks: list = []
     t = cfg.telemetry
+    if t.rerun == "save" and (why := output_file_problem(t.rerun_file or ".")):
+        from swooper_rt.config import ConfigError
+
+        where = Path(cfg.source).name if cfg.source else "config"
+        raise ConfigError(where, "telemetry.rerun_file", why)
     if t.rerun != "off":
         from swooper_rt.telemetry.rerun_sink import RerunSink
 
@@ -273,13 +280,19 @@ async def serve(rt: Runtime, wd: Any) -> int:
     """The daemon's life of an assembled runtime: start the drivers and the ground link,
     report ready, fly until SIGTERM/SIGINT (in the air: land first), exit code 0."""
     cfg = rt.cfg
-    await rt.start()
     server = None
-    if cfg.ground.enabled:
-        from swooper_rt.ground.wiring import attach_ground_link
-
-        server = await attach_ground_link(rt)
+    early: list[str] = []  # a stop while the drivers start: nothing has flown yet
     try:
+        with signal_handlers(early.append):
+            await rt.start()
+            if cfg.ground.enabled:
+                from swooper_rt.ground.wiring import attach_ground_link
+
+                server = await attach_ground_link(rt)
+        if early:
+            log.info("%s while starting: stopping before the first tick", early[0])
+            await rt.shutdown()
+            return 0
         return await _fly(rt, wd)
     finally:
         if server is not None:

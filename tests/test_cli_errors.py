@@ -204,3 +204,26 @@ def test_neighbours_eval_workers_and_replay_outputs(tmp_path: Path) -> None:
     clean_error(p, "--rerun-save", "directory")
     p, _ = run("rt", "eval", "--seed", "-5")
     clean_error(p, "--seed")
+
+
+def test_the_daemons_telemetry_paths_are_config_errors(tmp_path: Path, a_file: Path) -> None:
+    """``telemetry.log_dir`` under a file and ``telemetry.rerun_file`` onto a directory stop
+    the daemon before it starts, naming the key (not a traceback from the recorder)."""
+    import dataclasses
+
+    from swooper_rt.app import daemon_sinks
+    from swooper_rt.config import ConfigError, load_config
+
+    cfg = load_config(ROOT / "config" / "drone.yaml")
+    bad_log = dataclasses.replace(
+        cfg, telemetry=dataclasses.replace(cfg.telemetry, log_dir=str(a_file / "logs"))
+    )
+    with pytest.raises(ConfigError) as err:
+        daemon_sinks(bad_log, None)
+    assert err.value.key == "telemetry.log_dir" and err.value.file == "drone.yaml"
+    bad_rrd = dataclasses.replace(
+        cfg, telemetry=dataclasses.replace(cfg.telemetry, rerun="save", rerun_file=str(tmp_path))
+    )
+    with pytest.raises(ConfigError) as err:
+        daemon_sinks(bad_rrd, None)
+    assert err.value.key == "telemetry.rerun_file" and "directory" in err.value.message

@@ -271,3 +271,27 @@ def test_the_daemon_lands_on_sigterm_and_returns_0() -> None:
     assert seen and last.phase == Phase.DISARMED and not last.armed
     assert plant.p[2] < 0.05 and time.monotonic() - t0 < 30
     assert rt.stop is not None and rt.stop.reason == "SIGTERM" and not rt.stop.timed_out
+
+
+def test_a_sigterm_while_the_daemon_starts_stops_it_cleanly() -> None:
+    """A stop during the drivers' start (the FC link can take seconds) is not a kill: the
+    daemon shuts down before its first tick and returns 0 (its sinks then close)."""
+    import asyncio
+
+    from swooper_rt.app import serve
+    from swooper_rt.clock import WallClock, run_realtime
+    from swooper_rt.drivers.fake import fake_runtime
+    from swooper_rt.watchdog import Watchdog
+    from tests.pointmass import fake_config
+
+    rt, _ = fake_runtime(fake_config(), WallClock())
+    start = rt.fc.start
+
+    async def slow_start():
+        os.kill(os.getpid(), signal.SIGTERM)
+        await asyncio.sleep(0.2)
+        return await start()
+
+    rt.fc.start = slow_start  # type: ignore[method-assign]
+    assert run_realtime(serve(rt, Watchdog.from_env({}))) == 0
+    assert rt.loop.last is None  # not one tick
