@@ -230,6 +230,7 @@ def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
     import time
 
     from swooper_rt.files import output_file_problem
+    from swooper_rt.telemetry.snapshot import MissionTimeline
 
     sinks: list = []
     t = cfg.telemetry
@@ -238,17 +239,20 @@ def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
 
         where = Path(cfg.source).name if cfg.source else "config"
         raise ConfigError(where, "telemetry.rerun_file", why)
+    timeline = MissionTimeline()  # the live view and the log carry the same times
     if t.rerun != "off":
         from swooper_rt.telemetry.rerun_sink import RerunSink
 
-        sinks.append(RerunSink.from_args(argparse.Namespace(), cfg))
+        sinks.append(RerunSink.from_args(argparse.Namespace(), cfg, timeline))
     if t.log_dir:
         from swooper_rt.config import ConfigError
         from swooper_rt.telemetry.recorder import FlightRecorder, LogError
 
         run_dir = cfg.resolve(t.log_dir) / time.strftime("flight-%Y%m%d-%H%M%S")
         try:
-            sinks.append(FlightRecorder.open_dir(run_dir, cfg, policy_file=policy_file))
+            sinks.append(
+                FlightRecorder.open_dir(run_dir, cfg, policy_file=policy_file, timeline=timeline)
+            )
         except (OSError, LogError) as exc:
             where = Path(cfg.source).name if cfg.source else "config"
             why = getattr(exc, "strerror", None) or str(exc)

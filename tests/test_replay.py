@@ -102,4 +102,4 @@ def test_log_converts_to_rerun_recording(flown, tmp_path, capsys):
     rows = sum(
         c.num_rows for c in RrdReader(rrd).stream().to_chunks() if c.entity_path == "/world/drone"
     )
-    assert rows == len(read_log(log))
+    assert rows == int(np.sum(read_log(log).ticks["estimate_valid"] > 0))  # the drone once seen

@@ -399,18 +399,21 @@ def telemetry_sinks(args: argparse.Namespace, cfg: Config) -> list:
         raise ConfigError("--log", "", why)
     if log_dir and (Path(log_dir) / "meta.json").exists():
         raise ConfigError("--log", "", f"{log_dir} already holds a flight log: choose a new one")
+    from swooper_rt.telemetry.snapshot import MissionTimeline
+
+    timeline = MissionTimeline()  # the live view and the log carry the same times
     wants_rerun = args.rerun or args.rerun_connect or args.rerun_save
     if wants_rerun:
         from swooper_rt.telemetry.rerun_sink import RerunSink
 
-        sinks.append(RerunSink.from_args(args, cfg))
+        sinks.append(RerunSink.from_args(args, cfg, timeline))
     if getattr(args, "log", None):
         from swooper_rt.app import policy_path
         from swooper_rt.telemetry.recorder import FlightRecorder
 
         uses_policy = cfg.control.controller == "policy" or args.policy
         policy = policy_path(cfg, args.policy) if uses_policy else None
-        sinks.append(FlightRecorder.open_dir(args.log, cfg, policy_file=policy))
+        sinks.append(FlightRecorder.open_dir(args.log, cfg, policy_file=policy, timeline=timeline))
     return sinks
 
 

@@ -48,13 +48,14 @@ import numpy as np
 from swooper_rt import __version__
 from swooper_rt.config import Config
 from swooper_rt.files import FileRefused, load_npz, read_text
-from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, TickSnapshot
+from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, MissionTimeline, TickSnapshot
 from swooper_rt.telemetry.worker import BackgroundSink
 
 log = logging.getLogger("swooper_rt.recorder")
 
 FORMAT = "swooper-flight-log"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2: every tick carries ``mission_t`` and ``wall_time`` (telemetry/snapshot.py)."""
 MAX_CHANNELS = 16
 CHUNK_GLOB = "chunk-*.npz"
 TICK_KEYS = ("tick", *(n for n, _ in FIELDS), "channels", "phase", "pilot")
@@ -198,6 +199,7 @@ class FlightRecorder(BackgroundSink):
         queue_size: int = 4096,
         flush_s: float = 0.5,
         max_rows: int = 3000,
+        timeline: MissionTimeline | None = None,
     ) -> None:
         self.path = Path(path)
         if (self.path / "meta.json").exists():
@@ -210,7 +212,7 @@ class FlightRecorder(BackgroundSink):
         self.written = 0
         self._buffer: list[TickSnapshot] = []
         self._last_flush = time.monotonic()
-        super().__init__(queue_size, idle_s=min(flush_s / 2, 0.25))
+        super().__init__(queue_size, idle_s=min(flush_s / 2, 0.25), timeline=timeline)
 
     @classmethod
     def open_dir(
@@ -219,12 +221,14 @@ class FlightRecorder(BackgroundSink):
         cfg: Config,
         controller: str | None = None,
         policy_file: str | None = None,
+        timeline: MissionTimeline | None = None,
     ) -> FlightRecorder:
-        """A recorder into ``path`` (created) with the config and policy hashes in meta.json."""
+        """A recorder into ``path`` (created) with the config and policy hashes in meta.json;
+        ``timeline``: the run's telemetry times when other sinks share them."""
         tcfg = cfg.telemetry
         controller = controller or cfg.control.controller
         meta = build_meta(cfg, controller, policy_file, tcfg.log_flush_s)
-        return cls(path, meta, tcfg.log_queue_size, tcfg.log_flush_s)
+        return cls(path, meta, tcfg.log_queue_size, tcfg.log_flush_s, timeline=timeline)
 
     def consume(self, snap: TickSnapshot) -> None:
         self._buffer.append(snap)
@@ -411,6 +415,8 @@ def _meta_problem(meta: Any) -> str | None:
         return f"meta.json format_version: expected an integer, got {version!r}"
     if version > FORMAT_VERSION:
         return f"format version {version} is newer than this reader"
+    if version < FORMAT_VERSION:
+        return f"format version {version} is older than this reader's {FORMAT_VERSION}"
     fields = meta.get("fields", [])
     if not isinstance(fields, list) or not all(isinstance(f, list) for f in fields):
         return "meta.json fields: expected a list of [name, width]"

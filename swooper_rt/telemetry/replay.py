@@ -142,6 +142,7 @@ def log_to_rrd(flight: FlightLog, path: str | Path) -> int:
     for snap in flight.snapshots():
         scene.log(snap)
         n += 1
+    scene.close()
     rec.flush(timeout_sec=30.0)
     rec.disconnect()
     return n

@@ -9,11 +9,19 @@ flight recorder) reads the row by field name on its own thread.
 Units and frames are those of the core: SI, world z-up, body FLU, quaternions
 ``(w, x, y, z)`` body -> world, Euler ZYX as ``(roll, pitch, yaw)``. Missing
 values (no object yet, no target, no battery reading) are NaN.
+
+Every row carries the tick's two telemetry times, stamped once per tick by a
+:class:`MissionTimeline` that all sinks of a run share: ``mission_t``, seconds since
+the run's first tick (the same origin on the lockstep, the wall and the drone's
+clock, whose raw ``t`` is the event loop's monotonic time), and ``wall_time``, the
+Unix time when the tick was handed to the sinks. A live rerun view and the rerun
+recording converted from the flight log read the same stamps.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,7 +31,9 @@ from swooper_rt.control.core import TickResult
 from swooper_rt.samples import ImuSample, PoseSample
 
 SCALARS: tuple[str, ...] = (
-    "t",  # s, runtime clock (mission time)
+    "t",  # s, runtime clock (simulated in lockstep, monotonic on a wall clock)
+    "mission_t",  # s since the run's first tick (MissionTimeline)
+    "wall_time",  # s since the Unix epoch when the tick reached the sinks
     "period_s",  # s since the previous tick start
     "compute_s",  # s of wall time spent in the tick
     "mocap_age",  # s
@@ -103,16 +113,39 @@ class TickSnapshot:
         return float(self.row[i]) if isinstance(i, int) else self.row[i]
 
 
+class MissionTimeline:
+    """The telemetry times of one run (module docstring): the first tick stamped is the
+    origin of ``mission_t``; each tick is stamped once, so every sink sharing this
+    timeline records the same two times for it."""
+
+    def __init__(self) -> None:
+        self.origin: float | None = None
+        """Runtime clock time of the run's first tick (s), once a tick was stamped."""
+        self._last: TickResult | None = None
+        self._stamp = (math.nan, math.nan)
+
+    def stamp(self, r: TickResult) -> tuple[float, float]:
+        """``(mission_t, wall_time)`` of tick ``r`` (s)."""
+        if r is not self._last:
+            if self.origin is None:
+                self.origin = r.t
+            self._last, self._stamp = r, (r.t - self.origin, time.time())
+        return self._stamp
+
+
 def _opt(x: float | None) -> float:
     return math.nan if x is None else float(x)
 
 
-def pack(r: TickResult, tick: int) -> TickSnapshot:
+def pack(r: TickResult, tick: int, timeline: MissionTimeline) -> TickSnapshot:
     """Copy one tick into a :class:`TickSnapshot` (cheap: one concatenate, no deep copies)."""
     est, obj, cmd = r.estimate, r.object, r.command
     have_obj = obj is not None
+    mission_t, wall_time = timeline.stamp(r)
     scalars = (
         r.t,
+        mission_t,
+        wall_time,
         r.period_s,
         r.compute_s,
         est.mocap_age,

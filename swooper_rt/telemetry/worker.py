@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass
 
 from swooper_rt.control.core import TickResult
-from swooper_rt.telemetry.snapshot import TickSnapshot, pack
+from swooper_rt.telemetry.snapshot import MissionTimeline, TickSnapshot, pack
 
 log = logging.getLogger("swooper_rt.telemetry")
 
@@ -36,12 +36,17 @@ class SinkCounters:
 
 
 class BackgroundSink:
-    """Base class: subclasses implement :meth:`consume`, optionally :meth:`idle`, :meth:`finish`."""
+    """Base class: subclasses implement :meth:`consume`, optionally :meth:`idle`, :meth:`finish`.
+
+    ``timeline``: the run's telemetry times, shared by all its sinks (a new one if None)."""
 
     name = "telemetry"
 
-    def __init__(self, queue_size: int, idle_s: float = 0.2) -> None:
+    def __init__(
+        self, queue_size: int, idle_s: float = 0.2, timeline: MissionTimeline | None = None
+    ) -> None:
         self.counters = SinkCounters()
+        self.timeline = MissionTimeline() if timeline is None else timeline
         self._queue: queue.Queue[object] = queue.Queue(maxsize=queue_size)
         self._idle_s = idle_s
         self._closed = False
@@ -57,7 +62,7 @@ class BackgroundSink:
             c.dropped += 1
             return
         try:
-            self._queue.put_nowait(pack(result, tick))
+            self._queue.put_nowait(pack(result, tick, self.timeline))
         except queue.Full:
             c.dropped += 1
             return
