@@ -22,6 +22,7 @@ from swooper_rt.telemetry.view import (
     SCENE_ASPECT,
     SETPOINT_STEP_MPS,
     Framing,
+    GripperState,
     camera_for,
     framing_points,
     gripper_state,
@@ -79,9 +80,9 @@ def test_setpoint_step_is_faster_than_the_drone_flies():
 
 
 def test_gripper_state_names_the_open_and_closed_ends():
-    assert gripper_state(1.0, -0.2) == "open"
-    assert gripper_state(-0.86, -0.2) == "closed"
-    assert gripper_state(0.3, -0.2) == "moving"
+    assert gripper_state(1.0, -0.2) == GripperState.OPEN
+    assert gripper_state(-0.86, -0.2) == GripperState.CLOSED
+    assert gripper_state(0.3, -0.2) == GripperState.MOVING
 
 
 def test_tracking_split_draws_a_step_apart_and_names_who_tracks():

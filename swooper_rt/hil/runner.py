@@ -36,6 +36,7 @@ from swooper_rt.hil.drivers import TwinFlightController, TwinGripper, TwinMocap
 from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
 from swooper_rt.hil.twin import Twin
 from swooper_rt.loop import Sink
+from swooper_rt.telemetry.worker import BackgroundSink
 
 
 @dataclass
@@ -346,26 +347,29 @@ def hil_main(args: argparse.Namespace) -> int:
         if choice.error:  # a policy that would refuse to arm: say so, fly nothing
             print(f"swooper-rt: policy refused: {choice.error}", file=sys.stderr)
             return 2
-    if getattr(args, "wire", False):
-        from swooper_rt.hil.wire import run_wire_mission
+    wire, sitl = getattr(args, "wire", False), getattr(args, "fc", "twin") == "sitl"
+    sinks = telemetry_sinks(args, cfg, realtime=args.realtime or wire or sitl)
+    try:
+        if wire:
+            from swooper_rt.hil.wire import run_wire_mission
 
-        result = run_wire_mission(cfg, scenario, args.seed, args.controller, args.policy)
-    elif getattr(args, "fc", "twin") == "sitl":
-        from swooper_rt.hil.sitl_bridge import run_sitl_mission
+            result = run_wire_mission(
+                cfg, scenario, args.seed, args.controller, args.policy, sinks=sinks
+            )
+        elif sitl:
+            from swooper_rt.hil.sitl_bridge import run_sitl_mission
 
-        result = run_sitl_mission(cfg, scenario, args.seed, args.controller, args.policy)
-    else:
-        sinks = telemetry_sinks(args, cfg)
-        try:
+            result = run_sitl_mission(
+                cfg, scenario, args.seed, args.controller, args.policy, sinks=sinks
+            )
+        else:
             result = run_mission(
                 cfg, scenario, args.seed, args.controller, args.policy, args.realtime, args.gui,
-                sinks=[s for s in sinks if callable(s)], ground=getattr(args, "ground", False),
+                sinks=sinks, ground=getattr(args, "ground", False),
             )  # fmt: skip
-        finally:
-            for s in sinks:
-                close = getattr(s, "close", None)
-                if close is not None:
-                    close()
+    finally:
+        for s in sinks:
+            s.close()
     if args.json:
         print(json.dumps(result.to_json()))
     else:
@@ -373,15 +377,19 @@ def hil_main(args: argparse.Namespace) -> int:
     return 0 if result.success or result.stopped_safely else 1
 
 
-def telemetry_sinks(args: argparse.Namespace, cfg: Config) -> list:
-    """Telemetry and recorder sinks asked for on the command line (none by default).
+def telemetry_sinks(
+    args: argparse.Namespace, cfg: Config, realtime: bool | None = None
+) -> list[BackgroundSink]:
+    """Telemetry and recorder sinks asked for on the command line (none by default), on
+    one shared timeline.
 
     Lockstep runs have no deadline to protect, so their queues hold the whole
-    mission (nothing is dropped); realtime runs use the configured sizes.
+    mission (nothing is dropped); realtime runs (``realtime``, else ``args.realtime``) use
+    the configured sizes.
     """
-    sinks: list = []
+    sinks: list[BackgroundSink] = []
     tcfg = cfg.telemetry
-    if not getattr(args, "realtime", False):
+    if not (getattr(args, "realtime", False) if realtime is None else realtime):
         whole = int(cfg.hil.max_mission_s * cfg.control.rate_hz) + 64
         tcfg = dataclasses.replace(
             tcfg,

@@ -58,6 +58,7 @@ from swooper_rt.hil.sitl_physics import (
     start_physics_process,
 )
 from swooper_rt.hil.wire import PinForwardingGripper, TwinProxy, WireEndpoints, wire_config
+from swooper_rt.loop import Sink
 
 __all__ = [
     "ExternalMotorFc",
@@ -400,8 +401,10 @@ def run_sitl_mission(
     controller: str | None = None,
     policy_file: str | None = None,
     realtime_priority: bool = True,
+    sinks: Sequence[Sink] = (),
 ) -> MissionResult:
-    """Fly one realtime mission with Betaflight SITL as the flight controller."""
+    """Fly one realtime mission with Betaflight SITL as the flight controller; ``sinks``:
+    telemetry (rerun, flight recorder) fed every tick from the daemon's start."""
     wall0 = time.perf_counter()
     watch: dict[str, _Watch] = {}
 
@@ -430,6 +433,7 @@ def run_sitl_mission(
     def make_watch(rt: Runtime, session: SitlSession) -> None:
         assert session.twin is not None
         watch["w"] = _Watch(session.twin, rt, max_mission_s=cfg.hil.max_mission_s)  # type: ignore[arg-type]
+        rt.loop.sinks.extend(sinks)
 
     return fly_sitl(
         cfg,

@@ -40,7 +40,7 @@ import subprocess
 import sys
 import time
 import tty
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,6 +65,7 @@ from swooper_rt.hil.fc_server import MspFcServer, SerialTask
 from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
 from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
 from swooper_rt.hil.twin import Truth, Twin
+from swooper_rt.loop import Sink
 
 TRUTH_RATE_HZ = 30.0
 SHUTDOWN_TIMEOUT_S = 10.0
@@ -422,8 +423,10 @@ def run_wire_mission(
     seed: int = 0,
     controller: str | None = None,
     policy_file: str | None = None,
+    sinks: Sequence[Sink] = (),
 ) -> MissionResult:
-    """Fly one realtime mission with the daemon's real drivers against the twin process."""
+    """Fly one realtime mission with the daemon's real drivers against the twin process;
+    ``sinks``: telemetry (rerun, flight recorder) fed every tick."""
     wall0 = time.perf_counter()
     twin_cfg = hil_config(cfg, controller)
     proc, conn, endpoints = start_twin_process(twin_cfg, scenario, seed)
@@ -440,6 +443,7 @@ def run_wire_mission(
             WallClock(),
             choice,
             auto=True,
+            sinks=sinks,
         )
         rt.core.mission.set_terminal(scenario.terminal_point(wcfg.mission))
         watch = _Watch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]

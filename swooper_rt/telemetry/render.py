@@ -22,6 +22,7 @@ import argparse
 import contextlib
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -50,10 +51,16 @@ class ViewerUnavailable(RuntimeError):
 
 
 def viewer_executable() -> str:
-    """The ``rerun`` executable of the installed rerun-sdk."""
-    beside = Path(sys.executable).with_name("rerun")
-    if beside.is_file():
-        return str(beside)
+    """The viewer binary of the installed rerun-sdk (``rerun_cli/rerun``: the ``rerun``
+    script would run it as a child of its own), else ``rerun`` on the PATH."""
+    try:
+        import rerun_cli
+
+        binary = Path(rerun_cli.__file__).with_name("rerun")
+        if binary.is_file():
+            return str(binary)
+    except ImportError:
+        pass
     found = shutil.which("rerun")
     if found is None:
         raise ViewerUnavailable("no rerun executable (pip install rerun-sdk)")
@@ -142,18 +149,24 @@ def headless_viewer(
         proc = subprocess.Popen(
             [viewer_executable(), "--headless", "--bind", "127.0.0.1", "--port", str(port),
              "--window-size", f"{size[0]}x{size[1]}", *([str(rrd)] if rrd is not None else [])],
-            stdout=out, stderr=subprocess.STDOUT, env=env,
+            stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True,
         )  # fmt: skip
         try:
             yield _connect(ViewerClient, port, proc, out, loaded=rrd is not None)
         finally:
-            if proc.poll() is None:
-                proc.terminate()
-                try:
-                    proc.wait(10)
-                except subprocess.TimeoutExpired:
-                    proc.kill()
-                    proc.wait()
+            _stop(proc)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Stop the viewer and anything it started (its own process group)."""
+    for sig, wait_s in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        try:
+            proc.wait(wait_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
 
 
 def _connect(client_cls, port: int, proc: subprocess.Popen, out, loaded: bool) -> object:

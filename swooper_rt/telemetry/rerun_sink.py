@@ -46,6 +46,7 @@ from swooper_rt.telemetry.view import (
     VELOCITY_ARROW_S,
     WALL_TIMELINE,
     Framing,
+    GripperState,
     blueprint,
     gripper_state,
 )
@@ -66,7 +67,8 @@ LABEL_OFFSET = (0.0, 0.0, 0.16)
 GRASP_LABEL_OFFSET = np.array([0.0, 0.0, -0.13])
 """Where the grasp point's label sits relative to it (m, world): below, clear of the
 drone's label and the velocity arrow's."""
-OPEN_COLOUR, CLOSED_COLOUR = GRIPPER_COLOURS["open"], GRIPPER_COLOURS["closed"]
+OPEN_COLOUR = GRIPPER_COLOURS[GripperState.OPEN.value]
+CLOSED_COLOUR = GRIPPER_COLOURS[GripperState.CLOSED.value]
 
 SERIES: dict[str, tuple[str, ...]] = {s.path: s.names for p in PLOTS for s in p.series}
 """Time-series entity -> series names."""
@@ -209,7 +211,7 @@ class RerunScene:
             "phase": s.phase,
             "pilot": s.pilot,
             "safety": _LEVEL_NAMES.get(level, str(level)),
-            "gripper": gripper_state(self._width(s), self.closed_width),
+            "gripper": gripper_state(self._width(s), self.closed_width).value,
         }
         for lane, state in states.items():
             if self._changed(lane, state):
@@ -299,7 +301,7 @@ class RerunScene:
         sep = self.gripper_span * (min(max(width, -1.0), 1.0) + 1.0) / 2.0
         half_gap = sep / 2 + 0.005
         centres = [self.gripper_offset + np.array([0.0, y, 0.0]) for y in (half_gap, -half_gap)]
-        is_open = gripper_state(width, self.closed_width) == "open"
+        is_open = gripper_state(width, self.closed_width) == GripperState.OPEN
         self.rec.log(
             "world/drone/gripper",
             rr.Boxes3D(

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import Enum
 
 import rerun.blueprint as rrb
 from rerun.blueprint.components import LinkAxis
@@ -45,9 +46,6 @@ PHASE_COLOURS: dict[str, Rgb] = {
 }
 """Mission phase -> colour, in the state lane and on the trajectory."""
 
-PILOTS: tuple[str, ...] = ("policy", "classical", "fallback", "blind", "off")
-"""Who flies a tick (``TickResult.pilot``): the learned policy, the classical trajectory
-pilot, the fallback controller, the blind descent, nobody (disarmed)."""
 PILOT_COLOURS: dict[str, Rgb] = {
     "policy": (255, 130, 0),
     "classical": (255, 215, 0),
@@ -55,6 +53,8 @@ PILOT_COLOURS: dict[str, Rgb] = {
     "blind": (255, 40, 40),
     "off": (95, 95, 95),
 }
+"""Who flies a tick (``TickResult.pilot``: the learned policy, the classical trajectory
+pilot, the fallback controller, the blind descent, nobody) -> colour."""
 LEVEL_COLOURS: dict[str, Rgb] = {
     Level.NOMINAL.name: (80, 200, 80),
     Level.HOLD.name: (255, 215, 0),
@@ -62,11 +62,20 @@ LEVEL_COLOURS: dict[str, Rgb] = {
     Level.BLIND_DESCENT.name: (255, 40, 40),
     Level.DISARM.name: (170, 0, 0),
 }
-GRIPPER_STATES: tuple[str, ...] = ("open", "moving", "closed")
+
+
+class GripperState(Enum):
+    """The gripper by name, from its normalised width (:func:`gripper_state`)."""
+
+    OPEN = "open"
+    MOVING = "moving"
+    CLOSED = "closed"
+
+
 GRIPPER_COLOURS: dict[str, Rgb] = {
-    "open": (80, 200, 80),
-    "moving": (170, 170, 170),
-    "closed": (255, 130, 0),
+    GripperState.OPEN.value: (80, 200, 80),
+    GripperState.MOVING.value: (170, 170, 170),
+    GripperState.CLOSED.value: (255, 130, 0),
 }
 GRIPPER_OPEN_WIDTH = 0.9
 """Normalised width (-1 closed, +1 open) at or above which the gripper reads "open"."""
@@ -86,12 +95,12 @@ SETPOINT_STEP_MPS = 3.0
 flies): the jump is drawn as a step, not as tracking error."""
 
 
-def gripper_state(width: float, closed_width: float) -> str:
-    """The gripper's state by name from its normalised width (-1 closed, +1 open):
-    closed at or below ``closed_width`` (``mission.grasp_closed_width``)."""
+def gripper_state(width: float, closed_width: float) -> GripperState:
+    """The gripper's state from its normalised width (-1 closed, +1 open): closed at or
+    below ``closed_width`` (``mission.grasp_closed_width``)."""
     if width >= GRIPPER_OPEN_WIDTH:
-        return "open"
-    return "closed" if width <= closed_width else "moving"
+        return GripperState.OPEN
+    return GripperState.CLOSED if width <= closed_width else GripperState.MOVING
 
 
 def is_setpoint_step(step_m: float, dt_s: float) -> bool:
@@ -174,7 +183,8 @@ PLOTS: tuple[Plot, ...] = (TRACKING, SPEED, *RATES, *DRIVE, *HEALTH)
 @dataclass(frozen=True)
 class Framing:
     """What the fixed camera must show (m, world z-up): home, the table under the
-    object, the terminal point, and the hover height above home."""
+    object, the terminal point, and the hover point (``hover_height_m`` above the
+    ground, over home)."""
 
     home: tuple[float, float, float]
     object: tuple[float, float, float] | None = None
@@ -195,7 +205,6 @@ CAMERA_MARGIN = 1.08
 
 Vec3 = tuple[float, float, float]
 
-
 HEADROOM_M = 0.3
 """Room kept above the flight's points: the drone's body and its label."""
 
@@ -204,8 +213,8 @@ def framing_points(f: Framing) -> list[Vec3]:
     """The points the camera keeps in view: home on the ground and at hover height, the
     table's foot and top corners, the terminal point (with :data:`HEADROOM_M` above the
     flight's points)."""
-    hx, hy, hz = f.home
-    pts = [(hx, hy, f.ground_z), (hx, hy, hz + f.hover_height_m + HEADROOM_M)]
+    hx, hy, _ = f.home
+    pts = [(hx, hy, f.ground_z), (hx, hy, f.ground_z + f.hover_height_m + HEADROOM_M)]
     if f.object is not None:
         ox, oy, oz = f.object
         ax, ay = f.table_xy_m[0] / 2, f.table_xy_m[1] / 2
