@@ -7,8 +7,9 @@ log converted by ``swooper-rt replay --rerun-save``) and ``wall`` (Unix time). E
 - ``world/drone`` (pose) with ``axes`` (body FLU, x red, y green, z blue), ``body``,
   ``gripper`` (two fingers at the measured width, green open, orange closed) and
   ``label`` (the phase and the pilot flying, by name); ``world/home``, ``world/object``,
-  ``world/table`` (under the object's first pose), ``world/grasp_point`` (labelled with
-  the closest pass so far and the speed there), ``world/terminal``, ``world/setpoint``,
+  ``world/table`` (under the object's first pose), ``world/grasp_point`` (its label: the
+  distance to go, then the closest pass and the speed there), ``world/terminal``,
+  ``world/setpoint``,
   ``world/trajectory/<PHASE>`` (the path so far, one colour per phase),
   ``world/velocity`` (an arrow of the distance flown in :data:`.view.VELOCITY_ARROW_S`,
   labelled with the speed);
@@ -408,7 +409,7 @@ def open_stream(
     recording_id: str | None = None,
 ) -> rr.RecordingStream:
     """A recording stream sending to a file, a viewer URL and/or a spawned viewer (the
-    blueprint comes with :meth:`RerunScene.setup`)."""
+    blueprint comes from :class:`RerunScene`, once the camera can be framed)."""
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     sinks: list = []
     if spawn:
