@@ -227,3 +227,11 @@ def test_the_daemons_telemetry_paths_are_config_errors(tmp_path: Path, a_file: P
     with pytest.raises(ConfigError) as err:
         daemon_sinks(bad_rrd, None)
     assert err.value.key == "telemetry.rerun_file" and "directory" in err.value.message
+
+
+def test_eval_of_an_unflyable_scenario_fails_before_any_trial(tmp_path: Path) -> None:
+    pytest.importorskip("pybullet")
+    (tmp_path / "far.yaml").write_text("object_position_m: [20, 0, -0.15]\n")
+    p, dt = run("rt", "eval", "--scenarios", str(tmp_path / "far.yaml"), "--trials", "20")
+    clean_error(p, "far.yaml: object_position_m:", "geofence")
+    assert dt < 30

@@ -134,6 +134,7 @@ def eval_main(args: argparse.Namespace) -> int:
     fault = None
     if args.faults:
         campaign = load_campaign(_campaign_path(args.faults))
+        campaign.scenario.check(cfg.mission, cfg.safety)  # before any trial
         trials = args.trials or campaign.trials
         plan = []
         for j, spec in enumerate(campaign.faults):
@@ -145,6 +146,8 @@ def eval_main(args: argparse.Namespace) -> int:
         title = f"Fault campaign {Path(campaign.source).stem}"
     else:
         scenarios = load_scenario_set(args.scenarios)
+        for sc in scenarios:  # floor, geofence, reach: before any trial
+            sc.check(cfg.mission, cfg.safety)
         plan = plan_trials(
             scenarios, unique_names(scenarios), args.trials or 20, args.seed, controllers,
             randomize=not args.no_randomize, policy_file=args.policy, config_path=config_path,
