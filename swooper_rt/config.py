@@ -263,10 +263,12 @@ class SafetyConfig:
     blind_descent_max_s: float = rng(15.0, 0.5, 120.0)
     overrun_burst: int = rng(5, 1, 1000)
     """Overruns within one second that count as a fault."""
-    stop_land_timeout_s: float = rng(20.0, 1.0, 600.0)
+    stop_land_timeout_s: float = rng(30.0, 1.0, 600.0)
     """A stop (SIGTERM, SIGINT) in the air lands first; still flying this long after the
     request (runtime clock, s), the daemon stops and the FC's failsafe takes over. The
-    systemd unit's ``TimeoutStopSec`` must exceed it plus the shutdown."""
+    systemd unit's ``TimeoutStopSec`` must exceed it plus the shutdown. The longest landing
+    in the default 6 x 6 x 2.5 m geofence: climb to hover height (~2 s), fly the 8.5 m
+    diagonal home at 0.6 m/s (14 s), descend 2.5 m at 0.4 m/s (6 s): 22 s."""
 
 
 @dataclass(frozen=True)

@@ -187,7 +187,7 @@ def test_sigterm_of_realtime_hil_lands_exits_0_and_writes_the_summary(tmp_path: 
     r = json.loads(out)
     assert r["stopped_by"] == "SIGTERM" and r["landed"] and not r["crashed"]
     assert r["final_phase"] == "DISARMED"
-    assert dt < 20.0  # the default stop_land_timeout_s
+    assert dt < 20.0  # a hover landing takes ~3 s; well inside stop_land_timeout_s
     summary = json.loads((log / "summary.json").read_text())
     assert summary["ticks_written"] > 0 and summary["ticks_dropped"] == 0
 
