@@ -10,7 +10,8 @@ as the user would start them (a fresh process, imports included):
 - ``commands``: two ``swooper-rt train`` commands one after another;
 - ``serial``: ``swooper-rt train --sweep FILE --serial`` (one process, one run after another);
 - ``ray``: ``swooper-rt train --sweep FILE`` (a local Ray, as many runs at once as cores),
-  and, inside it, the Ray start-up alone (``ray.init`` to first task result).
+  its workers at the driver's priority; ``ray_nice15``: the same at Ray's default worker
+  priority (nice 15); and the Ray start-up alone (``ray.init`` to first task result).
 
 Wall times are medians over the repeats; the machine's load average is printed with them.
 """
@@ -28,6 +29,9 @@ import time
 from pathlib import Path
 
 CLI = [sys.executable, "-m", "swooper_rt.cli"]
+SAME_NICE = {"RAY_worker_niceness": "0"}
+"""Ray starts its workers at nice 15 (``worker_niceness``): here at the driver's, so that
+both ways compete for the CPU alike on a loaded machine."""
 
 
 def write_files(folder: Path, steps: int) -> Path:
@@ -40,9 +44,12 @@ def write_files(folder: Path, steps: int) -> Path:
     return folder / "sweep.yaml"
 
 
-def timed(argv: list[str], cwd: Path) -> float:
+def timed(argv: list[str], cwd: Path, env: dict[str, str] | None = None) -> float:
     t0 = time.monotonic()
-    subprocess.run(argv, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        argv, cwd=cwd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        env={**os.environ, **(env or {})},
+    )  # fmt: skip
     return time.monotonic() - t0
 
 
@@ -71,13 +78,12 @@ def once(steps: int) -> dict[str, float]:
             [*CLI, "train", "--stage", "scratch", "--config", cfg, "--out", "c2", *common], folder
         )  # fmt: skip
         serial = timed([*CLI, "train", "--sweep", str(sweep), "--out", "s", "--serial"], folder)
-        ray = timed([*CLI, "train", "--sweep", str(sweep), "--out", "r"], folder)
+        ray = timed([*CLI, "train", "--sweep", str(sweep), "--out", "r"], folder, SAME_NICE)
+        ray_nice = timed([*CLI, "train", "--sweep", str(sweep), "--out", "n"], folder)
         return {
-            "commands_s": commands,
-            "serial_s": serial,
-            "ray_s": ray,
+            "commands_s": commands, "serial_s": serial, "ray_s": ray, "ray_nice15_s": ray_nice,
             "ray_startup_s": ray_startup(),
-        }
+        }  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  two swooper-rt train commands, one after another  {res['commands_s']:6.1f} s")
         print(f"  train --sweep --serial (one process)               {res['serial_s']:6.1f} s")
         print(f"  train --sweep on a local Ray (2 at once)           {res['ray_s']:6.1f} s")
+        print(f"  the same, Ray's workers at nice 15 (its default)   {res['ray_nice15_s']:6.1f} s")
         print(f"  of which Ray start-up (init to first result)       {res['ray_startup_s']:6.1f} s")
     return 0
 
