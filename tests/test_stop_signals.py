@@ -94,7 +94,15 @@ def _signal_at(phase: Phase, sig: signal.Signals, times: int = 1):
 
 
 @pytest.mark.parametrize(
-    ("phase", "sig"), [(Phase.HOVER, signal.SIGTERM), (Phase.APPROACH, signal.SIGINT)]
+    ("phase", "sig"),
+    [
+        (Phase.TAKEOFF, signal.SIGTERM),
+        (Phase.HOVER, signal.SIGTERM),
+        (Phase.APPROACH, signal.SIGINT),
+        (Phase.GRASP, signal.SIGTERM),
+        (Phase.LIFT, signal.SIGTERM),  # carrying the object next to the table
+        (Phase.TERMINAL, signal.SIGINT),
+    ],
 )
 def test_signal_in_flight_lands_clear_of_the_table(
     config_dir: Path, phase: Phase, sig: signal.Signals
@@ -105,7 +113,8 @@ def test_signal_in_flight_lands_clear_of_the_table(
     assert sent, "the mission never reached " + phase.value
     assert r.stopped_by == sig.name and r.stopped_safely, (r.reason, r.events[-15:])
     assert r.landed and not r.crashed and r.final_phase == "DISARMED"
-    assert not r.carried_to_terminal  # it stopped the mission, it did not finish it
+    if phase != Phase.TERMINAL:
+        assert not r.carried_to_terminal  # it stopped the mission, it did not finish it
     assert any(f"LAND: stop requested ({sig.name})" in e for e in r.events)
     x, y, _ = sent[-1]
     assert abs(x) < 0.2 and abs(y) < 0.2  # at home (the table stands at x = 0.85 m)
