@@ -143,6 +143,18 @@ def test_a_bad_sweep_exits_2_before_anything_trains(tmp_path: Path, capsys) -> N
     assert "--out" in capsys.readouterr().err
 
 
+def test_without_ray_a_sweep_or_eval_on_ray_is_a_clean_error(tmp_path: Path, monkeypatch, capsys):
+    import swooper_rt.distributed as distributed
+
+    monkeypatch.setattr(distributed, "ray_available", lambda: False)
+    path = sweep_file(tmp_path, GOOD)
+    assert cli_main(["train", "--sweep", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert "pip install 'swooper-rt[sweep]'" in capsys.readouterr().err
+    argv = ["eval", "--scenarios", "table1_a", "--trials", "1", "--ray", "local", "--no-progress"]
+    assert cli_main(argv) == 2
+    assert "--ray: needs Ray" in capsys.readouterr().err
+
+
 def test_a_cluster_address_that_does_not_answer_is_refused_quickly(capsys) -> None:
     import socket
 

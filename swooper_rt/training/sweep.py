@@ -516,10 +516,12 @@ def sweep_main(
         _steps(steps, "--steps", "")
     if serial and address is not None:
         raise ConfigError("--serial", "", "runs here, one after another: drop --address")
-    if not _local(address):
-        from swooper_rt.distributed import check_reachable
+    from swooper_rt import distributed
 
-        check_reachable(str(address), "--address")
+    if not serial and not distributed.ray_available():
+        raise ConfigError("--sweep", "", "needs Ray: pip install 'swooper-rt[sweep]' (or --serial)")
+    if not distributed.is_local(address):
+        distributed.check_reachable(str(address), "--address")
     from swooper_rt.evaluation.cli import check_out_dir
 
     sweep = load_sweep(sweep_file)
@@ -530,7 +532,7 @@ def sweep_main(
     done = sum(1 for j in jobs if is_finished(j))
     where = (
         "here, one after another" if serial
-        else f"Ray at {address}" if not _local(address)
+        else f"Ray at {address}" if not distributed.is_local(address)
         else f"a local Ray, {max_parallel or os.cpu_count() or 1} at once"
     )  # fmt: skip
     print(
@@ -551,9 +553,3 @@ def sweep_main(
     for r in failed:
         print(f"sweep: FAILED {r.setting} seed {r.seed}: {r.error}")
     return 1 if failed else 0
-
-
-def _local(address: str | None) -> bool:
-    from swooper_rt.distributed import is_local
-
-    return is_local(address)
