@@ -19,6 +19,7 @@ import logging
 import os
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from swooper_rt import __version__
 from swooper_rt.config import Config, ConfigError, default_config_path, find_config, load_config
@@ -40,6 +41,14 @@ class _JournalFormatter(logging.Formatter):
     def format(self, record: logging.LogRecord) -> str:
         prio = _SYSLOG.get(record.levelno, 6)
         return f"<{prio}>{record.name}: {super().format(record)}"
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line (exit 2): what is wrong, and where the
+    usage is, instead of the whole usage block first."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 def seed_value(text: str) -> int:
@@ -164,7 +173,7 @@ def cmd_hil(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="swooper-rt",
         description="Swooper onboard runtime: the drone daemon, HIL missions and tools.",
     )

@@ -40,9 +40,15 @@ def run(prog: str, *args: str, env: dict | None = None, timeout: float = 60):
 def clean_error(p: subprocess.CompletedProcess, *words: str) -> None:
     assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
     assert "Traceback" not in p.stderr, p.stderr
-    last = p.stderr.strip().splitlines()[-1]
+    # one line (pybullet prints its build banner on import; that line is not ours)
+    lines = [
+        line
+        for line in p.stderr.splitlines()
+        if line.strip() and not line.startswith("pybullet build time")
+    ]
+    assert len(lines) == 1, p.stderr
     for w in words:
-        assert w in last, last
+        assert w in lines[0], lines[0]
 
 
 @pytest.fixture

@@ -200,7 +200,9 @@ def _common_options() -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     common = _common_options()
-    parser = argparse.ArgumentParser(
+    from swooper_rt.cli import OneLineParser
+
+    parser = OneLineParser(
         prog="swooper-ctl", description="Command the Swooper drone.", parents=[common]
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
