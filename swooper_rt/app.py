@@ -17,9 +17,9 @@ from typing import Any
 
 from swooper_rt.clock import Clock, SimClock, WallClock
 from swooper_rt.config import Config
+from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.contract import ActionScaling
 from swooper_rt.control.core import FlightCore, TickResult
-from swooper_rt.control.mission import OperatorCommand
 from swooper_rt.control.pilots import ClassicalPilot, Pilot, PolicyPilot
 from swooper_rt.control.policy import Policy, PolicyError, bundled_policy_path, load_policy
 from swooper_rt.drivers.base import DriverError, FlightController, Gripper, MocapSource
@@ -122,8 +122,9 @@ class Runtime:
     stop: StopControl | None = None
     """The stop requests (SIGTERM, SIGINT) of the last run: a landing in the air."""
 
-    def command(self, name: str, target: tuple[float, float, float, float] | None = None):
-        return self.core.command(OperatorCommand(name, target), self.clock.now())
+    def command(self, kind: Command | str, target: tuple[float, float, float, float] | None = None):
+        """An operator command now (``kind`` by name or enum; ``target`` for a grasp)."""
+        return self.core.command(OperatorCommand(Command(kind), target), self.clock.now())
 
     async def start(self) -> None:
         await self.mocap.start()
@@ -171,7 +172,7 @@ class Runtime:
     async def shutdown(self, tasks: Sequence[asyncio.Task] = ()) -> None:
         """Disarm, gripper failsafe, stop tasks, close drivers. Safe to call twice."""
         with contextlib.suppress(Exception):
-            self.fc.set_rc(self.core.encoder.encode(0.0, [0.0, 0.0, 0.0], False))
+            self.fc.set_rc(self.core.disarmed_channels())
         with contextlib.suppress(Exception):
             self.gripper.failsafe()
         self.loop.stop()

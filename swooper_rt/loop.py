@@ -190,17 +190,8 @@ class ControlLoop:
         except Exception:
             self.stats.step_errors += 1
             log.exception("control step failed at t=%.3f; safe channels sent", t)
-            channels = self.core.safe_channels(t)
+            channels = self.core.safe_channels(t)  # reports the error to the supervisor
             width = None
-            try:
-                self.core.supervisor._add(
-                    self.core.supervisor.assess(t, self.core.estimator.estimate(t), True),
-                    t,
-                    1.0,
-                    "control step error",
-                )
-            except Exception:
-                log.exception("supervisor update after step error failed")
         try:
             self.fc.set_rc(channels)
             if width is not None:

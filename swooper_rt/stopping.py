@@ -88,7 +88,7 @@ class StopControl:
             return False
         if self.state is StopState.NOW:
             return True
-        from swooper_rt.control.mission import FLYING_PHASES
+        from swooper_rt.control.phases import FLYING_PHASES
 
         if r.phase not in FLYING_PHASES and not r.armed:
             if self._t_landed is None:

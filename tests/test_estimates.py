@@ -54,15 +54,15 @@ def test_a_command_holds_its_rates_as_floats_and_as_a_read_only_array() -> None:
 
 
 def test_mission_output_and_setpoint_hold_floats_with_read_only_arrays() -> None:
-    from swooper_rt.control.fallback import Setpoint
-    from swooper_rt.control.mission import MissionOutput, Phase
+    import dataclasses
 
-    out = MissionOutput(Phase.HOVER, np.array([1.0, 2.0, 1.5]), 0.3, [0, 0, 0.5], False, True, 1.0)
-    assert out.position_f == (1.0, 2.0, 1.5) and out.velocity_f == (0.0, 0.0, 0.5)
-    assert type(out.velocity_f[0]) is float
-    assert out.position.tolist() == [1.0, 2.0, 1.5] and out.position is out.position
-    with pytest.raises(ValueError, match="read-only"):
-        out.velocity[0] = 1.0
+    from swooper_rt.control.fallback import Setpoint
+    from swooper_rt.control.mission import MissionOutput
+    from swooper_rt.control.phases import Phase
+
+    out = MissionOutput(Phase.HOVER, (1.0, 2.0, 1.5), 0.3, (0.0, 0.0, 0.5), False, True, 1.0)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        out.position = (0.0, 0.0, 0.0)  # type: ignore[misc]
     sp = Setpoint((0.1, 0.2, 0.3), 1.0)
     assert sp.velocity_f == sp.acceleration_f == (0.0, 0.0, 0.0)
     sp = Setpoint(np.array([1.0, 2.0, 3.0]), 0.0, [1, 2, 3], np.ones(3))
@@ -74,7 +74,7 @@ def test_mission_output_and_setpoint_hold_floats_with_read_only_arrays() -> None
 
 def test_tick_result_builds_its_arrays_on_first_read_and_retimes() -> None:
     from swooper_rt.control.core import TickResult
-    from swooper_rt.control.mission import Phase
+    from swooper_rt.control.phases import Phase
     from swooper_rt.control.safety import Level
 
     obs = [float(i) for i in range(17)]

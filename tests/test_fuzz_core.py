@@ -22,7 +22,7 @@ import pytest
 
 from swooper_rt.app import Runtime
 from swooper_rt.control.core import TickResult
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
 from tests.pointmass import fake_config, fly_until, point_mass_runtime
 

@@ -18,7 +18,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swooper_rt.config import ConfigError, MissionConfig, SafetyConfig, load_config
-from swooper_rt.control.mission import Mission, OperatorCommand, Phase
+from swooper_rt.control.commands import Command, OperatorCommand
+from swooper_rt.control.mission import Mission
+from swooper_rt.control.phases import Phase
 from swooper_rt.geometry import (
     FENCE_MARGIN_M,
     FLOOR_CLEARANCE_M,
@@ -53,7 +55,7 @@ def hovering() -> Mission:
 )
 def test_ground_grasp_command_to_an_unflyable_target_is_refused(target, words) -> None:
     m = hovering()
-    reply = m.command(OperatorCommand("grasp", target))
+    reply = m.command(OperatorCommand(Command.GRASP, target))
     assert not reply.accepted and words in reply.reason, reply.reason
     m.step(3.2, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.HOVER  # nothing moved
@@ -62,21 +64,21 @@ def test_ground_grasp_command_to_an_unflyable_target_is_refused(target, words) -
 def test_a_target_beyond_the_reach_is_refused() -> None:
     m = Mission(MCFG, airspace=Airspace(0.0, (-30, -30, -0.1), (30, 30, 3), 3.0))
     _to_hover(m)
-    reply = m.command(OperatorCommand("grasp", (5.0, 0.0, 0.5, 0.0)))
+    reply = m.command(OperatorCommand(Command.GRASP, (5.0, 0.0, 0.5, 0.0)))
     assert not reply.accepted and "beyond the reach" in reply.reason
 
 
 def test_a_tracked_object_out_of_reach_is_not_approached() -> None:
     m = hovering()
-    assert m.command(OperatorCommand("grasp")).accepted
-    out = m.step(3.1, est([0, 0, 1]), obj([0.8, 0.0, -1.0]), 1)  # tracked under the floor
+    assert m.command(OperatorCommand(Command.GRASP)).accepted
+    m.step(3.1, est([0, 0, 1]), obj([0.8, 0.0, -1.0]), 1)  # tracked under the floor
     assert m.phase == Phase.HOVER
-    assert any("grasp refused" in e and "below the floor" in e for e in out.events)
+    assert any("grasp refused" in e and "below the floor" in e for e in m.take_events())
 
 
 def test_an_object_carried_out_of_the_geofence_aborts_the_approach() -> None:
     m = hovering()
-    m.command(OperatorCommand("grasp"))
+    m.command(OperatorCommand(Command.GRASP))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.APPROACH
     m.step(3.2, est([0.1, 0, 1]), obj([3.5, 0.0, 0.7]), 1)
@@ -90,7 +92,7 @@ coord = st.floats(-60.0, 60.0, allow_nan=False)
 @given(x=coord, y=coord, z=coord)
 def test_every_accepted_target_is_flyable(x: float, y: float, z: float) -> None:
     m = hovering()
-    reply = m.command(OperatorCommand("grasp", (x, y, z, 0.0)))
+    reply = m.command(OperatorCommand(Command.GRASP, (x, y, z, 0.0)))
     plan = grasp_plan((x, y, z), MCFG)
     if not reply.accepted:
         assert reply.reason.startswith("target refused")
@@ -107,7 +109,7 @@ def test_every_accepted_target_is_flyable(x: float, y: float, z: float) -> None:
 @given(x=coord, y=coord, z=coord)
 def test_mission_and_geometry_agree(x: float, y: float, z: float) -> None:
     m = hovering()
-    accepted = m.command(OperatorCommand("grasp", (x, y, z, 0.0))).accepted
+    accepted = m.command(OperatorCommand(Command.GRASP, (x, y, z, 0.0))).accepted
     assert accepted == (grasp_problem(AIR, grasp_plan((x, y, z), MCFG), (0, 0, 1)) is None)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from swooper_rt.app import Runtime
 from swooper_rt.clock import WallClock
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.drivers.fake import PointMassPlant, fake_runtime
 from swooper_rt.ground.ctl import main as ctl_main
 from swooper_rt.ground.wiring import attach_ground_link

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from swooper_rt.config import load_config
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.drivers.base import DriverError
 from swooper_rt.drivers.sitl import (
     MOTOR_FORMAT,
@@ -225,7 +225,7 @@ def test_sitl_smoke_takeoff_hover_five_seconds_within_10_cm_land() -> None:
             assert not session.twin.crashed
             await asyncio.sleep(0.05)
         await asyncio.sleep(1.0)
-        target = rt.core.mission.hold_position.copy()
+        target = np.array(rt.core.mission.hold_position)
         t_end = rt.clock.now() + 5.0
         while rt.clock.now() < t_end:
             errors.append(float(np.linalg.norm(session.twin.truth().position - target)))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from swooper_rt.config import Config, load_config
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.control.safety import Level
 from tests.pointmass import fly_until, point_mass_runtime
 

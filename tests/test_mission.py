@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from swooper_rt.config import MissionConfig
+from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.contract import GRAVITY
-from swooper_rt.control.mission import Mission, OperatorCommand, Phase
+from swooper_rt.control.mission import Mission
+from swooper_rt.control.phases import Phase
 from swooper_rt.estimation.rotations import euler_zyx_to_quat
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 
@@ -50,30 +52,31 @@ OBJ = obj([1.0, 0.0, 0.7], yaw=math.radians(100))
 
 def test_command_rejections_name_the_phase() -> None:
     m = Mission(CFG)
-    r = m.command(OperatorCommand("takeoff"))
+    r = m.command(OperatorCommand(Command.TAKEOFF))
     assert not r.accepted and "IDLE" in r.reason
-    r = m.command(OperatorCommand("arm"), arm_ok=False, arm_reason="mocap not fresh")
+    r = m.command(OperatorCommand(Command.ARM), arm_ok=False, arm_reason="mocap not fresh")
     assert not r.accepted and "mocap not fresh" in r.reason
-    assert not m.command(OperatorCommand("fly")).accepted
-    assert m.command(OperatorCommand("kill")).accepted
+    with pytest.raises(ValueError):
+        Command("fly")  # no such command: the ground link refuses it before it gets here
+    assert m.command(OperatorCommand(Command.KILL)).accepted
 
 
 def test_full_sequence_with_commands() -> None:
     m = Mission(CFG)
     ground = est([0, 0, 0])
-    assert m.command(OperatorCommand("arm")).accepted
+    assert m.command(OperatorCommand(Command.ARM)).accepted
     m.step(0.0, ground, OBJ, 1.0)
     assert m.phase == Phase.ARMED
     # idempotent
-    assert m.command(OperatorCommand("arm")).reason == "already armed"
-    m.command(OperatorCommand("takeoff"))
+    assert m.command(OperatorCommand(Command.ARM)).reason == "already armed"
+    m.command(OperatorCommand(Command.TAKEOFF))
     out = m.step(0.1, ground, OBJ, 1.0)
     assert m.phase == Phase.TAKEOFF and out.armed and not out.use_pilot
     assert out.position[2] < CFG.hover_height_m  # ramped climb
     out = m.step(3.0, est([0, 0, 1.0]), OBJ, 1.0)
     assert m.phase == Phase.HOVER
-    assert m.command(OperatorCommand("takeoff")).accepted is not False  # "already HOVER"
-    m.command(OperatorCommand("grasp"))
+    assert m.command(OperatorCommand(Command.TAKEOFF)).accepted is not False  # "already HOVER"
+    m.command(OperatorCommand(Command.GRASP))
     out = m.step(3.1, est([0, 0, 1.0]), OBJ, 1.0)
     assert m.phase == Phase.APPROACH and out.use_pilot
     # grasp yaw: object at 100 deg, heading 0 -> -80 deg is nearer
@@ -107,12 +110,12 @@ def test_full_sequence_with_commands() -> None:
 
 def test_gripper_open_but_near_is_not_a_grasp() -> None:
     m = Mission(CFG, auto=False)
-    m.command(OperatorCommand("arm"))
+    m.command(OperatorCommand(Command.ARM))
     m.step(0, est([0, 0, 0]), OBJ, 1)
-    m.command(OperatorCommand("takeoff"))
+    m.command(OperatorCommand(Command.TAKEOFF))
     m.step(0.1, est([0, 0, 0]), OBJ, 1)
     m.step(3, est([0, 0, 1]), OBJ, 1)
-    m.command(OperatorCommand("grasp"))
+    m.command(OperatorCommand(Command.GRASP))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     gp = np.array([1.0, 0, 0.7]) + np.array(CFG.grasp_offset_m)
     for k in range(10):
@@ -124,7 +127,7 @@ def test_timed_grasp_when_object_not_tracked() -> None:
     cfg = MissionConfig(grasp_detection="timed", timed_grasp_s=0.3)
     m = Mission(cfg)
     _to_hover(m)
-    m.command(OperatorCommand("grasp"))
+    m.command(OperatorCommand(Command.GRASP))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     gp = np.array([1.0, 0, 0.7]) + np.array(cfg.grasp_offset_m)
     lost = obj([0, 0, 0], valid=False)
@@ -137,16 +140,16 @@ def test_timed_grasp_when_object_not_tracked() -> None:
 
 def _to_hover(m: Mission, at=(0, 0, 1)) -> None:
     """Arm, take off and reach the hover (at ``at``) by t = 3 s."""
-    m.command(OperatorCommand("arm"))
+    m.command(OperatorCommand(Command.ARM))
     m.step(0, est([0, 0, 0]), OBJ, 1)
-    m.command(OperatorCommand("takeoff"))
+    m.command(OperatorCommand(Command.TAKEOFF))
     m.step(0.1, est([0, 0, 0]), OBJ, 1)
     m.step(3, est(at), OBJ, 1)
 
 
 def _to_approach(m: Mission) -> None:
     _to_hover(m)
-    m.command(OperatorCommand("grasp"))
+    m.command(OperatorCommand(Command.GRASP))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.APPROACH
 
@@ -169,23 +172,23 @@ def test_aborts() -> None:
     assert m2.phase == Phase.ABORT and "timeout" in m2.reason
     m3 = Mission(CFG)
     _to_approach(m3)
-    assert m3.command(OperatorCommand("abort")).accepted
+    assert m3.command(OperatorCommand(Command.ABORT)).accepted
     m3.step(3.5, est([0.3, 0, 1]), OBJ, 1)
     assert m3.phase == Phase.ABORT
 
 
 def test_target_override_and_refusal_without_object() -> None:
     m = Mission(CFG)
-    m.command(OperatorCommand("arm"))
+    m.command(OperatorCommand(Command.ARM))
     m.step(0, est([0, 0, 0]), OBJ, 1)
-    m.command(OperatorCommand("takeoff"))
+    m.command(OperatorCommand(Command.TAKEOFF))
     m.step(0.1, est([0, 0, 0]), OBJ, 1)
     m.step(3, est([0, 0, 1]), OBJ, 1)
-    m.command(OperatorCommand("grasp"))
+    m.command(OperatorCommand(Command.GRASP))
     m.step(3.1, est([0, 0, 1]), obj([0, 0, 0], valid=False), 1)
     assert m.phase == Phase.HOVER
-    assert not m.command(OperatorCommand("grasp", (math.nan, 0, 0, 0))).accepted
-    m.command(OperatorCommand("grasp", (2.0, 1.0, 0.5, 0.0)))
+    assert not m.command(OperatorCommand(Command.GRASP, (math.nan, 0, 0, 0))).accepted
+    m.command(OperatorCommand(Command.GRASP, (2.0, 1.0, 0.5, 0.0)))
     out = m.step(3.2, est([0, 0, 1]), obj([0, 0, 0], valid=False), 1)
     assert m.phase == Phase.APPROACH
     np.testing.assert_allclose(out.position, np.array([2.0, 1.0, 0.5]) + CFG.grasp_offset_m)
@@ -208,12 +211,12 @@ def test_autopilot_runs_the_sequence() -> None:
 def test_touchdown_on_a_raised_surface() -> None:
     """Landing where the ground is higher than home (a table): resting is detected."""
     m = Mission(CFG)
-    m.command(OperatorCommand("arm"))
+    m.command(OperatorCommand(Command.ARM))
     m.step(0, est([0, 0, 0]), OBJ, 1)
-    m.command(OperatorCommand("takeoff"))
+    m.command(OperatorCommand(Command.TAKEOFF))
     m.step(0.1, est([0, 0, 0]), OBJ, 1)
     m.step(3, est([0, 0, 1]), OBJ, 1)
-    m.command(OperatorCommand("land"))
+    m.command(OperatorCommand(Command.LAND))
     m.step(3.1, est([0, 0, 1]), OBJ, 1)
     assert m.phase == Phase.LAND
     t = 3.2
@@ -277,7 +280,7 @@ def test_takeoff_waits_for_the_fc_to_arm() -> None:
     assert m.phase == Phase.ARMED
     m.step(1.0, est([0, 0, 0]), OBJ, 1, fc_armed=False)
     assert m.phase == Phase.ARMED  # no take-off while the FC refuses
-    assert not m.command(OperatorCommand("takeoff")).accepted
+    assert not m.command(OperatorCommand(Command.TAKEOFF)).accepted
     m.step(2.5, est([0, 0, 0]), OBJ, 1, fc_armed=False)
     assert m.phase == Phase.DISARMED and "did not arm" in m.reason
 

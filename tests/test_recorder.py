@@ -16,7 +16,7 @@ import pytest
 
 from swooper_rt.app import assemble, choose_pilot
 from swooper_rt.clock import SimClock
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
 from swooper_rt.telemetry.recorder import FlightRecorder, LogError, read_log
 from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, TickSnapshot
@@ -171,7 +171,7 @@ from tests.test_ground_wiring import ground_runtime
 
 rt, _ = ground_runtime(CONFIG_DIR)
 rt.loop.sinks.append(FlightRecorder.open_dir(sys.argv[1], rt.cfg))
-rt.core.mission.auto = True
+rt.core.set_autopilot(True)
 
 
 async def main():

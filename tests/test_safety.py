@@ -9,7 +9,7 @@ import pytest
 
 from swooper_rt.config import EstimationConfig, SafetyConfig
 from swooper_rt.control.contract import GRAVITY
-from swooper_rt.control.safety import Level, Supervisor, arming_check
+from swooper_rt.control.safety import REACTIONS, Fault, Level, Supervisor, arming_check
 from swooper_rt.estimation.rotations import euler_zyx_to_quat
 from swooper_rt.samples import FcStatus, StateEstimate
 
@@ -98,12 +98,40 @@ def test_repeated_soft_faults_escalate_without_reset() -> None:
 
 def test_non_finite_action_and_kill() -> None:
     sup = Supervisor(CFG, ECFG, 1 / 30)
-    s = sup.assess(0.0, est(), True, action_finite=False)
-    assert s.level == Level.HOLD
-    s = sup.kill(0.1)
-    assert s.level == Level.DISARM
+    assert sup.report(Fault.NONFINITE_ACTION, 0.0) == ["safety NOMINAL -> HOLD: non-finite action"]
+    assert sup.level == Level.HOLD
+    assert sup.kill(0.1, "operator kill") == ["safety HOLD -> DISARM: operator kill"]
+    assert sup.level == Level.DISARM
+    assert sup.report(Fault.NONFINITE_ACTION, 0.2) == []  # levels only go up in flight
     sup.reset(1.0)
     assert sup.level == Level.NOMINAL
+
+
+def test_every_fault_has_a_reaction_and_faults_are_counted_by_kind() -> None:
+    assert set(REACTIONS) == set(Fault)
+    sup = Supervisor(CFG, ECFG, 1 / 30)
+    s = sup.assess(0.0, est(mocap_age=0.5, euler=(1.2, 0.0, 0.0)), True)
+    assert s.faults == [Fault.MOCAP_LOST]  # the attitude of a lost mocap is not judged
+    s = sup.assess(0.1, est(euler=(1.2, 0.0, 0.0)), True)
+    assert Fault.TILT in s.faults and any(r.startswith("tilt 69 deg") for r in s.reasons)
+    sup.assess(0.2, est(euler=(1.1, 0.0, 0.0)), True)  # another tilt, other figures
+    assert sup.counts[Fault.TILT] == 2 and sup.counts[Fault.MOCAP_LOST] == 1
+    assert sum(sup.counts.values()) == 3
+
+
+def test_scored_faults_escalate_one_rung_at_a_time() -> None:
+    sup = Supervisor(SafetyConfig(escalate_score=2.0), ECFG, 1 / 30)
+    assert REACTIONS[Fault.STEP_ERROR] is None
+    assert sup.report(Fault.STEP_ERROR, 0.0) == []
+    assert sup.report(Fault.STEP_ERROR, 0.0) == [
+        "safety NOMINAL -> HOLD: escalation: control step error"
+    ]
+    sup.report(Fault.STEP_ERROR, 0.0)
+    sup.report(Fault.STEP_ERROR, 0.0)
+    assert sup.level == Level.LAND
+    for _ in range(4):
+        sup.report(Fault.STEP_ERROR, 0.0)
+    assert sup.level == Level.LAND  # a score never escalates past LAND
 
 
 def test_overrun_burst_counts() -> None:

@@ -23,7 +23,7 @@ pytest.importorskip("pybullet")
 
 from swooper_rt.config import load_config
 from swooper_rt.control.core import TickResult
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.hil.runner import run_mission
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.stopping import SETTLE_S, StopControl, StopState

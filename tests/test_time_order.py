@@ -7,7 +7,7 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from swooper_rt.control.core import time_order
+from swooper_rt.estimation.ordering import time_order
 
 times = st.lists(st.sampled_from([0.0, 0.01, 0.02, 0.03, math.inf]), max_size=12)
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import ClassVar, Protocol
 
 import numpy as np
@@ -17,11 +18,23 @@ import numpy as np
 from swooper_rt.config import FallbackConfig
 from swooper_rt.control.contract import ActionScaling, encode_action
 from swooper_rt.control.fallback import FallbackController, Setpoint
-from swooper_rt.control.mission import MissionOutput, Phase
+from swooper_rt.control.mission import MissionOutput
+from swooper_rt.control.phases import Phase
 from swooper_rt.control.policy import Policy
 from swooper_rt.estimates import Vec3
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist3, norm3
+
+
+class PilotKind(StrEnum):
+    """Who flew a tick: the grasp pilots, the fallback controller, the blind descent, or
+    nobody (disarmed)."""
+
+    POLICY = "policy"
+    CLASSICAL = "classical"
+    FALLBACK = "fallback"
+    BLIND = "blind"
+    OFF = "off"
 
 
 @dataclass(slots=True, init=False)
@@ -54,7 +67,7 @@ class PilotInput:
 
 
 class Pilot(Protocol):
-    name: str
+    name: PilotKind
 
     def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
         """Called when the pilot takes over (bumpless hand-over)."""
@@ -68,7 +81,7 @@ class Pilot(Protocol):
 class PolicyPilot:
     """The learned MLP: action = network(observation)."""
 
-    name = "policy"
+    name = PilotKind.POLICY
 
     def __init__(self, policy: Policy) -> None:
         self.policy = policy
@@ -142,7 +155,7 @@ class ClassicalPilot:
     fallback controller's cascaded loops track the trajectory with feed-forward.
     """
 
-    name = "classical"
+    name = PilotKind.CLASSICAL
     PARAMETERS: ClassVar[tuple[str, ...]] = (
         "speed_mps", "lead_m", "close_lead_s", "overshoot_m", "brake_m", "settle_m",
         "settle_max_s", "pregrasp_speed_mps", "carry_speed_mps",
@@ -292,7 +305,7 @@ class ClassicalPilot:
 
     def act(self, inp: PilotInput) -> np.ndarray:
         m, est, t = inp.mission, inp.est, inp.t
-        goal = m.position_f
+        goal = m.position
         if m.phase in (Phase.APPROACH, Phase.GRASP):
             if self._plan is None:
                 self._plan = self._make_plan(t, est, goal, m.yaw)

@@ -10,19 +10,21 @@ dead-reckoned one; levels reset when the drone is disarmed on the ground)::
     BLIND_DESCENT  mocap lost: level, dead-reckoned vertical descent on the estimated hover thrust
     DISARM         motors off now (kill, or landed/blind descent over)
 
-Each fault either escalates at once (a hard limit: geofence, tilt, speed,
-non-finite action, mocap lost) or adds to a score that decays at
-``score_decay_per_s``; when the score reaches ``escalate_score`` the level goes
-up one rung and the score restarts. Scores decay; they do not reset on one good
-sample. Every transition is reported with its reasons.
+Each :class:`Fault` either escalates at once to the level :data:`REACTIONS` gives (a
+hard limit: geofence, tilt, speed, non-finite action, mocap lost) or adds one to a score
+that decays at ``score_decay_per_s``; when the score reaches ``escalate_score`` the
+level goes up one rung and the score restarts. Scores decay; they do not reset on one
+good sample. Every transition is reported with its reasons, and faults are counted by
+kind (:attr:`Supervisor.counts`).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
-from enum import IntEnum
+from dataclasses import dataclass, field
+from enum import IntEnum, StrEnum
+from typing import Final
 
 import numpy as np
 
@@ -39,28 +41,58 @@ class Level(IntEnum):
     DISARM = 4
 
 
-@dataclass(slots=True, init=False)
+class Fault(StrEnum):
+    """What the supervisor reacts to (the value is the log's wording)."""
+
+    MOCAP_LOST = "mocap lost"
+    MOCAP_STALE = "mocap stale"
+    IMU_STALE = "IMU stale"
+    FC_LINK_DOWN = "flight controller link down"
+    NONFINITE_ACTION = "non-finite action"
+    NONFINITE_ESTIMATE = "non-finite estimate"
+    GEOFENCE_BREACH = "geofence breach"
+    TILT = "tilt"
+    SPEED = "speed"
+    OVERRUN_BURST = "loop overruns"
+    STEP_ERROR = "control step error"
+    STOP_REQUESTED = "stop requested"
+    """SIGTERM or SIGINT in the air: a controlled landing, then the daemon stops."""
+    KILL = "kill"
+    DESCENT_OVER = "blind descent over"
+    """The blind descent touched down (or timed out): motors off."""
+
+
+REACTIONS: Final[dict[Fault, Level | None]] = {
+    Fault.MOCAP_LOST: Level.BLIND_DESCENT,
+    Fault.MOCAP_STALE: None,
+    Fault.IMU_STALE: None,
+    Fault.FC_LINK_DOWN: Level.LAND,
+    Fault.NONFINITE_ACTION: Level.HOLD,
+    Fault.NONFINITE_ESTIMATE: Level.BLIND_DESCENT,
+    Fault.GEOFENCE_BREACH: Level.LAND,
+    Fault.TILT: Level.HOLD,
+    Fault.SPEED: Level.HOLD,
+    Fault.OVERRUN_BURST: None,
+    Fault.STEP_ERROR: None,
+    Fault.STOP_REQUESTED: Level.LAND,
+    Fault.KILL: Level.DISARM,
+    Fault.DESCENT_OVER: Level.DISARM,
+}
+"""The level each fault raises the ladder to at once; None: one point of escalation score."""
+
+
+@dataclass(slots=True)
 class SafetyState:
     """One tick's assessment."""
 
     level: Level
-    reasons: list[str]
+    faults: list[Fault] = field(default_factory=list)
     """Faults seen this tick (empty when all is well)."""
-    transitions: list[str]
+    reasons: list[str] = field(default_factory=list)
+    """The same, worded with their figures for the log."""
+    transitions: list[str] = field(default_factory=list)
     """Level changes this tick, with reasons, for the log."""
-    score: float
-
-    def __init__(
-        self,
-        level: Level,
-        reasons: list[str] | None = None,
-        transitions: list[str] | None = None,
-        score: float = 0.0,
-    ) -> None:
-        self.level = level
-        self.reasons = [] if reasons is None else reasons
-        self.transitions = [] if transitions is None else transitions
-        self.score = score
+    score: float = 0.0
 
 
 def arming_check(
@@ -125,8 +157,8 @@ class Supervisor:
         self._t_last: float | None = None
         self._overruns: list[float] = []
         self.t_level = 0.0
-        self.counts: dict[str, int] = {}
-        self._required: list[str] = []
+        self.counts: dict[Fault, int] = dict.fromkeys(Fault, 0)
+        """How often each fault was seen (in flight: each tick it lasts counts)."""
 
     def reset(self, t: float) -> None:
         """Back to NOMINAL; only when disarmed on the ground."""
@@ -135,32 +167,23 @@ class Supervisor:
         self.t_level = t
         self._overruns.clear()
 
-    def _raise(self, state: SafetyState, level: Level, t: float, reason: str) -> None:
-        if level > self.level:
-            state.transitions.append(f"safety {self.level.name} -> {level.name}: {reason}")
-            self.level = level
-            self.t_level = t
-            self.score = 0.0
-
-    def require(self, level: Level, t: float, reason: str) -> None:
-        """Raise the ladder to at least ``level`` from outside the tick (a stop request);
-        the next :meth:`assess` reports the transition."""
+    def report(self, fault: Fault, t: float, reason: str | None = None) -> list[str]:
+        """One fault seen at ``t`` outside :meth:`assess` (a bad pilot action, a step error,
+        a kill, a stop request); ``reason`` words it for the log (default: the fault's
+        name). Returns the level transitions it caused."""
         state = SafetyState(self.level)
-        self._raise(state, level, t, reason)
-        self._required += state.transitions
+        self._fault(state, fault, t, fault.value if reason is None else reason)
+        return state.transitions
 
-    def kill(self, t: float, reason: str = "kill") -> SafetyState:
-        state = SafetyState(self.level, [reason])
-        self._raise(state, Level.DISARM, t, reason)
-        state.level = self.level
-        return state
+    def kill(self, t: float, reason: str = "kill") -> list[str]:
+        """Disarm now (an operator kill); the transitions, as :meth:`report`."""
+        return self.report(Fault.KILL, t, reason)
 
     def assess(
         self,
         t: float,
         est: StateEstimate,
         flying: bool,
-        action_finite: bool = True,
         overrun: bool = False,
         fc: FcStatus | None = None,
     ) -> SafetyState:
@@ -170,20 +193,12 @@ class Supervisor:
         self._t_last = t
         self.score = max(0.0, self.score - cfg.score_decay_per_s * dt)
         state = SafetyState(self.level)
-        if self._required:
-            state.transitions += self._required
-            self._required = []
-        reasons = state.reasons
         if overrun:
             self._overruns.append(t)
         if self._overruns and t - self._overruns[0] > 1.0:
             self._overruns = [x for x in self._overruns if t - x <= 1.0]
         if not flying:
-            if not action_finite:
-                reasons.append("non-finite action")
-            state.level = self.level
             return state
-
         if (
             self.level == Level.BLIND_DESCENT
             and est.valid
@@ -193,50 +208,52 @@ class Supervisor:
             state.transitions.append("safety BLIND_DESCENT -> LAND: mocap back")
             self.level = Level.LAND
             self.t_level = t
-        if est.mocap_age > cfg.mocap_lost_s:
-            reasons.append(f"mocap lost ({est.mocap_age:.2f} s)")
-            self._raise(state, Level.BLIND_DESCENT, t, reasons[-1])
-        elif est.mocap_age > ecfg.mocap_timeout_s:
-            reasons.append(f"mocap stale ({est.mocap_age:.2f} s)")
-            self._add(state, t, 1.0, reasons[-1])
+        age = est.mocap_age
+        if age > cfg.mocap_lost_s:
+            self._fault(state, Fault.MOCAP_LOST, t, f"mocap lost ({age:.2f} s)")
+        elif age > ecfg.mocap_timeout_s:
+            self._fault(state, Fault.MOCAP_STALE, t, f"mocap stale ({age:.2f} s)")
         if est.imu_age > ecfg.imu_timeout_s:
-            reasons.append(f"IMU stale ({est.imu_age:.2f} s)")
-            self._add(state, t, 1.0, reasons[-1])
+            self._fault(state, Fault.IMU_STALE, t, f"IMU stale ({est.imu_age:.2f} s)")
         if fc is not None and not fc.link_ok:
-            reasons.append("flight controller link down")
-            self._raise(state, Level.LAND, t, reasons[-1])
-        if not action_finite:
-            reasons.append("non-finite action")
-            self._raise(state, Level.HOLD, t, reasons[-1])
+            self._fault(state, Fault.FC_LINK_DOWN, t, Fault.FC_LINK_DOWN.value)
         px, py, pz = est.position_f
         vx, vy, vz = est.velocity_f
         if not math.isfinite(px + py + pz + vx + vy + vz):
-            reasons.append("non-finite estimate")
-            self._raise(state, Level.BLIND_DESCENT, t, reasons[-1])
-        elif est.mocap_age <= cfg.mocap_lost_s:
+            self._fault(state, Fault.NONFINITE_ESTIMATE, t, Fault.NONFINITE_ESTIMATE.value)
+        elif age <= cfg.mocap_lost_s:
             if not inside_geofence(est.position_f, cfg):
-                reasons.append("geofence breach")
-                self._raise(state, Level.LAND, t, reasons[-1])
+                self._fault(state, Fault.GEOFENCE_BREACH, t, Fault.GEOFENCE_BREACH.value)
             tilt = tilt_deg(est.euler_f)
             if tilt > cfg.max_tilt_deg:
-                reasons.append(f"tilt {tilt:.0f} deg")
-                self._raise(state, Level.HOLD, t, reasons[-1])
+                self._fault(state, Fault.TILT, t, f"tilt {tilt:.0f} deg")
             speed = math.sqrt(vx * vx + vy * vy + vz * vz)
             if speed > cfg.max_speed_mps:
-                reasons.append(f"speed {speed:.1f} m/s")
-                self._raise(state, Level.HOLD, t, reasons[-1])
+                self._fault(state, Fault.SPEED, t, f"speed {speed:.1f} m/s")
         if len(self._overruns) >= cfg.overrun_burst:
-            reasons.append(f"{len(self._overruns)} loop overruns in 1 s")
-            self._add(state, t, 1.0, reasons[-1])
+            n = len(self._overruns)
+            self._fault(state, Fault.OVERRUN_BURST, t, f"{n} loop overruns in 1 s")
             self._overruns.clear()
-        for r in reasons:
-            key = r.split(" (")[0].split(" 0")[0]
-            self.counts[key] = self.counts.get(key, 0) + 1
         state.level = self.level
         state.score = self.score
         return state
 
-    def _add(self, state: SafetyState, t: float, amount: float, reason: str) -> None:
-        self.score += amount
-        if self.score >= self.cfg.escalate_score and self.level < Level.LAND:
-            self._raise(state, Level(self.level + 1), t, f"escalation: {reason}")
+    def _fault(self, state: SafetyState, fault: Fault, t: float, reason: str) -> None:
+        state.faults.append(fault)
+        state.reasons.append(reason)
+        self.counts[fault] += 1
+        level = REACTIONS[fault]
+        if level is None:
+            self.score += 1.0
+            if self.score >= self.cfg.escalate_score and self.level < Level.LAND:
+                self._raise(state, Level(self.level + 1), t, f"escalation: {reason}")
+        else:
+            self._raise(state, level, t, reason)
+        state.level = self.level
+
+    def _raise(self, state: SafetyState, level: Level, t: float, reason: str) -> None:
+        if level > self.level:
+            state.transitions.append(f"safety {self.level.name} -> {level.name}: {reason}")
+            self.level = level
+            self.t_level = t
+            self.score = 0.0

@@ -18,6 +18,7 @@ import numpy as np
 from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation import gates
 from swooper_rt.estimation.kalman import ConstantVelocityKF
+from swooper_rt.estimation.ordering import time_key, time_order
 from swooper_rt.estimation.rotations import (
     body_rates_from_quats,
     quat_to_euler_zyx,
@@ -116,6 +117,20 @@ class Estimator:
         self._accel: tuple[float, ...] = ZERO3
 
     # ------------------------------------------------------------------ inputs
+
+    def ingest(self, mocap: list[PoseSample], imu: list[ImuSample]) -> list[ImuSample]:
+        """One tick's samples, merged in time order (each pose is predicted with the IMU
+        sample current at its time); returns the IMU samples accepted, the only ones
+        that may drive anything else (throttle estimation, the inertial tracker)."""
+        accepted: list[ImuSample] = []
+        n_mocap = len(mocap)
+        times = [time_key(s.t) for s in mocap], [time_key(s.t) for s in imu]
+        for k in time_order(*times):
+            if k < n_mocap:
+                self.add_mocap(mocap[k])
+            elif self.add_imu(imu[k - n_mocap]):
+                accepted.append(imu[k - n_mocap])
+        return accepted
 
     def add_mocap(self, sample: PoseSample) -> bool:
         """Gate one pose and route it by body name; True when accepted."""

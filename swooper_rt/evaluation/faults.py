@@ -20,7 +20,7 @@ Kinds (each acts only at the boundary the real fault would hit):
   observation of NaN.
 - ``geofence_shrink``: the supervisor's geofence shrinks so that the drone is
   ``margin_m`` outside it (x max moves behind the drone).
-- ``kill``: operator kill (``OperatorCommand("kill")``).
+- ``kill``: operator kill (``OperatorCommand(Command.KILL)``).
 - ``object_knocked_over``: the object is tipped onto its side.
 - ``servo_stuck_open``: the gripper ignores every command and stays open.
 - ``overrun_burst``: every tick is reported as a loop overrun.
@@ -45,8 +45,9 @@ from typing import Any, Literal
 import numpy as np
 
 from swooper_rt.config import ConfigError, _read_yaml, convert, rng
+from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.core import TickResult
-from swooper_rt.control.mission import OperatorCommand, Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.control.pilots import Pilot, PilotInput
 from swooper_rt.hil.scenario import DropoutWindow, Scenario, find_scenario, load_scenario
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, StateEstimate
@@ -341,15 +342,13 @@ class FaultInjector:
         elif self._pilot is not None:
             self._pilot.active = True
         elif kind == "geofence_shrink":
-            sup = rt.core.supervisor
-            g = sup.cfg.geofence
+            g = rt.cfg.safety.geofence
             x = float(r.estimate.position[0])
             new_max = (x - spec.margin_m, *g.max[1:])
             new_min = (min(g.min[0], new_max[0] - 1.0), *g.min[1:])
-            fence = dataclasses.replace(g, min=new_min, max=new_max)
-            sup.cfg = dataclasses.replace(sup.cfg, geofence=fence)
+            rt.core.set_geofence(dataclasses.replace(g, min=new_min, max=new_max))
         elif kind == "kill":
-            rt.core.command(OperatorCommand("kill"), r.t)
+            rt.core.command(OperatorCommand(Command.KILL), r.t)
         elif kind == "object_knocked_over":
             tip_object(twin)
         elif self._gripper is not None:

@@ -15,18 +15,18 @@ from typing import Any
 import numpy as np
 
 from swooper_rt.app import Runtime
-from swooper_rt.control.mission import OperatorCommand
+from swooper_rt.control import commands
 from swooper_rt.ground.protocol import Command, Reply
 from swooper_rt.ground.server import CommandServer
 
 
-def operator_command(cmd: Command) -> OperatorCommand:
+def operator_command(cmd: Command) -> commands.OperatorCommand:
     """The core's command for a validated ground command (grasp target: m, world; yaw rad)."""
     target = None
     if cmd.target is not None:
         x, y, z = cmd.target.position
         target = (float(x), float(y), float(z), float(cmd.target.yaw))
-    return OperatorCommand(cmd.name, target)
+    return commands.OperatorCommand(commands.Command(cmd.name), target)
 
 
 def command_handler(rt: Runtime):
@@ -46,15 +46,17 @@ def _vec(v: np.ndarray | None) -> list[float] | None:
 def runtime_status(rt: Runtime) -> dict[str, Any]:
     """Phase, safety, battery, estimate, rates, OTE and loop timing (SI, world / body FLU)."""
     last = rt.loop.last
-    fc = rt.core.fc_status
-    est = last.estimate if last is not None else rt.core.estimator.estimate(rt.clock.now())
+    now = rt.clock.now()
+    core = rt.core.status(now)
+    fc = core.fc
+    est = last.estimate if last is not None else core.estimate
     status: dict[str, Any] = {
-        "t": float(last.t) if last is not None else rt.clock.now(),
-        "phase": rt.core.mission.phase.value,
-        "safety_level": rt.core.supervisor.level.name,
+        "t": float(last.t) if last is not None else now,
+        "phase": core.phase.value,
+        "safety_level": core.level.name,
         "safety_reasons": list(last.reasons) if last is not None else [],
         "armed": bool(last.armed) if last is not None else False,
-        "pilot": last.pilot if last is not None else "off",
+        "pilot": str(last.pilot) if last is not None else "off",
         "battery_v": fc.battery_v if fc is not None else None,
         "fc_link_ok": fc.link_ok if fc is not None else False,
         "estimate_valid": bool(est.valid),
@@ -65,8 +67,8 @@ def runtime_status(rt: Runtime) -> dict[str, Any]:
         "rates_cmd_radps": _vec(last.command.rates) if last is not None else None,
         "thrust_cmd_mps2": float(last.command.thrust) if last is not None else None,
         "throttle": float(last.throttle) if last is not None else None,
-        "ote_gain": float(rt.core.ote.gain),
-        "ote_hover_throttle": float(rt.core.ote.hover_throttle),
+        "ote_gain": core.ote_gain,
+        "ote_hover_throttle": core.ote_hover_throttle,
         "loop": {
             k: (None if isinstance(v, float) and not math.isfinite(v) else v)
             for k, v in rt.loop.stats.summary().items()

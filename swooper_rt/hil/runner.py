@@ -31,7 +31,7 @@ from swooper_rt.app import Runtime, assemble, choose_pilot
 from swooper_rt.clock import SimClock, WallClock, run_realtime
 from swooper_rt.config import Config, ConfigError, default_config_path, find_config, load_config
 from swooper_rt.control.core import TickResult
-from swooper_rt.control.mission import FLYING_PHASES, Phase
+from swooper_rt.control.phases import FLYING_PHASES, Phase
 from swooper_rt.hil.drivers import TwinFlightController, TwinGripper, TwinMocap
 from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
 from swooper_rt.hil.twin import Twin
@@ -161,7 +161,7 @@ def build_hil_runtime(
         sinks=sinks,
         measure_overruns=realtime,
     )
-    rt.core.mission.set_terminal(scenario.terminal_point(cfg.mission))
+    rt.core.set_terminal(scenario.terminal_point(cfg.mission))
     if isinstance(clock, SimClock):
         clock.add_advance_hook(lambda a, b: twin.step_to(b))
     else:

@@ -224,7 +224,7 @@ class SitlSession:
             choice,
             auto=auto,
         )
-        rt.core.mission.set_terminal(self.scenario.terminal_point(cfg.mission))
+        rt.core.set_terminal(self.scenario.terminal_point(cfg.mission))
 
         async def pump() -> None:
             while not proxy.done:
@@ -358,7 +358,7 @@ def fly_sitl(
                     return
                 t_start = rt.clock.now()
                 if script is None:
-                    rt.core.mission.auto = True
+                    rt.core.set_autopilot(True)
                     await asyncio.Event().wait()
                 else:
                     try:

@@ -445,7 +445,7 @@ def run_wire_mission(
             auto=True,
             sinks=sinks,
         )
-        rt.core.mission.set_terminal(scenario.terminal_point(wcfg.mission))
+        rt.core.set_terminal(scenario.terminal_point(wcfg.mission))
         watch = _Watch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]
         t_start = 0.0
 

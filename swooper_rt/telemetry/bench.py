@@ -19,7 +19,7 @@ import numpy as np
 from swooper_rt.app import assemble, choose_pilot
 from swooper_rt.clock import SimClock
 from swooper_rt.config import default_config_path, load_config
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
 from swooper_rt.telemetry.recorder import FlightRecorder
 from swooper_rt.telemetry.rerun_sink import RerunSink, measure_call_overhead, open_stream

@@ -53,12 +53,14 @@ from swooper_rt.control.contract import (
     ActionScaling,
     build_observation_batch,
 )
-from swooper_rt.control.mission import MissionOutput, Phase
+from swooper_rt.control.mission import MissionOutput
+from swooper_rt.control.phases import Phase
 from swooper_rt.control.pilots import ClassicalPilot, PilotInput
 from swooper_rt.estimation.rotations import euler_zyx_to_quat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.training.config import TrainingConfig, action_scaling, load_training_config
 from swooper_rt.training.env import SwoopVecEnv
+from swooper_rt.vecmath import vec3
 
 PHASES = (Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL, Phase.ABORT)
 """``BatchMission`` phase codes 0..4 -> the runtime's phases."""
@@ -127,7 +129,6 @@ class ExpertFleet:
         pd, yd = env._desired()
         frame = observation_frame(env)
         out = np.empty((env.num_envs, ACT_DIM))
-        zero3 = np.zeros(3)
         for i, pilot in enumerate(self.pilots):
             t = float(env.t[i])
             est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(frame[i]), t)
@@ -140,15 +141,15 @@ class ExpertFleet:
             )
             mo = MissionOutput(
                 phase=PHASES[int(m.phase[i])],
-                position=pd[i].copy(),
+                position=vec3(pd[i]),
                 yaw=float(yd[i]),
-                velocity=zero3,
+                velocity=(0.0, 0.0, 0.0),
                 use_pilot=True,
                 armed=True,
                 gripper=1.0,
-                object_position=obj_pos,
+                object_position=vec3(obj_pos),
                 object_yaw=oyaw,
-                terminal=m.terminal[i].copy(),
+                terminal=vec3(m.terminal[i]),
             )
             inp = PilotInput(t, est, obj, mo, obs[i].astype(float), env.prev_action[i].copy())
             out[i] = pilot.act(inp)
