@@ -273,14 +273,14 @@ def bench_machine_interruptions(seconds: float, tick_us: float) -> dict[str, flo
 
 
 TICK_STAGES: tuple[tuple[str, str, str], ...] = (
-    ("estimator: samples in (gates, Kalman)", "core", "_ingest"),
+    ("estimator: samples in (gates, Kalman)", "estimator", "ingest"),
     ("estimator: state out", "estimator", "estimate"),
     ("estimator: object out", "estimator", "object_estimate"),
-    ("inertial tracker", "core", "_track_inertial"),
+    ("inertial tracker", "inertial", "track"),
     ("arming check", "core", "arm_check"),
     ("safety supervisor", "supervisor", "assess"),
     ("mission", "mission", "step"),
-    ("pilot / fallback (incl. action codec)", "core", "_decide"),
+    ("observation, pilot / fallback / blind descent", "core", "_fly"),
     ("OTE update", "ote", "update"),
     ("RC encode", "encoder", "encode"),
 )
@@ -298,8 +298,9 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
     ticks = 0
     for _ in range(repeats):
         core = fresh_core(cfg, "classical")
-        owners = {"core": core, "estimator": core.estimator, "supervisor": core.supervisor,
-                  "mission": core.mission, "ote": core.ote, "encoder": core.encoder}  # fmt: skip
+        owners = {"core": core, "estimator": core.estimator, "inertial": core.inertial,
+                  "supervisor": core.supervisor, "mission": core.mission, "ote": core.ote,
+                  "encoder": core.encoder}  # fmt: skip
         for label, owner, method in TICK_STAGES:
             obj = owners[owner]
             fn = getattr(obj, method)
@@ -318,7 +319,7 @@ def bench_tick_stages(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, f
             total += clock() - t0
             ticks += 1
     out = {label: 1e6 * v / ticks for label, v in spent.items()}
-    # arm_check and _decide run inside step; the fallback runs inside _decide
+    # every stage runs inside step (arm_check inside the mission stage's caller)
     out["rest of step"] = 1e6 * total / ticks - sum(out.values())
     out["whole step (timed stages)"] = 1e6 * total / ticks
     return out

@@ -66,6 +66,20 @@ class ActionScaling:
             "rate_scale": list(self.rate_scale),
         }
 
+    def limit(self, cmd: CtbrCommand) -> CtbrCommand:
+        """``cmd`` limited to what a normalised action in [-1, 1] can express: thrust to
+        ``thrust_offset +- thrust_scale`` (m/s^2), each body rate to ``+-rate_scale``
+        (rad/s), the gripper to [-1, 1]. A command another controller applies in the
+        policy's place is limited so, so that ``a_{t-1}`` is the action actually applied."""
+        t0, ts = self.thrust_offset, self.thrust_scale
+        r0, r1, r2 = cmd.rates_f
+        s0, s1, s2 = self.rate_scale
+        return CtbrCommand(
+            clamp(cmd.thrust, t0 - ts, t0 + ts),
+            (clamp(r0, -s0, s0), clamp(r1, -s1, s1), clamp(r2, -s2, s2)),
+            clamp(cmd.gripper, -1.0, 1.0),
+        )
+
     @classmethod
     def from_dict(cls, d: dict) -> ActionScaling:
         rs = tuple(float(x) for x in d["rate_scale"])

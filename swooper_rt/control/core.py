@@ -48,7 +48,7 @@ from swooper_rt.control.phases import FLYING_PHASES, Phase
 from swooper_rt.control.pilots import Pilot, PilotInput, PilotKind
 from swooper_rt.control.rc import RcEncoder
 from swooper_rt.control.safety import Fault, Level, SafetyState, Supervisor, arming_check
-from swooper_rt.estimates import frozen_array
+from swooper_rt.estimates import Vec3, frozen_array
 from swooper_rt.estimation.estimator import Estimator
 from swooper_rt.estimation.inertial import InertialTracker
 from swooper_rt.geometry import Airspace
@@ -228,16 +228,18 @@ class CoreStatus:
 
 @dataclass(frozen=True, slots=True)
 class Flight:
-    """What one tick flies: the command, the applied action (normalised floats, ``a_t``),
-    the pilot's raw output (NaN when no pilot flew), the observation it saw (floats or the
-    array it was given), who flew, the desired pose and the events of the choice."""
+    """What one tick flies: the command (SI), the applied action (normalised floats,
+    ``a_t``), the pilot's raw output (NaN when no pilot flew), the observation (the array a
+    pilot was given, else floats), who flew, and the desired position (m, world) and yaw
+    (rad) flown toward."""
 
     command: CtbrCommand
     action: list[float]
     raw: np.ndarray
     observation: np.ndarray | Floats
     pilot: PilotKind
-    mission: MissionOutput
+    position: Vec3
+    yaw: float
 
 
 NO_RATES = (0.0, 0.0, 0.0)
@@ -245,6 +247,7 @@ NO_RATES = (0.0, 0.0, 0.0)
 
 _NO_RAW: Final = frozen_array((math.nan,) * ACT_DIM)
 """The raw action of a tick the fallback flew (no pilot output): read-only, shared."""
+GRASP_PILOTS: Final = frozenset({PilotKind.POLICY, PilotKind.CLASSICAL})
 
 
 class FlightCore:
@@ -287,7 +290,8 @@ class FlightCore:
         """Frame of the observation's ``p - p_d`` and ``v``: the policy file's ``obs_frame``."""
         self.nonfinite_actions = 0
         self.step_errors = 0
-        self._pilot_active = False
+        self._flown = PilotKind.OFF
+        """Who flew the last tick (hand-overs start bumpless)."""
         self._pending_events: list[str] = []
         self._last_armed = False
         self._last_channels = self.encoder.encode(0.0, NO_RATES, False)
@@ -395,22 +399,35 @@ class FlightCore:
         # pick the pilot
         flight = self._fly(t, est, obj, out, events)
         # encode
-        cmd = flight.command
         armed = out.armed and self.supervisor.level < Level.DISARM
+        throttle, channels = self._encode(t, flight.command, armed, out.phase, est, imu)
+        self.prev_action, self.last_command = flight.action, flight.command
+        events += self.mission.take_events()
+        return self._result(t, out.phase, flight, est, obj, safety, events, armed, channels,
+                            throttle, mocap, imu, gripper_width)  # fmt: skip
+
+    def _encode(
+        self,
+        t: float,
+        cmd: CtbrCommand,
+        armed: bool,
+        phase: Phase,
+        est: StateEstimate,
+        imu: list[ImuSample],
+    ) -> tuple[float, list[int]]:
+        """Thrust -> throttle by OTE (which learns from this tick's IMU samples in free
+        flight), body rates -> sticks: the mixer throttle and the RC channels (µs)."""
         airborne = est.position_f[2] - self.mission.home[2] > AIRBORNE_M
         # the thrust model holds only in free flight: not resting on the ground or a table
-        in_flight = armed and out.phase in FLYING_PHASES and airborne
+        in_flight = armed and phase in FLYING_PHASES and airborne
         in_flight = in_flight and cmd.thrust > FREE_FLIGHT_THRUST
         for s in imu:
             self.ote.update(s.t, float(s.accel[2]), in_flight)
         throttle = self.ote.throttle_for(cmd.thrust) if armed else 0.0
         self.ote.record_command(t, throttle)
         channels = self.encoder.encode(throttle, cmd.rates_f, armed)
-        self.prev_action, self.last_command = flight.action, cmd
         self._last_armed, self._last_channels = armed, channels
-        events += self.mission.take_events()
-        return self._result(t, flight, est, obj, safety, events, armed, channels, throttle,
-                            mocap, imu, gripper_width)  # fmt: skip
+        return throttle, channels
 
     def _assess(
         self, t: float, est: StateEstimate, flying: bool, overrun: bool, events: list[str]
@@ -463,27 +480,36 @@ class FlightCore:
         out: MissionOutput,
         events: list[str],
     ) -> Flight:
-        """Who flies this tick, and what they command."""
-        if not self._pilot_active and math.isfinite(est.euler_f[2]):
+        """Who flies this tick, and what they command (see module docstring, step 4)."""
+        obs = self._observation(est, out)
+        level = self.supervisor.level
+        if out.phase not in FLYING_PHASES:
+            # on the ground: motors at idle (Betaflight refuses to arm with throttle up)
+            self.blind.reset()
+            return self._idle(out, obs, out.gripper)
+        if level == Level.BLIND_DESCENT:
+            flight = self._blind_descent(t, out, obs, events)
+            if self.supervisor.level == Level.DISARM:  # touched down: motors off now
+                return self._idle(out, obs, flight.command.gripper)
+            return flight
+        self.blind.reset()
+        if out.use_pilot and self.pilot is not None and level == Level.NOMINAL:
+            flight = self._pilot_flight(t, est, obj, out, obs, events)
+            if flight is not None:
+                return flight
+            hold = Setpoint(est.position_f, est.euler_f[2])  # the abort's hover where it is
+            return self._fallback_flight(t, est, hold, out.gripper, obs, events)
+        setpoint = Setpoint(out.position, out.yaw, out.velocity)
+        return self._fallback_flight(t, est, setpoint, out.gripper, obs, events)
+
+    def _observation(self, est: StateEstimate, out: MissionOutput) -> list[float]:
+        """The policy's observation this tick (recorded every tick, read by a policy)."""
+        if self._flown not in GRASP_PILOTS and math.isfinite(est.euler_f[2]):
             self.policy_frame_yaw = est.euler_f[2]
         frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
-        obs_f = observation_values(est, out.position, out.yaw, self.prev_action, frame_yaw)
-        flight = self._decide(t, est, obj, out, obs_f, events)
-        if self.supervisor.level == Level.BLIND_DESCENT and out.phase in FLYING_PHASES:
-            flight = self._blind_descent(t, flight, events)
-        else:
-            self.blind.reset()
-        armed = out.armed and self.supervisor.level < Level.DISARM
-        if out.phase not in FLYING_PHASES or not armed:
-            # on the ground (Betaflight refuses to arm with throttle up) or disarmed: idle
-            gripper = out.gripper if out.phase not in FLYING_PHASES else flight.command.gripper
-            cmd = CtbrCommand(0.0, NO_RATES, gripper)
-            kind = flight.pilot if armed else PilotKind.OFF
-            flight = Flight(cmd, encode_action_values(cmd, self.scaling), flight.raw,
-                            flight.observation, kind, flight.mission)  # fmt: skip
-        return flight
+        return observation_values(est, out.position, out.yaw, self.prev_action, frame_yaw)
 
-    def _decide(
+    def _pilot_flight(
         self,
         t: float,
         est: StateEstimate,
@@ -491,41 +517,54 @@ class FlightCore:
         out: MissionOutput,
         obs_f: list[float],
         events: list[str],
-    ) -> Flight:
-        """The grasp pilot's flight when it may fly and its action is good, else the
-        fallback's."""
+    ) -> Flight | None:
+        """The grasp pilot's flight; None when its action is not 5 finite numbers: then the
+        fault is reported (HOLD, latched) and the mission aborts."""
         pilot = self.pilot
-        if out.use_pilot and pilot is not None and self.supervisor.level == Level.NOMINAL:
-            if not self._pilot_active:
-                pilot.reset(t, est, self.last_command.thrust)
-                self._pilot_active = True
-                events.append(f"{pilot.name} takes over in {out.phase.value}")
-            obs = np.array(obs_f)
-            raw = pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
-            if type(raw) is not np.ndarray:
-                raw = np.asarray(raw)
-            if raw.shape == (ACT_DIM,):
-                values = raw.tolist()
-                if all(math.isfinite(x) for x in values):
-                    clipped = clip_action_values(values)
-                    cmd = decode_action(clipped, self.scaling)
-                    return Flight(cmd, clipped, raw, obs, pilot.name, out)
-            self.nonfinite_actions += 1
-            events += self.supervisor.report(Fault.NONFINITE_ACTION, t)
-            self.mission.abort(t, est, "non-finite pilot action")
-            events.append("pilot action non-finite: fallback latched")
-            out = self.mission.frozen_output(t, est)
-        if self._pilot_active:
-            self._pilot_active = False
+        assert pilot is not None
+        if self._flown not in GRASP_PILOTS:
+            pilot.reset(t, est, self.last_command.thrust)
+            self._flown = pilot.name
+            events.append(f"{pilot.name} takes over in {out.phase.value}")
+        obs = np.array(obs_f)
+        raw = pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
+        if type(raw) is not np.ndarray:
+            raw = np.asarray(raw)
+        if raw.shape == (ACT_DIM,):
+            values = raw.tolist()
+            if all(math.isfinite(x) for x in values):
+                action = clip_action_values(values)
+                cmd = decode_action(action, self.scaling)
+                return Flight(cmd, action, raw, obs, pilot.name, out.position, out.yaw)
+        self.nonfinite_actions += 1
+        events += self.supervisor.report(Fault.NONFINITE_ACTION, t)
+        self.mission.abort(t, est, "non-finite pilot action")
+        events.append("pilot action non-finite: fallback latched")
+        return None
+
+    def _fallback_flight(
+        self,
+        t: float,
+        est: StateEstimate,
+        setpoint: Setpoint,
+        gripper: float,
+        obs_f: list[float],
+        events: list[str],
+    ) -> Flight:
+        """The fallback controller toward ``setpoint``; it starts without a thrust step when
+        it takes the flight over from a pilot or the blind descent."""
+        if self._flown in GRASP_PILOTS or self._flown == PilotKind.BLIND:
             self.fallback.reset(self.last_command.thrust, est)
             events.append("fallback takes over")
-        cmd = self.fallback.compute(est, Setpoint(out.position, out.yaw, out.velocity), t,
-                                    out.gripper)  # fmt: skip
-        values = encode_action_values(cmd, self.scaling)
-        cmd = decode_action(values, self.scaling)
-        return Flight(cmd, values, _NO_RAW, obs_f, PilotKind.FALLBACK, out)
+        self._flown = PilotKind.FALLBACK
+        cmd = self.scaling.limit(self.fallback.compute(est, setpoint, t, gripper))
+        action = encode_action_values(cmd, self.scaling)
+        return Flight(cmd, action, _NO_RAW, obs_f, PilotKind.FALLBACK, setpoint.position_f,
+                      setpoint.yaw)  # fmt: skip
 
-    def _blind_descent(self, t: float, flight: Flight, events: list[str]) -> Flight:
+    def _blind_descent(
+        self, t: float, out: MissionOutput, obs_f: list[float], events: list[str]
+    ) -> Flight:
         """The blind descent's flight; when it is over, the mission and the ladder disarm."""
         step = self.blind.step(t, self.inertial, self.last_command.gripper)
         if step.over is not None:
@@ -533,9 +572,17 @@ class FlightCore:
             self.mission.kill(t, why)
             events += self.supervisor.report(Fault.DESCENT_OVER, t, why)
             events.append(why)
+        self._flown = PilotKind.BLIND
         action = encode_action_values(step.command, self.scaling)
-        return Flight(step.command, action, flight.raw, flight.observation, PilotKind.BLIND,
-                      flight.mission)  # fmt: skip
+        return Flight(step.command, action, _NO_RAW, obs_f, PilotKind.BLIND, out.position,
+                      out.yaw)  # fmt: skip
+
+    def _idle(self, out: MissionOutput, obs_f: list[float], gripper: float) -> Flight:
+        """Motors at idle, zero rates: on the ground or disarmed."""
+        self._flown = PilotKind.OFF
+        cmd = CtbrCommand(0.0, NO_RATES, gripper)
+        action = encode_action_values(cmd, self.scaling)
+        return Flight(cmd, action, _NO_RAW, obs_f, PilotKind.OFF, out.position, out.yaw)
 
     def _fc_armed(self, t: float) -> bool | None:
         """The FC's armed flag from a status sent after the mission asked to arm, else None."""
@@ -548,6 +595,7 @@ class FlightCore:
     def _result(
         self,
         t: float,
+        phase: Phase,
         flight: Flight,
         est: StateEstimate,
         obj: ObjectEstimate,
@@ -560,13 +608,13 @@ class FlightCore:
         imu: list[ImuSample],
         gripper_width: float,
     ) -> TickResult:
-        out, cmd, fc = flight.mission, flight.command, self.fc_status
+        cmd, fc = flight.command, self.fc_status
         targets = self.mission.targets
         return TickResult(
             t=t,
             channels=channels,
             gripper=cmd.gripper,
-            phase=out.phase,
+            phase=phase,
             level=self.supervisor.level,
             pilot=flight.pilot,
             estimate=est,
@@ -576,8 +624,8 @@ class FlightCore:
             command=cmd,
             throttle=throttle,
             ote_gain=float(self.ote.gain),
-            desired_position=out.position,
-            desired_yaw=out.yaw,
+            desired_position=flight.position,
+            desired_yaw=flight.yaw,
             reasons=safety.reasons,
             events=events,
             armed=armed,
