@@ -16,7 +16,7 @@ import statistics
 from pathlib import Path
 
 from swooper_rt.config import load_config
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.hil.runner import run_mission
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 

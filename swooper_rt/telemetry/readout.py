@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from swooper_rt.control.mission import PILOT_PHASES, Phase
+from swooper_rt.control.phases import PILOT_PHASES, Phase
 from swooper_rt.telemetry.view import Framing, is_setpoint_step
 
 NO_SETPOINT = (Phase.IDLE.value, Phase.ARMED.value, Phase.DISARMED.value)

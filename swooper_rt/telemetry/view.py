@@ -21,7 +21,7 @@ import rerun.blueprint as rrb
 from rerun.blueprint.components import LinkAxis
 from rerun.blueprint.encodings import TextLogColumn, TextLogColumnKind, TimelineColumn
 
-from swooper_rt.control.mission import Phase
+from swooper_rt.control.phases import Phase
 from swooper_rt.control.safety import Level
 
 TIMELINE = "mission"
