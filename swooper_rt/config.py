@@ -462,6 +462,11 @@ def convert(value: Any, tp: Any, file: str, path: str, meta: dict | None = None)
             return None
         inner = [a for a in args if a is not type(None)]
         return convert(value, inner[0], file, path, meta)
+    if origin is tuple and get_args(tp)[-1:] == (Ellipsis,):
+        (arg, _) = get_args(tp)
+        if not isinstance(value, list | tuple) or not value:
+            raise ConfigError(file, path, f"expected a non-empty list, got {_describe(value)}")
+        return tuple(convert(v, arg, file, f"{path}[{i}]", meta) for i, v in enumerate(value))
     if origin is tuple:
         args = get_args(tp)
         if not isinstance(value, list | tuple):

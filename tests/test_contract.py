@@ -37,46 +37,49 @@ def estimate(pos, vel, euler, omega) -> StateEstimate:
 
 
 def test_observation_layout_hand_computed() -> None:
+    """Desired yaw 0: the desired-yaw frame is the world frame."""
     est = estimate([1.0, 2.0, 3.0], [0.1, 0.2, 0.3], [0.05, -0.1, 3.0], [0.4, 0.5, 0.6])
     prev = np.array([0.1, -0.2, 0.3, -0.4, 1.0])
-    obs = build_observation(est, np.array([0.5, 2.5, 2.0]), -3.0, prev)
+    obs = build_observation(est, np.array([0.5, 2.5, 2.0]), 0.0, prev)
     assert obs.shape == (OBS_DIM,)
     np.testing.assert_allclose(obs[0:3], [0.5, -0.5, 1.0])
     np.testing.assert_allclose(obs[3:5], [0.05, -0.1])
-    # 3.0 - (-3.0) = 6.0 rad wraps to 6.0 - 2 pi
-    assert obs[5] == pytest.approx(6.0 - 2 * math.pi)
+    assert obs[5] == pytest.approx(3.0)
     np.testing.assert_allclose(obs[6:9], [0.1, 0.2, 0.3])
     np.testing.assert_allclose(obs[9:12], [0.4, 0.5, 0.6])
     np.testing.assert_allclose(obs[12:17], prev)
 
 
-def test_observation_policy_frame_hand_computed() -> None:
-    """Frame heading +90 deg: world +x is the frame's -y, world +y its +x."""
+def test_observation_yaw_error_wraps() -> None:
+    est = estimate([0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [0.0, 0.0, 3.0], [0.0, 0.0, 0.0])
+    obs = build_observation(est, np.array([0.0, 0.0, 1.0]), -3.0, np.zeros(5))
+    # 3.0 - (-3.0) = 6.0 rad wraps to 6.0 - 2 pi
+    assert obs[5] == pytest.approx(6.0 - 2 * math.pi)
+
+
+def test_observation_desired_yaw_frame_hand_computed() -> None:
+    """Desired yaw +90 deg: world +x is the frame's -y, world +y its +x."""
     est = estimate([1.0, 0.0, 1.0], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
-    obs = build_observation(est, np.array([0.0, 0.0, 1.0]), 1.0, np.zeros(5), math.pi / 2)
+    obs = build_observation(est, np.array([0.0, 0.0, 1.0]), math.pi / 2, np.zeros(5))
     np.testing.assert_allclose(obs[0:3], [0.0, -1.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(obs[6:9], [2.0, 0.0, 0.5], atol=1e-12)
-    assert obs[5] == pytest.approx(0.0)
+    assert obs[5] == pytest.approx(1.0 - math.pi / 2)
 
 
 @pytest.mark.parametrize("turn", [0.3, -2.0, math.pi])
 def test_observation_does_not_depend_on_the_world_heading(turn: float) -> None:
-    """Turning the whole scene about world z (drone, target, frame) leaves the policy's
-    observation unchanged: what it sees is relative to its hand-over heading."""
+    """Turning the whole scene about world z (drone, target, desired yaw) leaves the
+    policy's observation unchanged: what it sees is relative to the desired yaw."""
     rng = np.random.default_rng(4)
     p, v, pd = rng.normal(size=3), rng.normal(size=3), rng.normal(size=3)
-    roll, pitch, yaw, yaw_d, frame = 0.1, -0.2, 0.7, 0.4, 0.2
+    roll, pitch, yaw, yaw_d = 0.1, -0.2, 0.7, 0.4
     c, s = math.cos(turn), math.sin(turn)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     prev = rng.uniform(-1, 1, 5)
-    a = build_observation(
-        estimate(p, v, [roll, pitch, yaw], [0.1, 0.2, 0.3]), pd, yaw_d, prev, frame
-    )
+    a = build_observation(estimate(p, v, [roll, pitch, yaw], [0.1, 0.2, 0.3]), pd, yaw_d, prev)
     turned = estimate(rz @ p, rz @ v, [roll, pitch, yaw + turn], [0.1, 0.2, 0.3])
-    b = build_observation(turned, rz @ pd, yaw_d + turn, prev, frame + turn)
+    b = build_observation(turned, rz @ pd, yaw_d + turn, prev)
     np.testing.assert_allclose(a, b, atol=1e-12)
-    world = build_observation(turned, rz @ pd, yaw_d + turn, prev)
-    assert not np.allclose(a[0:2], world[0:2])
 
 
 def test_wrap_angle_range() -> None:

@@ -140,6 +140,14 @@ def _frame(a, m):
     m["obs_frame"] = "world"
 
 
+def _hand_over_frame(a, m):
+    m["obs_frame"] = "handover"
+
+
+def _no_frame(a, m):
+    del m["obs_frame"]
+
+
 @pytest.mark.parametrize(
     ("mutate", "message"),
     [
@@ -151,7 +159,9 @@ def _frame(a, m):
         (_layout, "obs_layout"),
         (_scaling, "action_scaling invalid"),
         (_no_manifest_key, "lacks 'provenance'"),
-        (_frame, "unknown obs_frame 'world'"),
+        (_frame, "obs_frame 'world': the runtime builds the observation in the 'desired'"),
+        (_hand_over_frame, "obs_frame 'handover'"),
+        (_no_frame, "a file without the key is a hand-over frame policy"),
     ],
 )
 def test_bad_files_are_refused(policy_file: Path, tmp_path: Path, mutate, message: str) -> None:
@@ -177,22 +187,8 @@ def test_mlp_without_normalisation_copies_input() -> None:
     np.testing.assert_array_equal(x, np.ones(17))
 
 
-def test_observation_frame_is_declared_and_files_without_it_are_hand_over(
-    policy_file: Path, tmp_path: Path
-) -> None:
-    assert load_policy(policy_file).obs_frame == "handover"
-    ws, bs = random_net(2)
-    p = save_policy(tmp_path / "d.npz", ws, bs, ActionScaling(), {}, obs_frame="desired")
-    assert load_policy(p).obs_frame == "desired"
-    edited = rewrite(p, tmp_path / "edited.npz", lambda a, m: m.pop("obs_frame"))
+def test_policy_files_declare_the_desired_yaw_frame(policy_file: Path, tmp_path: Path) -> None:
+    assert load_policy(policy_file).manifest["obs_frame"] == "desired"
+    edited = rewrite(policy_file, tmp_path / "edited.npz", lambda a, m: m.pop("obs_frame"))
     with pytest.raises(PolicyError, match="policy_sha256 mismatch"):
         load_policy(edited)  # the frame is inside the digest
-
-    def drop_frame(a, m):
-        m.pop("obs_frame")
-        m["policy_sha256"] = policy_digest(a, m)
-
-    old = rewrite(p, tmp_path / "old.npz", drop_frame)
-    assert load_policy(old).obs_frame == "handover"  # files from before the key existed
-    with pytest.raises(ValueError, match="obs_frame"):
-        save_policy(tmp_path / "x.npz", ws, bs, ActionScaling(), {}, obs_frame="world")

@@ -1,10 +1,9 @@
-"""The policy sees positions and velocities in the frame its file declares.
+"""The policy sees positions and velocities in the desired-yaw frame.
 
 A lockstep HIL mission with the drone hovering at 90 deg hands over to a policy
 (random small weights, so it flies a little and the fallback takes over on the
 approach timeout); every policy tick's observation must be the world errors turned
-by the heading the drone had on the first policy tick (``obs_frame: handover``), or
-by the desired yaw of that tick (``obs_frame: desired``).
+by the desired yaw of that tick, not by the hand-over heading.
 """
 
 from __future__ import annotations
@@ -28,18 +27,14 @@ pytest.importorskip("pybullet")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fly_small_policy(
-    tmp_path: Path, obs_frame: str, object_yaw_deg: float = 0.0
-) -> list[TickResult]:
+def fly_small_policy(tmp_path: Path, object_yaw_deg: float = 0.0) -> list[TickResult]:
     """The policy-flown ticks of a mission handed over at 90 deg to a tiny random policy."""
     rnd = np.random.default_rng(0)
     sizes = [17, 64, 64, 5]
     ws = [rnd.normal(0, 0.02, (o, i)) for i, o in itertools.pairwise(sizes)]
     bs = [np.zeros(o) for o in sizes[1:]]
     bs[-1][4] = 1.0  # gripper open
-    policy = save_policy(
-        tmp_path / "p.npz", ws, bs, ActionScaling(), {"tool": "test"}, obs_frame=obs_frame
-    )
+    policy = save_policy(tmp_path / "p.npz", ws, bs, ActionScaling(), {"tool": "test"})
     cfg = load_config(ROOT / "config" / "hil.yaml")
     cfg = dataclasses.replace(cfg, mission=dataclasses.replace(cfg.mission, approach_timeout_s=1.0))
     sc = load_scenario(find_scenario("default"))
@@ -56,22 +51,8 @@ def turned(yaw: float) -> np.ndarray:
     return np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def test_policy_observation_is_in_the_hand_over_frame(tmp_path: Path) -> None:
-    flown = fly_small_policy(tmp_path, "handover")
-    assert len(flown) > 10
-    frame = float(flown[0].estimate.euler[2])
-    assert abs(frame - math.pi / 2) < 0.2
-    turn = turned(frame)
-    for r in flown:
-        e = r.estimate.position - r.desired_position
-        np.testing.assert_allclose(r.observation[0:3], turn @ e, atol=1e-9)
-        np.testing.assert_allclose(r.observation[6:9], turn @ r.estimate.velocity, atol=1e-9)
-    world_e = flown[0].estimate.position - flown[0].desired_position
-    assert np.linalg.norm(flown[0].observation[0:2] - world_e[0:2]) > 0.1
-
-
 def test_desired_frame_policy_sees_errors_turned_by_the_desired_yaw(tmp_path: Path) -> None:
-    flown = fly_small_policy(tmp_path, "desired", object_yaw_deg=40.0)
+    flown = fly_small_policy(tmp_path, object_yaw_deg=40.0)
     assert len(flown) > 10
     for r in flown:
         turn = turned(r.desired_yaw)

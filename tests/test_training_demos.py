@@ -35,8 +35,8 @@ def test_estimate_inverts_the_observation(cfg):
     obs = env.reset()
     pd, yd = env._desired()
     for i in range(4):
-        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(env.frame_yaw[i]), 0.0)
-        again = build_observation(est, pd[i], float(yd[i]), obs[i, 12:], float(env.frame_yaw[i]))
+        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), 0.0)
+        again = build_observation(est, pd[i], float(yd[i]), obs[i, 12:])
         np.testing.assert_allclose(again, obs[i], atol=1e-5)
         assert abs(np.linalg.norm(est.quaternion) - 1.0) < 1e-12
 
@@ -98,17 +98,21 @@ def test_bc_reduces_loss_and_exports(cfg, tmp_path):
     assert math.isclose(float(model.policy.log_std.detach().mean()), -2.0)
 
 
-def test_desired_frame_env_observation(cfg):
-    env = make_env(cfg, 4, seed=5, frame="desired")
+def test_env_observation_is_in_the_desired_yaw_frame(cfg):
+    env = make_env(cfg, 4, seed=5)
     obs = env.reset()
     pd, yd = env._desired()
     for i in range(4):
-        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(yd[i]), 0.0)
+        c, s = np.cos(yd[i]), np.sin(yd[i])
+        e = env.history[i, -1 - env.mocap_delay[i], 0:3] - pd[i]
+        # the observed error is the world error turned by the desired yaw (noise: 1 mm)
+        np.testing.assert_allclose(
+            obs[i, 0:2], [c * e[0] + s * e[1], -s * e[0] + c * e[1]], atol=0.01
+        )
+        est = estimate_from_observation(obs[i], pd[i], float(yd[i]), 0.0)
         # in the desired-yaw frame the body heading is the observed yaw error
         c, s = np.cos(est.euler[2] - yd[i]), np.sin(est.euler[2] - yd[i])
         assert abs(np.arctan2(s, c) - obs[i, 5]) < 1e-5
-    with pytest.raises(ValueError):
-        make_env(cfg, 2, seed=0, frame="world")
 
 
 def test_stage1_cli_writes_a_stage_for_train(cfg, tmp_path):
@@ -139,11 +143,11 @@ def test_tiny_pipeline_writes_a_desired_frame_policy(cfg, tmp_path):
     )  # fmt: skip
     out = tmp_path / "run"
     summary = pipeline(
-        small, out, "desired", seed=1, spec=spec, command="swooper-rt train --stage demos (test)"
+        small, out, seed=1, spec=spec, command="swooper-rt train --stage demos (test)"
     )
     for stage in ("bc", "dagger", "finetune"):
         pol = load_policy(out / stage / "policy.npz")
-        assert pol.obs_frame == "desired"
+        assert pol.manifest["provenance"]["method"] == "demos"
     prov = load_policy(out / "finetune" / "policy.npz").manifest["provenance"]
     assert prov["command"] == "swooper-rt train --stage demos (test)"
     assert prov["recipe"]["finetune_steps"] == 1024 and prov["finetune"]["from"] == "dagger"
@@ -176,10 +180,10 @@ def test_train_cli_demos_steps_set_the_finetune_budget(monkeypatch, capsys):
 
     seen = []
 
-    def fake_pipeline(cfg, out, frame, seed, spec, command):
+    def fake_pipeline(cfg, out, seed, spec, command):
         seen.append(spec)
         assert command.startswith("swooper-rt train --stage demos")
-        return {"frame": frame}
+        return {}
 
     monkeypatch.setattr(demos, "pipeline", fake_pipeline)
     ap = argparse.ArgumentParser()
@@ -195,7 +199,9 @@ def test_train_cli_demos_steps_set_the_finetune_budget(monkeypatch, capsys):
     )
 
 
-def test_grasp_speed_term_pays_at_the_grasp_event(cfg):
+def test_grasp_speed_term_pays_when_the_mission_detects_the_grasp(cfg):
+    """The term pays once, on the tick the mission confirms the grasp, for the speed the
+    drone had when the fingers closed on the object."""
     import dataclasses
 
     fast = dataclasses.replace(
@@ -207,11 +213,11 @@ def test_grasp_speed_term_pays_at_the_grasp_event(cfg):
     paid = []
     for _ in range(200):
         act = fleet.act(obs)
-        before = plain_env.attached.copy()
+        before = plain_env.done_phase[:, 2].copy()
         obs, r_plain, _, _ = plain_env.step_actions(act)
         _, r_fast, _, _ = fast_env.step_actions(act)
         extra = r_fast.astype(float) - r_plain.astype(float)
-        grasped = plain_env.attached & ~before
+        grasped = plain_env.done_phase[:, 2] & ~before
         for i in np.flatnonzero(grasped):
             paid.append((extra[i], 100.0 * min(float(plain_env.grasp_speed[i]), 1.0)))
         # nothing on any other step: the same flight, the same reward

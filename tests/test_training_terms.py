@@ -46,15 +46,11 @@ def test_observation_batch_equals_single() -> None:
     p, v, w = (rng.normal(size=(n, 3)) for _ in range(3))
     e = rng.uniform(-3.1, 3.1, (n, 3)) * [0.4, 0.4, 1.0]
     pd, yd, prev = rng.normal(size=(n, 3)), rng.uniform(-4, 4, n), rng.uniform(-1, 1, (n, 5))
-    frame = rng.uniform(-4, 4, n)
     got = build_observation_batch(p, e, v, w, pd, yd, prev)
-    got_f = build_observation_batch(p, e, v, w, pd, yd, prev, frame)
     for i in range(n):
         est = _est(p[i], v[i], e[i], w[i])
         ref = build_observation(est, pd[i], float(yd[i]), prev[i])
         np.testing.assert_allclose(got[i], ref, atol=1e-12)
-        ref_f = build_observation(est, pd[i], float(yd[i]), prev[i], float(frame[i]))
-        np.testing.assert_allclose(got_f[i], ref_f, atol=1e-12)
 
 
 def test_decode_batch_equals_single() -> None:

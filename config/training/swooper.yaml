@@ -35,7 +35,6 @@ fly:
   target_max_m: [1.6, 1.0, 0.5]
 grasp:
   episode_s: 12.0
-  object: foam_block
   object_min_m: [0.6, -0.8, -0.45]
   object_max_m: [1.3, 0.8, -0.1]
   object_yaw_deg: 60

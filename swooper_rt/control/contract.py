@@ -2,8 +2,10 @@
 
 Observation, 17 floats, in this order::
 
-    p - p_d (3, world) | roll, pitch (2) | wrap(yaw - yaw_d) (1) |
-    v (3, world) | omega (3, body FLU) | a_{t-1} (5)
+    p - p_d (3) | roll, pitch (2) | wrap(yaw - yaw_d) (1) | v (3) | omega (3, body FLU) |
+    a_{t-1} (5)
+
+``p - p_d`` and ``v`` in the desired-yaw frame (world axes turned by yaw_d about z).
 
 Action, 5 floats in [-1, 1]: ``[thrust, rate_x, rate_y, rate_z, gripper]``.
 The scale factors that turn it into SI belong to the policy file
@@ -37,13 +39,12 @@ ACTION_LAYOUT: Final[tuple[str, ...]] = ("thrust", "rate_x", "rate_y", "rate_z",
 OBS_DIM: Final = len(OBS_LAYOUT)
 ACT_DIM: Final = len(ACTION_LAYOUT)
 
-HANDOVER_FRAME: Final = "handover"
-"""``p - p_d`` and ``v`` turned to the drone's heading when the policy took over."""
-DESIRED_FRAME: Final = "desired"
-"""``p - p_d`` and ``v`` turned to the desired yaw: the body's heading in that frame is the
-observation's own yaw error, so the observation always says which way the body points."""
-OBS_FRAMES: Final = (HANDOVER_FRAME, DESIRED_FRAME)
-"""Policy-frame choices a policy file can declare (manifest ``obs_frame``)."""
+OBS_FRAME: Final = "desired"
+"""The observation frame (a policy file's manifest ``obs_frame`` must name it): ``p - p_d``
+and ``v`` turned to the desired yaw. The body's heading in that frame is the observation's
+own yaw error, so the observation always says which way the body points; in the world
+frame, or one fixed at the hand-over heading, it does not once the desired yaw differs
+from that heading, and learning failed there (docs/training.md)."""
 
 
 @dataclass(frozen=True)
@@ -134,11 +135,10 @@ def build_observation(
     p_desired: Sequence[float] | np.ndarray,
     yaw_desired: float,
     prev_action: Sequence[float] | np.ndarray,
-    frame_yaw: float = 0.0,
 ) -> np.ndarray:
     """The 17-value policy observation (layout :data:`OBS_LAYOUT`), an array: see
     :func:`observation_values`."""
-    return np.array(observation_values(est, p_desired, yaw_desired, prev_action, frame_yaw))
+    return np.array(observation_values(est, p_desired, yaw_desired, prev_action))
 
 
 def observation_values(
@@ -146,16 +146,13 @@ def observation_values(
     p_desired: Sequence[float] | np.ndarray,
     yaw_desired: float,
     prev_action: Sequence[float] | np.ndarray,
-    frame_yaw: float = 0.0,
 ) -> list[float]:
     """The 17-value policy observation (layout :data:`OBS_LAYOUT`) as floats.
 
-    ``p - p_d`` and ``v`` are given in the *policy frame*: the world frame turned about
-    z by ``frame_yaw`` (rad), the drone's heading when the policy took over (the
-    paper's positions are relative to the drone's pose when the policy starts). Roll,
-    pitch, the yaw error and the body rates do not depend on it. Without it the
-    world-frame errors would not tell the policy which way its body points."""
-    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+    ``p - p_d`` (m) and ``v`` (m/s) are given in the desired-yaw frame (:data:`OBS_FRAME`):
+    the world frame turned about z by ``yaw_desired`` (rad). Roll, pitch, the yaw error and
+    the body rates do not depend on it."""
+    c, s = math.cos(yaw_desired), math.sin(yaw_desired)
     px, py, pz = est.position_f
     dx, dy, dz = vec3(p_desired)
     ex, ey, ez = px - dx, py - dy, pz - dz
@@ -193,19 +190,18 @@ def build_observation_batch(
     p_desired: np.ndarray,
     yaw_desired: np.ndarray,
     prev_action: np.ndarray,
-    frame_yaw: np.ndarray | None = None,
 ) -> np.ndarray:
     """:func:`build_observation` for N drones at once: (N, 17).
 
     ``position``, ``velocity`` and ``p_desired`` (N, 3) world m and m/s,
     ``euler`` (N, 3) ZYX roll, pitch, yaw rad, ``omega`` (N, 3) body FLU rad/s,
-    ``yaw_desired`` (N,) rad, ``prev_action`` (N, 5) the applied actions,
-    ``frame_yaw`` (N,) rad the policy frame's heading (None: the world frame).
+    ``yaw_desired`` (N,) rad (also the frame of ``p - p_d`` and ``v``), ``prev_action``
+    (N, 5) the applied actions.
     """
     n = position.shape[0]
     obs = np.empty((n, OBS_DIM))
     e = position - p_desired
-    c, s = (1.0, 0.0) if frame_yaw is None else (np.cos(frame_yaw), np.sin(frame_yaw))
+    c, s = np.cos(yaw_desired), np.sin(yaw_desired)
     for i, vec in ((0, e), (6, velocity)):
         obs[:, i] = c * vec[:, 0] + s * vec[:, 1]
         obs[:, i + 1] = -s * vec[:, 0] + c * vec[:, 1]

@@ -32,9 +32,7 @@ from swooper_rt.control.blind import BlindDescent
 from swooper_rt.control.commands import Command, CommandReply, OperatorCommand
 from swooper_rt.control.contract import (
     ACT_DIM,
-    DESIRED_FRAME,
     GRAVITY,
-    HANDOVER_FRAME,
     ActionScaling,
     clip_action_values,
     decode_action,
@@ -284,10 +282,6 @@ class FlightCore:
         """The action applied last tick (normalised floats): ``a_{t-1}`` of the observation."""
         self.last_command = CtbrCommand(0.0, NO_RATES, 1.0)
         self.fc_status: FcStatus | None = None
-        self.policy_frame_yaw = 0.0
-        """Hand-over heading (rad): the observation frame of a ``handover`` policy."""
-        self.obs_frame: str = getattr(pilot, "obs_frame", HANDOVER_FRAME)
-        """Frame of the observation's ``p - p_d`` and ``v``: the policy file's ``obs_frame``."""
         self.nonfinite_actions = 0
         self.step_errors = 0
         self._flown = PilotKind.OFF
@@ -504,10 +498,7 @@ class FlightCore:
 
     def _observation(self, est: StateEstimate, out: MissionOutput) -> list[float]:
         """The policy's observation this tick (recorded every tick, read by a policy)."""
-        if self._flown not in GRASP_PILOTS and math.isfinite(est.euler_f[2]):
-            self.policy_frame_yaw = est.euler_f[2]
-        frame_yaw = out.yaw if self.obs_frame == DESIRED_FRAME else self.policy_frame_yaw
-        return observation_values(est, out.position, out.yaw, self.prev_action, frame_yaw)
+        return observation_values(est, out.position, out.yaw, self.prev_action)
 
     def _pilot_flight(
         self,

@@ -85,7 +85,6 @@ class PolicyPilot:
 
     def __init__(self, policy: Policy) -> None:
         self.policy = policy
-        self.obs_frame = policy.obs_frame
 
     def reset(self, t: float, est: StateEstimate, last_thrust: float) -> None:
         return None

@@ -10,9 +10,8 @@ SB3), optionally ``obs_mean`` and ``obs_var`` (SB3 VecNormalize), and a
 - ``action_scaling`` (:class:`~swooper_rt.control.contract.ActionScaling`),
 - ``control_rate_hz``, ``activation`` (``"tanh"``), ``hidden`` sizes,
 - ``obs_normalization`` (``enabled``, ``clip``, ``epsilon``),
-- ``obs_frame`` (optional, :data:`~swooper_rt.control.contract.OBS_FRAMES`): the heading
-  ``p - p_d`` and ``v`` are turned to, ``"handover"`` (the default, files without the
-  key) or ``"desired"``,
+- ``obs_frame``: the heading ``p - p_d`` and ``v`` are turned to; must be
+  :data:`~swooper_rt.control.contract.OBS_FRAME` (``"desired"``, the desired yaw),
 - ``provenance`` (tool, commit, seed, steps, wall_time_s, created, ...),
 - ``policy_sha256`` (:func:`policy_digest`): one digest over everything that shapes the
   policy's behaviour: the arrays (weights, normalisation) and the manifest's
@@ -46,9 +45,8 @@ import numpy as np
 from swooper_rt.control.contract import (
     ACT_DIM,
     ACTION_LAYOUT,
-    HANDOVER_FRAME,
     OBS_DIM,
-    OBS_FRAMES,
+    OBS_FRAME,
     OBS_LAYOUT,
     ActionScaling,
 )
@@ -193,11 +191,6 @@ class Policy:
     def control_rate_hz(self) -> float:
         return float(self.manifest["control_rate_hz"])
 
-    @property
-    def obs_frame(self) -> str:
-        """The heading the observation's ``p - p_d`` and ``v`` are given in (OBS_FRAMES)."""
-        return str(self.manifest.get("obs_frame", HANDOVER_FRAME))
-
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.mlp.forward(obs)
 
@@ -272,10 +265,13 @@ def _verify(path: Path, arrays: dict[str, np.ndarray]) -> Policy:
     _require(manifest.get("activation") == "tanh", path, "activation must be 'tanh'")
     for key in ("control_rate_hz", "provenance", "policy_sha256", "self_test", "action_scaling"):
         _require(key in manifest, path, f"manifest lacks {key!r}")
+    frame = manifest.get("obs_frame")
     _require(
-        manifest.get("obs_frame", HANDOVER_FRAME) in OBS_FRAMES,
+        frame == OBS_FRAME,
         path,
-        f"unknown obs_frame {manifest.get('obs_frame')!r} (runtime knows {list(OBS_FRAMES)})",
+        f"obs_frame {frame!r}: the runtime builds the observation in the {OBS_FRAME!r} "
+        "(desired-yaw) frame only"
+        + ("" if frame is not None else " (a file without the key is a hand-over frame policy)"),
     )
     rate = manifest["control_rate_hz"]
     _require(
@@ -385,11 +381,8 @@ def save_policy(
     obs_clip: float = 10.0,
     obs_epsilon: float = 1e-8,
     n_self_test: int = 8,
-    obs_frame: str = HANDOVER_FRAME,
 ) -> Path:
     """Write a policy file with manifest, digest and self-test vectors; returns the path."""
-    if obs_frame not in OBS_FRAMES:
-        raise ValueError(f"obs_frame must be one of {OBS_FRAMES}, got {obs_frame!r}")
     arrays: dict[str, np.ndarray] = {}
     for i, (w, b) in enumerate(zip(weights, biases, strict=True)):
         arrays[f"w{i}"] = np.asarray(w, dtype=np.float64)
@@ -417,7 +410,7 @@ def save_policy(
         "activation": "tanh",
         "hidden": [int(np.shape(w)[0]) for w in weights[:-1]],
         "obs_normalization": {"enabled": normalised, "clip": obs_clip, "epsilon": obs_epsilon},
-        "obs_frame": obs_frame,
+        "obs_frame": OBS_FRAME,
         "provenance": dict(provenance),
         "self_test": {
             "inputs": inputs.tolist(),

@@ -14,6 +14,9 @@ from typing import Literal
 from swooper_rt.config import CONFIG_DIR, ConfigError, Vec3, _read_yaml, convert, rng
 
 OBJECTS_DIR = CONFIG_DIR / "objects"
+RELEASE_MARGIN_M = 0.01
+"""A held object is released once the fingers open this far (m) past the opening at which
+they closed on it (the twin and the training environment)."""
 
 
 @dataclass(frozen=True)

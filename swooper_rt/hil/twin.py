@@ -28,6 +28,7 @@ import numpy as np
 from swooper_rt.config import CONFIG_DIR, Config
 from swooper_rt.hil.airframe import GRAVITY, Airframe, load_airframe
 from swooper_rt.hil.events import Event, EventMonitor, finger_touches
+from swooper_rt.hil.objects import RELEASE_MARGIN_M
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.sensors import ImuModel, MocapModel
 from swooper_rt.hil.simfc import SimFc, betaflight_rc_decoding
@@ -35,7 +36,6 @@ from swooper_rt.hil.world import World
 
 HISTORY_S = 1.0
 """How far back :meth:`Twin.pose_at` can look (s)."""
-RELEASE_MARGIN_M = 0.01
 NEAR_MARGIN_M = 0.15
 
 

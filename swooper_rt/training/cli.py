@@ -75,9 +75,7 @@ def cmd_train(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         spec = demos.PipelineSpec()
         if args.steps is not None:
             spec = dataclasses.replace(spec, finetune_steps=args.steps)
-        summary = demos.pipeline(
-            cfg, args.out, "desired", seed=cfg.seed, spec=spec, command=command
-        )
+        summary = demos.pipeline(cfg, args.out, seed=cfg.seed, spec=spec, command=command)
         print(json.dumps({"command": command, **summary}, indent=2, default=str))
         return 0
     summary = train(cfg, stage, args.out, not args.no_progress, args.steps, command)

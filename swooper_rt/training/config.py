@@ -67,6 +67,11 @@ class RewardConfig:
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
     phase_rewards: bool = True
     """Stage 2 pays the phase rewards l5^i (false: the paper's r_phase ablation)."""
+    instruction_penalty_only: bool = False
+    """The gripper instruction ``l6 a_gp (0.5 - I)`` minus its maximum ``l6 / 2`` per step:
+    it never pays, it only costs a gripper in the wrong state (false: the paper's term,
+    which pays up to l6 / 2 per step for an open gripper before the approach gate, so
+    hovering short of the object with the gripper open earned reward)."""
 
 
 @dataclass(frozen=True)
@@ -93,7 +98,9 @@ class RandomizationConfig:
 
 @dataclass(frozen=True)
 class CurriculumConfig:
-    """Yaw curriculum of stage 1: initial yaw error range widened as tracking becomes reliable."""
+    """Yaw curriculum of stage 1: initial yaw error range widened as tracking becomes reliable
+    (and of the grasp task when ``grasp.yaw_curriculum``: the object's yaw range, widened as
+    missions succeed)."""
 
     start_deg: float = rng(0.0, 0.0, 180.0)
     step_deg: float = rng(15.0, 0.1, 180.0)
@@ -124,10 +131,16 @@ class GraspTaskConfig:
     """Stage 2: object relative to the hover pose (heading frame), as Table I."""
 
     episode_s: float = rng(12.0, 1.0, 120.0)
-    object: str = "foam_block"
+    objects: tuple[str, ...] = ("foam_block", "cup", "rubber_toy", "pouch")
+    """Objects (``config/objects`` names) each episode draws one of, uniformly: the
+    paper's four (size, mass, shape)."""
     object_min_m: Vec3 = rng([0.6, -0.8, -0.45], -5.0, 5.0)
     object_max_m: Vec3 = rng([1.3, 0.8, -0.1], -5.0, 5.0)
     object_yaw_deg: float = rng(60.0, 0.0, 180.0)
+    yaw_curriculum: bool = False
+    """The object's yaw range (relative to the hover heading) follows the yaw curriculum
+    (``curriculum:``, judged on mission successes) up to ``object_yaw_deg``: the
+    from-scratch run's curriculum (true in its config)."""
     table_size_m: tuple[float, float] = rng([0.4, 0.4], 0.05, 5.0)
     start_pos_noise_m: float = rng(0.08, 0.0, 1.0)
     start_speed_mps: float = rng(0.1, 0.0, 2.0)
@@ -200,6 +213,11 @@ class TrainingConfig:
     config: str = "hil.yaml"
     """Runtime config (relative to config/) whose mission, safety, rates and airframe are used."""
     normalize_obs: bool = True
+    obs_scale: tuple[float, ...] | None = None
+    """Fixed observation normalisation: the 17 scales (the observation's units) the policy's
+    input is divided by, mean 0 (None: VecNormalize's running mean and variance). Zero error
+    then stays the network's zero input: with running statistics the hover at the target
+    maps to the normalised offset ``-mean / std`` (docs/training.md)."""
     normalize_reward: bool = True
     checkpoint_every_steps: int = rng(1_000_000, 1000, 10**10)
     action: ActionScalingConfig = field(default_factory=ActionScalingConfig)
@@ -214,6 +232,17 @@ class TrainingConfig:
     source: str = field(default="", metadata={"internal": True})
 
 
+def check_obs_scale(cfg: TrainingConfig) -> None:
+    """``obs_scale`` must hold one positive scale per observation value."""
+    from swooper_rt.config import ConfigError
+    from swooper_rt.control.contract import OBS_DIM
+
+    sc = cfg.obs_scale
+    if sc is not None and (len(sc) != OBS_DIM or min(sc) <= 0.0):
+        file = Path(cfg.source).name if cfg.source else "training config"
+        raise ConfigError(file, "obs_scale", f"expected {OBS_DIM} positive numbers")
+
+
 def action_scaling(cfg: TrainingConfig) -> ActionScaling:
     a = cfg.action
     return ActionScaling(a.thrust_offset, a.thrust_scale, tuple(a.rate_scale))  # type: ignore[arg-type]
@@ -224,4 +253,6 @@ def load_training_config(path: str | Path | None = None) -> TrainingConfig:
     p = Path(path) if path is not None else CONFIG_DIR / "training" / "swooper.yaml"
     raw = _read_yaml(p, p.name)
     cfg = convert(raw, TrainingConfig, p.name, "")
-    return TrainingConfig(**{**cfg.__dict__, "source": str(p.resolve())})
+    cfg = TrainingConfig(**{**cfg.__dict__, "source": str(p.resolve())})
+    check_obs_scale(cfg)
+    return cfg

@@ -51,7 +51,6 @@ from swooper_rt.control.contract import (
     GRAVITY,
     OBS_DIM,
     ActionScaling,
-    build_observation_batch,
 )
 from swooper_rt.control.mission import MissionOutput
 from swooper_rt.control.phases import Phase
@@ -73,14 +72,14 @@ Actor = Callable[[np.ndarray], np.ndarray]
 
 
 def estimate_from_observation(
-    obs: np.ndarray, p_des: np.ndarray, yaw_des: float, frame_yaw: float, t: float
+    obs: np.ndarray, p_des: np.ndarray, yaw_des: float, t: float
 ) -> StateEstimate:
     """The :class:`StateEstimate` behind one observation (inverse of ``build_observation``).
 
     ``obs`` (17,) as the policy sees it; ``p_des`` (3,) m and ``yaw_des`` rad the desired
-    pose it was built with; ``frame_yaw`` rad the policy frame; ``t`` s. Accelerometer
+    pose it was built with (also the frame of ``p - p_d`` and ``v``); ``t`` s. Accelerometer
     reads hover (the classical pilot does not use it)."""
-    c, s = math.cos(frame_yaw), math.sin(frame_yaw)
+    c, s = math.cos(yaw_des), math.sin(yaw_des)
     o = [float(x) for x in obs[:12]]
     pos = np.array(
         [p_des[0] + c * o[0] - s * o[1], p_des[1] + s * o[0] + c * o[1], p_des[2] + o[2]]
@@ -127,11 +126,10 @@ class ExpertFleet:
         env = self.env
         m = env.mission
         pd, yd = env._desired()
-        frame = observation_frame(env)
         out = np.empty((env.num_envs, ACT_DIM))
         for i, pilot in enumerate(self.pilots):
             t = float(env.t[i])
-            est = estimate_from_observation(obs[i], pd[i], float(yd[i]), float(frame[i]), t)
+            est = estimate_from_observation(obs[i], pd[i], float(yd[i]), t)
             if env.steps[i] == 0:
                 pilot.reset(t, est, GRAVITY)
             obj_pos = env.obj_pos[i].copy()
@@ -156,42 +154,9 @@ class ExpertFleet:
         return np.clip(out, -1.0, 1.0)
 
 
-class DesiredFrameEnv(SwoopVecEnv):
-    """:class:`SwoopVecEnv` whose observation gives ``p - p_d`` and ``v`` in the frame of
-    the *desired* yaw instead of the hand-over heading (a contract variant for this
-    prototype only; the runtime's ``build_observation`` uses the hand-over heading).
-
-    Why: with the hand-over frame, once the drone has turned to a grasp yaw that differs
-    from its hand-over heading (objects at +-60 deg) the observation no longer says which
-    way the body points in that frame (only ``yaw - yaw_d`` is in it), so the same
-    observation needs different body-rate commands. In the desired-yaw frame the body
-    heading is ``yaw - yaw_d``, which the observation holds."""
-
-    def _obs(self, s: np.ndarray) -> np.ndarray:
-        pd, yd = self._desired()
-        return build_observation_batch(
-            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action, yd
-        ).astype(np.float32)
-
-
-FRAMES = ("handover", "desired")
-"""Observation frames: the runtime's (hand-over heading), or :class:`DesiredFrameEnv`'s."""
-
-
-def observation_frame(env: SwoopVecEnv) -> np.ndarray:
-    """The heading (N,) rad each drone's observation is expressed in."""
-    if isinstance(env, DesiredFrameEnv):
-        return env._desired()[1]
-    return env.frame_yaw
-
-
-def make_env(cfg: TrainingConfig, n_envs: int, seed: int, frame: str = "handover") -> SwoopVecEnv:
-    """A grasp-task environment with the training config's action scaling; ``frame``
-    one of :data:`FRAMES`."""
-    if frame not in FRAMES:
-        raise ValueError(f"frame {frame!r}: expected one of {FRAMES}")
-    cls = DesiredFrameEnv if frame == "desired" else SwoopVecEnv
-    return cls(cfg, "grasp", n_envs=n_envs, seed=seed, scaling=action_scaling(cfg))
+def make_env(cfg: TrainingConfig, n_envs: int, seed: int) -> SwoopVecEnv:
+    """A grasp-task environment with the training config's action scaling."""
+    return SwoopVecEnv(cfg, "grasp", n_envs=n_envs, seed=seed, scaling=action_scaling(cfg))
 
 
 @dataclass
@@ -303,11 +268,10 @@ def evaluate_expert(
     episodes: int = 256,
     seed: int = 0,
     pilot_kwargs: dict[str, float] | None = None,
-    frame: str = "handover",
 ) -> dict[str, Any]:
     """The classical pilot's first episode on each of ``episodes`` drones (as
     ``training.evaluate`` flies a policy)."""
-    env = make_env(cfg, episodes, seed, frame)
+    env = make_env(cfg, episodes, seed)
     steps = round(cfg.grasp.episode_s * cfg.control_hz) + 2
     r = rollout(env, steps, record=False, stop_after_first=True, pilot_kwargs=pilot_kwargs)
     return {**episode_stats(r.first), "wall_s": round(r.wall_s, 1)}
@@ -318,18 +282,16 @@ def evaluate_policy_file(
     cfg: TrainingConfig,
     episodes: int = 512,
     seed: int = 0,
-    frame: str = "handover",
 ) -> dict[str, Any]:
     """A policy file (the runtime's NumPy network) flown deterministically, first episode of
-    each drone, in :func:`make_env`'s environment (``frame="handover"`` is what
-    ``python -m swooper_rt.training.evaluate`` measures)."""
+    each drone, in :func:`make_env`'s environment."""
     from swooper_rt.control.policy import load_policy
 
     policy = load_policy(path)
-    env = make_env(cfg, episodes, seed, frame)
+    env = make_env(cfg, episodes, seed)
     steps = round(cfg.grasp.episode_s * cfg.control_hz) + 2
     r = rollout(env, steps, policy.mlp.forward_batch, record=False, stop_after_first=True)
-    return {**episode_stats(r.first), "frame": frame, "wall_s": round(r.wall_s, 1)}
+    return {**episode_stats(r.first), "wall_s": round(r.wall_s, 1)}
 
 
 def collect(
@@ -339,12 +301,11 @@ def collect(
     n_envs: int | None = None,
     noise: float = 0.0,
     pilot_kwargs: dict[str, float] | None = None,
-    frame: str = "handover",
 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
     """At least ``samples`` expert (observation, action) pairs, the expert's actions
     perturbed by up to ``noise`` (see :func:`rollout`); returns obs, act, stats."""
     n = n_envs or cfg.n_envs
-    env = make_env(cfg, n, seed, frame)
+    env = make_env(cfg, n, seed)
     rng = np.random.default_rng(seed)
     r = rollout(env, math.ceil(samples / n), rng=rng, noise=noise, pilot_kwargs=pilot_kwargs)
     return r.obs, r.act, {**episode_stats(r.episodes), "wall_s": round(r.wall_s, 1)}
@@ -473,10 +434,8 @@ def save_bc(
     out: str | Path,
     provenance: dict[str, Any],
     log_std: float | None = None,
-    obs_frame: str = "handover",
 ) -> Path:
-    """``out/model.zip``, ``out/vecnormalize.pkl`` and the exported ``out/policy.npz``
-    (its manifest's ``obs_frame`` says which observation frame the model was trained on);
+    """``out/model.zip``, ``out/vecnormalize.pkl`` and the exported ``out/policy.npz``;
     ``log_std`` (if given) sets the policy's exploration before saving (for PPO)."""
     import torch
 
@@ -489,10 +448,12 @@ def save_bc(
             model.policy.log_std.fill_(log_std)
     model.save(out / "model.zip")
     vn.save(str(out / "vecnormalize.pkl"))
-    prov = {"tool": "swooper_rt.training.demos (behaviour cloning)", **provenance}
-    return export_model(
-        model, out / "policy.npz", action_scaling(cfg), vn, prov, cfg.control_hz, obs_frame
-    )
+    prov = {
+        "tool": "swooper_rt.training.demos (behaviour cloning)",
+        "method": "demos",
+        **provenance,
+    }
+    return export_model(model, out / "policy.npz", action_scaling(cfg), vn, prov, cfg.control_hz)
 
 
 def load_bc(folder: str | Path, cfg: TrainingConfig) -> tuple[Any, Any]:
@@ -537,7 +498,6 @@ def finetune(
     cfg: TrainingConfig,
     out: str | Path,
     steps: int,
-    frame: str = "handover",
     log_std: float = -2.0,
     critic_steps: int = 0,
     learning_rate: float | None = None,
@@ -563,7 +523,7 @@ def finetune(
     torch.set_num_threads(1)
     out = Path(out)
     bc_model, bc_vn = load_bc(model_dir, cfg)
-    env = make_env(cfg, cfg.n_envs, seed, frame)
+    env = make_env(cfg, cfg.n_envs, seed)
     vn = VecNormalize(env, norm_obs=True, norm_reward=cfg.normalize_reward, clip_obs=10.0)
     vn.obs_rms = bc_vn.obs_rms
     ppo = (
@@ -593,10 +553,10 @@ def finetune(
         "seed": seed,
         **(provenance or {}),
         "finetune": {"from": Path(model_dir).name, "steps": steps, "critic_steps": critic_steps,
-                     "log_std": log_std, "frame": frame, "wall_s": round(wall, 1)},
+                     "log_std": log_std, "wall_s": round(wall, 1)},
         **config_provenance(cfg, rows),
     }  # fmt: skip
-    save_bc(model, vn, cfg, out, prov, obs_frame=frame)
+    save_bc(model, vn, cfg, out, prov)
     return {"wall_s": round(wall, 1), "last_rows": rows[-3:]}
 
 
@@ -620,7 +580,6 @@ def dagger(
     obs: np.ndarray,
     act: np.ndarray,
     spec: DaggerSpec,
-    frame: str,
     pilot_kwargs: dict[str, float],
     out: Path | None = None,
 ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
@@ -628,7 +587,7 @@ def dagger(
     report per round. With ``out`` each round's labelled states go to ``dagger_K.npz``."""
     report = []
     for k in range(spec.rounds):
-        env = make_env(cfg, cfg.n_envs, spec.seed + k, frame)
+        env = make_env(cfg, cfg.n_envs, spec.seed + k)
         actor = torch_actor(model, vn)
         steps = math.ceil(spec.samples / cfg.n_envs)
         r = rollout(env, steps, actor, spec.beta, pilot_kwargs=pilot_kwargs)
@@ -668,7 +627,6 @@ class PipelineSpec:
 def pipeline(
     cfg: TrainingConfig,
     out: str | Path,
-    frame: str = "desired",
     pilot_kwargs: dict[str, float] | None = None,
     seed: int = 0,
     spec: PipelineSpec = PipelineSpec(),
@@ -683,27 +641,25 @@ def pipeline(
     pk = dict(pilot_kwargs or PIPELINE_PILOT)
     out = Path(out)
     t0 = time.monotonic()
-    summary: dict[str, Any] = {"frame": frame, "pilot": pk, "seed": seed}
-    o1, a1, s1 = collect(cfg, spec.samples, 800 + seed, noise=0.0, pilot_kwargs=pk, frame=frame)
-    o2, a2, s2 = collect(
-        cfg, spec.samples, 900 + seed, noise=spec.dart_noise, pilot_kwargs=pk, frame=frame
-    )
+    summary: dict[str, Any] = {"pilot": pk, "seed": seed}
+    o1, a1, s1 = collect(cfg, spec.samples, 800 + seed, noise=0.0, pilot_kwargs=pk)
+    o2, a2, s2 = collect(cfg, spec.samples, 900 + seed, noise=spec.dart_noise, pilot_kwargs=pk)
     summary["expert"] = {"clean": s1, "dart": s2}
     obs, act = np.concatenate([o1, o2]), np.concatenate([a1, a2])
     model, vn = make_model(cfg, obs, seed)
     fit = bc_fit(model, vn, obs, act, spec.bc_epochs, 4096, 1e-3, seed=seed, log=_log)
     summary["bc"] = {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}
-    save_bc(model, vn, cfg, out / "bc", {"bc": summary["bc"]}, obs_frame=frame)
+    save_bc(model, vn, cfg, out / "bc", {"bc": summary["bc"]})
     rounds: list[dict[str, Any]] = []
     for d in spec.dagger:
         d = dataclasses.replace(d, seed=d.seed + seed)
-        obs, act, rep = dagger(model, vn, cfg, obs, act, d, frame, pk)
+        obs, act, rep = dagger(model, vn, cfg, obs, act, d, pk)
         for r in rep:
             rounds.append({"round": len(rounds) + 1, **r["learner_rollout"]})
     summary["dagger"] = rounds
-    save_bc(model, vn, cfg, out / "dagger", {"dagger": rounds}, obs_frame=frame)
+    save_bc(model, vn, cfg, out / "dagger", {"dagger": rounds})
     summary["finetune"] = finetune(
-        out / "dagger", cfg, out / "finetune", spec.finetune_steps, frame, spec.log_std,
+        out / "dagger", cfg, out / "finetune", spec.finetune_steps, spec.log_std,
         spec.critic_steps, None, seed,
         {"tool": "swooper-rt train --stage demos", "command": command,
          "recipe": dataclasses.asdict(spec), "pilot": pk,
@@ -756,7 +712,6 @@ def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.demos")
     ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
-    ap.add_argument("--frame", choices=FRAMES, default="handover", help="observation frame")
     ap.add_argument(
         "--pilot", action="append", default=[], help="ClassicalPilot NAME=VALUE (repeatable)"
     )
@@ -764,7 +719,7 @@ def main(argv: list[str] | None = None) -> int:
     e = sub.add_parser("expert", help="the classical pilot's rates in the training env")
     e.add_argument("--episodes", type=int, default=256)
     e.add_argument("--seed", type=int, default=0)
-    v = sub.add_parser("evaluate", help="a policy file in this module's env (see --frame)")
+    v = sub.add_parser("evaluate", help="a policy file in this module's env")
     v.add_argument("policy")
     v.add_argument("--episodes", type=int, default=512)
     v.add_argument("--seed", type=int, default=0)
@@ -813,16 +768,14 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
 
     if a.cmd == "expert":
-        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk, a.frame), indent=1))
+        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk), indent=1))
         return 0
     if a.cmd == "evaluate":
-        r = evaluate_policy_file(a.policy, cfg, a.episodes, a.seed, a.frame)
+        r = evaluate_policy_file(a.policy, cfg, a.episodes, a.seed)
         print(json.dumps(r, indent=1))
         return 0
     if a.cmd == "collect":
-        obs, act, stats = collect(
-            cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk, frame=a.frame
-        )
+        obs, act, stats = collect(cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk)
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(a.out, obs=obs, act=act)
         print(json.dumps({"samples": len(obs), **stats}, indent=1))
@@ -832,7 +785,7 @@ def main(argv: list[str] | None = None) -> int:
         model, vn = make_model(cfg, obs, a.seed)
         fit = bc_fit(model, vn, obs, act, a.epochs, a.batch, a.lr, seed=a.seed, log=_log)
         prov = {"bc": {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}}
-        save_bc(model, vn, cfg, a.out, prov, obs_frame=a.frame)
+        save_bc(model, vn, cfg, a.out, prov)
         (Path(a.out) / "bc.json").write_text(json.dumps(fit, indent=1))
         print(json.dumps(fit, indent=1))
         return 0
@@ -841,24 +794,24 @@ def main(argv: list[str] | None = None) -> int:
         model, vn = load_bc(a.model, cfg)
         out = Path(a.out)
         d = DaggerSpec(a.rounds, a.samples, a.beta, a.epochs, a.lr, a.seed)
-        obs, act, report = dagger(model, vn, cfg, obs, act, d, a.frame, pk, out)
+        obs, act, report = dagger(model, vn, cfg, obs, act, d, pk, out)
         prov = {"dagger": [{"round": r["round"], "samples": r["fit"]["samples"]} for r in report]}
-        save_bc(model, vn, cfg, out, prov, obs_frame=a.frame)
+        save_bc(model, vn, cfg, out, prov)
         (out / "dagger.json").write_text(json.dumps(report, indent=1))
         print(json.dumps(report[-1], indent=1))
         return 0
     if a.cmd == "pipeline":
-        r = pipeline(cfg, a.out, a.frame, pk, a.seed)
+        r = pipeline(cfg, a.out, pk, a.seed)
         print(json.dumps(r, indent=1, default=str))
         return 0
     if a.cmd == "finetune":
-        r = finetune(a.model, cfg, a.out, a.steps, a.frame, a.log_std, a.critic_steps, a.lr, a.seed)
+        r = finetune(a.model, cfg, a.out, a.steps, a.log_std, a.critic_steps, a.lr, a.seed)
         print(json.dumps(r, indent=1, default=str))
         return 0
     if a.cmd == "stage1":
         model, vn = load_bc(a.model, cfg)
         dst = Path(a.out) / "stage1"
-        save_bc(model, vn, cfg, dst, {"source": str(a.model)}, a.log_std, a.frame)
+        save_bc(model, vn, cfg, dst, {"source": str(a.model)}, a.log_std)
         (dst / "stage.json").write_text(json.dumps({"steps": 0, "wall_time_s": 0.0}))
         shutil.rmtree(dst / "checkpoints", ignore_errors=True)
         print(str(dst))

@@ -38,7 +38,7 @@ from swooper_rt.control.contract import (
     wrap_angle_batch,
 )
 from swooper_rt.hil.airframe import Airframe, load_airframe
-from swooper_rt.hil.objects import load_object
+from swooper_rt.hil.objects import ObjectSpec, load_object
 from swooper_rt.training.batchfc import BatchFc, RcTables
 from swooper_rt.training.config import TrainingConfig, action_scaling
 from swooper_rt.training.curriculum import YawCurriculum
@@ -49,7 +49,7 @@ from swooper_rt.training.dynamics import (
     rotmat_from_euler_batch,
     yaw_quat_batch,
 )
-from swooper_rt.training.grasp import GripperBoxes, grasp_and_hits, object_half_extents
+from swooper_rt.training.grasp import GripperBoxes, ObjectShapes, grasp_and_hits, released
 from swooper_rt.training.phases import ABORT, GRASP, LIFT, TERMINAL, BatchMission
 from swooper_rt.training.rewards import (
     fly_reward,
@@ -76,7 +76,9 @@ def airframe_of(rt: Config) -> Airframe:
 
 class SwoopVecEnv(VecEnv):
     """N drones of one task (see module doc). Infos of finished episodes carry
-    ``episode`` (r, l), ``is_success``, ``crash``, ``grasped`` and ``grasp_speed``."""
+    ``episode`` (r, l), ``is_success``, ``crash``, ``grasped`` (the fingers closed on the
+    object), ``grasp_detected`` (the mission confirmed it), ``grasp_speed`` (m/s at the
+    grasp), ``knocked``, ``dropped``, ``object`` (its name) and ``abort_reason``."""
 
     render_mode: str | None = None
 
@@ -107,9 +109,10 @@ class SwoopVecEnv(VecEnv):
         self.body = RigidBodies(n, a.inertia_kgm2, a.drag_n_per_mps)
         self.geo = GripperBoxes.from_airframe(a)
         self.mission = BatchMission(self.rt.mission, n)
-        obj = load_object(cfg.grasp.object, (CONFIG_DIR / "objects",))
-        self.obj_spec = obj
-        self.obj_half = object_half_extents(obj)
+        self.objects: list[ObjectSpec] = [
+            load_object(name, (CONFIG_DIR / "objects",)) for name in cfg.grasp.objects
+        ]
+        """The objects an episode draws from (``grasp.objects``, uniformly)."""
         self.curriculum = YawCurriculum(cfg.curriculum)
         w = cfg.reward
         grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
@@ -153,7 +156,6 @@ class SwoopVecEnv(VecEnv):
         self.ep_return = np.zeros(n)
         self.prev_action = np.zeros((n, ACT_DIM))
         self.p_des, self.yaw_des = z3(), np.zeros(n)
-        self.frame_yaw = np.zeros(n)  # heading at the (virtual) policy hand-over
         self.k_est = np.ones(n)
         self.latency = np.zeros(n)
         self.mocap_delay = np.zeros(n, dtype=np.int64)
@@ -165,8 +167,15 @@ class SwoopVecEnv(VecEnv):
         self.obj_pos, self.obj_yaw = z3(), np.zeros(n)
         self.obj_init = z3()
         self.obj_rel = z3()
+        self.obj_kind = np.zeros(n, dtype=np.int64)
+        """Index into :attr:`objects` of each episode's object."""
+        self.shapes = ObjectShapes.of(self.objects, self.obj_kind)
         self.attached = np.zeros(n, dtype=bool)
+        self.hold_opening = np.zeros(n)
+        """Finger opening (m) at which the fingers closed on the held object."""
         self.knocked = np.zeros(n, dtype=bool)
+        self.dropped = np.zeros(n, dtype=bool)
+        """The object was released away from its table (it cannot be grasped again)."""
         self.grasp_speed = np.full(n, np.nan)
         self.done_phase = np.zeros((n, 4), dtype=bool)
         self.table_top = np.zeros(n)
@@ -198,7 +207,6 @@ class SwoopVecEnv(VecEnv):
         b = self.body
         b.p[idx], b.v[idx], b.w[idx] = p0, v0, 0.0
         b.q[idx] = yaw_quat_batch(yaw0)
-        self.frame_yaw[idx] = yaw0
         b.mass[idx] = mass
         b.inertia[idx] = np.asarray(a.inertia_kgm2) * (mass / a.mass_kg)[:, None]
         full = 4.0 * a.max_thrust_per_motor_n * gain / mass  # m/s^2 at full motor output
@@ -216,7 +224,7 @@ class SwoopVecEnv(VecEnv):
         self.prev_action[idx] = 0.0
         self.prev_action[idx, 4] = 1.0
         self.width[idx] = self.grip_target[idx] = 1.0
-        self.attached[idx] = self.knocked[idx] = False
+        self.attached[idx] = self.knocked[idx] = self.dropped[idx] = False
         self.grasp_speed[idx] = np.nan
         self.done_phase[idx] = False
         self.max_steps[idx] = round(task.episode_s / self.period)
@@ -230,11 +238,16 @@ class SwoopVecEnv(VecEnv):
             self.table_top[idx] = -10.0
         else:
             g = cfg.grasp
+            self.obj_kind[idx] = self.rng.integers(0, len(self.objects), k)
+            self.shapes = ObjectShapes.of(self.objects, self.obj_kind)
             off = self.rng.uniform(g.object_min_m, g.object_max_m, (k, 3))
             opos = self.hover + _rotate_xy(off, heading)
-            oyaw = yaw0 + np.radians(self._uniform(-g.object_yaw_deg, g.object_yaw_deg, k))
+            yaw_range = g.object_yaw_deg
+            if g.yaw_curriculum:
+                yaw_range = min(yaw_range, self.curriculum.range_deg)
+            oyaw = yaw0 + np.radians(self._uniform(-yaw_range, yaw_range, k))
             self.obj_pos[idx], self.obj_init[idx], self.obj_yaw[idx] = opos, opos, oyaw
-            self.table_top[idx] = opos[:, 2] - self.obj_half[2]
+            self.table_top[idx] = opos[:, 2] - self.shapes.half[idx, 2]
             self.mission.start(idx, 0.0, opos, oyaw, yaw0)
             self._place_near_grasp_point(idx[self.rng.uniform(0.0, 1.0, k) < g.near_start_frac])
         self._refresh_rot(idx)
@@ -292,7 +305,7 @@ class SwoopVecEnv(VecEnv):
     def _obs(self, s: np.ndarray) -> np.ndarray:
         pd, yd = self._desired()
         return build_observation_batch(
-            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action, self.frame_yaw
+            s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action
         ).astype(np.float32)
 
     # ------------------------------------------------------------------ VecEnv API
@@ -386,7 +399,7 @@ class SwoopVecEnv(VecEnv):
         b = self.body
         thrusts = self.fc.step(self.dt, b.w)
         torque = self.fc.body_torque(thrusts)
-        extra = np.where(self.attached, self.obj_spec.mass_kg, 0.0)
+        extra = np.where(self.attached, self.shapes.mass_kg, 0.0)
         mass = b.mass
         b.mass = mass + extra
         b.step(self.dt, thrusts.sum(axis=1), torque)
@@ -397,20 +410,24 @@ class SwoopVecEnv(VecEnv):
 
     def _gripper_contacts(self, prev_width: np.ndarray, crashed: np.ndarray) -> None:
         b = self.body
-        rel = np.einsum("nji,nj->ni", b.r, self.obj_pos - b.p)
         held = self.attached
         self.obj_pos = np.where(
             held[:, None], b.p + np.einsum("nij,nj->ni", b.r, self.obj_rel), self.obj_pos
         )
-        free = ~held & ~self.knocked
+        opening = self.geo.max_opening * (self.width + 1.0) / 2.0
+        let_go = released(held, opening, self.hold_opening)
+        if let_go.any():
+            self._release(let_go)
+        free = ~self.attached & ~self.knocked & ~self.dropped
         if not free.any():
             return
+        rel = np.einsum("nji,nj->ni", b.r, self.obj_pos - b.p)
         yaw = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
-        opening = self.geo.max_opening * (self.width + 1.0) / 2.0
         closing = self.width < prev_width
         grasped, hit, push = grasp_and_hits(
-            self.geo, rel, self.obj_yaw - yaw, self.obj_half, opening, closing
-        )
+            self.geo, rel, self.obj_yaw - yaw, self.shapes.half, opening, closing,
+            self.shapes.round_,
+        )  # fmt: skip
         push = np.where(free, push, 0.0)
         self.obj_pos = self.obj_pos + b.r[:, :, 1] * push[:, None]
         self.obj_pos[:, 2] = np.where(free, self.obj_init[:, 2], self.obj_pos[:, 2])
@@ -418,6 +435,7 @@ class SwoopVecEnv(VecEnv):
         new = free & grasped
         if new.any():
             self.attached |= new
+            self.hold_opening = np.where(new, opening, self.hold_opening)
             self.obj_rel = np.where(new[:, None], rel, self.obj_rel)
             speed = np.linalg.norm(b.v, axis=1)
             self.grasp_speed = np.where(new, speed, self.grasp_speed)
@@ -426,6 +444,17 @@ class SwoopVecEnv(VecEnv):
         self.knock_now |= knock
         if self.cfg.grasp.contact_ends_episode:
             crashed |= knock
+
+    def _release(self, idx: np.ndarray) -> None:
+        """The fingers let go of the objects ``idx`` (N,) bool: an object still standing on
+        its table (within 2 cm of its place's height, over the table) stays there and can be
+        grasped again; one released anywhere else falls and is lost (``dropped``)."""
+        self.attached &= ~idx
+        half_t = np.asarray(self.cfg.grasp.table_size_m) / 2.0
+        over = np.all(np.abs(self.obj_pos[:, :2] - self.obj_init[:, :2]) < half_t, axis=1)
+        on_table = over & (np.abs(self.obj_pos[:, 2] - self.obj_init[:, 2]) < 0.02)
+        self.obj_pos[:, 2] = np.where(idx & on_table, self.obj_init[:, 2], self.obj_pos[:, 2])
+        self.dropped |= idx & ~on_table
 
     def _safety(self) -> tuple[np.ndarray, np.ndarray]:
         """(safety violations, on the table) (N,) bool; the table is counted among the
@@ -503,14 +532,19 @@ class SwoopVecEnv(VecEnv):
             info["TimeLimit.truncated"] = bool(truncated[i])
             info["is_success"] = bool(success[i])
             info["crash"] = bool(crashed[i])
-            info["grasped"] = bool(self.attached[i])
+            info["grasped"] = bool(np.isfinite(self.grasp_speed[i]))
+            info["grasp_detected"] = bool(self.done_phase[i, 2])
             info["grasp_speed"] = float(self.grasp_speed[i])
             info["episode"] = {"r": float(self.ep_return[i]), "l": int(self.steps[i])}
             info["knocked"] = bool(self.knocked[i])
+            info["dropped"] = bool(self.dropped[i])
+            info["object"] = self.objects[int(self.obj_kind[i])].name
             info["abort_reason"] = ABORT_REASONS[int(self.mission.abort_reason[i])]
             if self.task == "fly":
                 info["tracked"] = bool(tracked[i]) and not crashed[i]
                 self.curriculum.record(info["tracked"])
+            elif self.cfg.grasp.yaw_curriculum:
+                self.curriculum.record(info["is_success"])
         if len(finished):
             self._reset_idx(finished)
             obs[finished] = self._obs(self._observed_state())[finished]
@@ -519,23 +553,27 @@ class SwoopVecEnv(VecEnv):
     def _grasp_step(
         self, s: np.ndarray, action: np.ndarray, success: np.ndarray, ended: np.ndarray
     ) -> np.ndarray:
+        """The mission's tick and r_grasp (N,). The grasp phase reward is paid when the
+        mission detects the grasp (gripper closed on the object near the grasp point for
+        ``grasp_confirm_s``, as the runtime does) of an object really held; the lift
+        reward when the drone holds it at the terminal point."""
         m, w = self.mission, self.cfg.reward
         rot = rotmat_from_euler_batch(s[:, 3:6])
         active = np.ones(self.num_envs, dtype=bool)
         ev = m.step(self.t, s[:, 0:3], s[:, 5], rot, self.obj_pos, self.width, active)
         approach_now = (m.phase >= GRASP) & (m.phase != ABORT) & ~self.done_phase[:, 1]
         self.done_phase[:, 1] |= approach_now
-        grasp_now = self.attached & ~self.done_phase[:, 2]
+        grasp_now = ev["grasp_detected"] & self.attached & ~self.done_phase[:, 2]
         self.done_phase[:, 2] |= grasp_now
-        lift_now = ev["lift_done"] & ~self.done_phase[:, 3]
+        lift_now = ev["lift_done"] & self.attached & ~self.done_phase[:, 3]
         self.done_phase[:, 3] |= lift_now
         r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
         r += phase_reward(lift_now, 3, w)
         r += grasp_speed_reward(grasp_now, self.grasp_speed, w)
         r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
-        success |= m.phase == TERMINAL
+        success |= (m.phase == TERMINAL) & self.attached
         ended |= m.phase == ABORT
-        ended |= (m.phase == LIFT) & ~self.attached
+        ended |= (m.phase >= LIFT) & ~self.attached
         return r
 
 

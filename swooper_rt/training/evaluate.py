@@ -55,6 +55,18 @@ def evaluate_in_env(
                 yaw[i] = abs(math.degrees(float(term[5])))
     got = [f for f in first if f is not None]
     speeds = [f["grasp_speed"] for f in got if f["grasped"] and np.isfinite(f["grasp_speed"])]
+    per_object = {}
+    if task == "grasp":
+        for name in dict.fromkeys(f["object"] for f in got):
+            sel = [f for f in got if f["object"] == name]
+            sp = [f["grasp_speed"] for f in sel if f["grasped"] and np.isfinite(f["grasp_speed"])]
+            per_object[name] = {
+                "episodes": len(sel),
+                "success_rate": round(float(np.mean([f["is_success"] for f in sel])), 4),
+                "grasp_detected_rate": round(float(np.mean([f["grasp_detected"] for f in sel])), 4),
+                "knock_rate": round(float(np.mean([f["knocked"] for f in sel])), 4),
+                "mean_grasp_speed_mps": round(float(np.mean(sp)), 3) if sp else float("nan"),
+            }
     return {
         "task": task,
         "episodes": episodes,
@@ -63,12 +75,16 @@ def evaluate_in_env(
         "tracked_rate": float(np.mean([f.get("tracked", False) for f in got])),
         "crash_rate": float(np.mean([f["crash"] for f in got])),
         "grasp_rate": float(np.mean([f["grasped"] for f in got])),
+        "grasp_detected_rate": float(np.mean([f.get("grasp_detected", False) for f in got])),
+        "knock_rate": float(np.mean([f.get("knocked", False) for f in got])),
+        "drop_rate": float(np.mean([f.get("dropped", False) for f in got])),
         "mean_grasp_speed_mps": float(np.mean(speeds)) if speeds else float("nan"),
         "final_distance_m_median": float(np.median(dist)),
         "final_distance_m_p90": float(np.percentile(dist, 90)),
         "final_offset_m_mean": [round(float(x), 4) for x in np.mean(err, axis=0)],
         "final_yaw_error_deg_median": float(np.median(yaw)),
         "final_yaw_error_deg_p90": float(np.percentile(yaw, 90)),
+        "per_object": per_object,
     }
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.control.contract import ACT_DIM, HANDOVER_FRAME, OBS_DIM, ActionScaling
+from swooper_rt.control.contract import ACT_DIM, OBS_DIM, ActionScaling
 from swooper_rt.control.policy import save_policy
 
 
@@ -61,10 +61,9 @@ def export_model(
     vecnormalize: Any | None = None,
     provenance: dict[str, Any] | None = None,
     control_rate_hz: float = 30.0,
-    obs_frame: str = HANDOVER_FRAME,
 ) -> Path:
-    """Write ``model`` (a loaded SB3 PPO) as a policy file; ``obs_frame`` is the frame of
-    the observations it was trained on (``contract.OBS_FRAMES``)."""
+    """Write ``model`` (a loaded SB3 PPO, trained on the runtime's observation contract) as
+    a policy file."""
     import torch.nn as nn
 
     policy = model.policy
@@ -92,9 +91,7 @@ def export_model(
         "seed": getattr(model, "seed", None),
     }
     prov.update(provenance or {})
-    return save_policy(
-        out, ws, bs, scaling, prov, control_rate_hz, mean, var, clip, eps, obs_frame=obs_frame
-    )
+    return save_policy(out, ws, bs, scaling, prov, control_rate_hz, mean, var, clip, eps)
 
 
 def export_files(

@@ -12,7 +12,12 @@ it is a grasp if at that moment the object's centre lies between the inner
 faces and the fingers overlap it along x and z. A closing finger that meets
 an object whose centre is between the faces pushes it towards the middle
 (as the twin's finger slides the light object on its table). A finger, the
-body or a skid intersecting the object otherwise knocks it over.
+body or a skid intersecting the object otherwise knocks it over. A held
+object is released when the fingers open past the opening they closed on it
+at by :data:`~swooper_rt.hil.objects.RELEASE_MARGIN_M` (as in the twin).
+
+Objects are upright boxes; a cylinder (``ObjectSpec.shape``) is its bounding
+box with a yaw-independent extent (its radius) in the body's x and y.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from swooper_rt.hil.airframe import Airframe
-from swooper_rt.hil.objects import ObjectSpec
+from swooper_rt.hil.objects import RELEASE_MARGIN_M, ObjectSpec
 
 CONTACT_MARGIN_M = 0.002
 MIN_OVERLAP_M = 0.005
@@ -62,14 +67,38 @@ class GripperBoxes:
         )
 
 
+@dataclass(frozen=True)
+class ObjectShapes:
+    """Per-episode objects of N environments: half extents (N, 3) m (object frame: x along
+    the approach, y across the fingers, z up), mass (N,) kg and whether each is round
+    (a cylinder: its extent in the body's x and y is its radius at any yaw)."""
+
+    half: np.ndarray
+    mass_kg: np.ndarray
+    round_: np.ndarray
+
+    @classmethod
+    def of(cls, specs: list[ObjectSpec], kind: np.ndarray) -> ObjectShapes:
+        """The objects ``specs[kind[i]]`` for each environment i."""
+        half = np.array([object_half_extents(o) for o in specs])[kind]
+        mass = np.array([o.mass_kg for o in specs])[kind]
+        round_ = np.array([o.shape == "cylinder" for o in specs])[kind]
+        return cls(half, mass, round_)
+
+
 def object_extent_in_body(
-    half: tuple[float, float, float], rel_yaw: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, float]:
-    """Half extents (N,), (N,), scalar of an upright box along body x, y, z for its yaw
-    relative to the body (rad)."""
-    hx, hy, hz = half
+    half: np.ndarray, rel_yaw: np.ndarray, round_: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Half extents (N,) along body x, y, z of upright boxes with half extents ``half``
+    ((N, 3) or (3,), m) at yaw ``rel_yaw`` (N,) rad relative to the body; where ``round_``
+    (N,) is true the object is a cylinder and its x and y extents are its radius."""
+    h = np.broadcast_to(np.asarray(half, dtype=float), (len(rel_yaw), 3))
+    hx, hy, hz = h[:, 0], h[:, 1], h[:, 2]
     c, s = np.abs(np.cos(rel_yaw)), np.abs(np.sin(rel_yaw))
-    return c * hx + s * hy, s * hx + c * hy, hz
+    ex, ey = c * hx + s * hy, s * hx + c * hy
+    if round_ is not None:
+        ex, ey = np.where(round_, hx, ex), np.where(round_, hy, ey)
+    return ex, ey, hz
 
 
 def _overlap(c: np.ndarray, h: np.ndarray | float, lo: float, hi: float) -> np.ndarray:
@@ -89,14 +118,16 @@ def grasp_and_hits(
     geo: GripperBoxes,
     rel: np.ndarray,
     rel_yaw: np.ndarray,
-    half: tuple[float, float, float],
+    half: np.ndarray | tuple[float, float, float],
     opening: np.ndarray,
     closing: np.ndarray,
+    round_: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(grasped, knocked, push_y) for objects at ``rel`` (N, 3), body frame m, with
-    relative yaw ``rel_yaw`` (N,), finger ``opening`` (N,) m, ``closing`` (N,) bool;
+    relative yaw ``rel_yaw`` (N,), half extents ``half`` ((N, 3) or (3,) m), finger
+    ``opening`` (N,) m, ``closing`` (N,) bool, round objects ``round_`` (N,) bool;
     ``push_y`` (N,) is the body-y displacement (m) a closing finger gives the object."""
-    ex, ey, ez = object_extent_in_body(half, rel_yaw)
+    ex, ey, ez = object_extent_in_body(np.asarray(half, dtype=float), rel_yaw, round_)
     x, y, z = rel[:, 0], rel[:, 1], rel[:, 2]
     along_x = _overlap(x, ex, -geo.finger_half_x, geo.finger_half_x)
     along_z = _overlap(z, ez, geo.finger_bottom, geo.finger_top)
@@ -117,6 +148,13 @@ def grasp_and_hits(
     skid_hit = _box_hit(rel, ex, ey, ez, (0.0, geo.skid_y, geo.skid_z), geo.skid_half)
     skid_hit |= _box_hit(rel, ex, ey, ez, (0.0, -geo.skid_y, geo.skid_z), geo.skid_half)
     return grasped, finger_hit | body_hit | skid_hit, push_y
+
+
+def released(held: np.ndarray, opening: np.ndarray, hold_opening: np.ndarray) -> np.ndarray:
+    """Which held objects (``held`` (N,) bool) the fingers let go of: the ``opening`` (N,)
+    m is past the opening they closed on the object at (``hold_opening`` (N,) m) by more
+    than :data:`~swooper_rt.hil.objects.RELEASE_MARGIN_M`."""
+    return held & (opening > hold_opening + RELEASE_MARGIN_M)
 
 
 def object_half_extents(obj: ObjectSpec) -> tuple[float, float, float]:

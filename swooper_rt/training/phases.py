@@ -28,6 +28,7 @@ class BatchMission:
         self.phase = np.zeros(n, dtype=np.int64)
         self.t_phase = np.zeros(n)
         self.confirm_since = np.full(n, np.nan)
+        self.confirm_rel = np.zeros((n, 3))
         self.grasp_point = np.zeros((n, 3))
         self.grasp_yaw = np.zeros(n)
         self.terminal = np.zeros((n, 3))
@@ -67,14 +68,19 @@ class BatchMission:
     def grasp_detected(
         self, t: np.ndarray, pos: np.ndarray, rot: np.ndarray, obj: np.ndarray, width: np.ndarray
     ) -> np.ndarray:
-        """Mission._grasp_detected (tracked object), updating the confirmation timers."""
+        """Mission._grasp_detected (tracked, upright object), updating the confirmation
+        timers: closed, near the grasp point in the body frame, and held there (within
+        ``grasp_hold_tolerance_m`` of where it was when the confirmation began)."""
         cfg = self.cfg
         closed = width <= cfg.grasp_closed_width
         rel = np.einsum("nji,nj->ni", rot, obj - pos)
         near = np.linalg.norm(rel + self.offset, axis=1) < cfg.grasp_max_offset_m
         hold = near & closed
         start = hold & np.isnan(self.confirm_since)
-        self.confirm_since = np.where(start, t, self.confirm_since)
+        moved = np.linalg.norm(rel - self.confirm_rel, axis=1) > cfg.grasp_hold_tolerance_m
+        restart = start | (hold & moved)
+        self.confirm_since = np.where(restart, t, self.confirm_since)
+        self.confirm_rel = np.where(restart[:, None], rel, self.confirm_rel)
         self.confirm_since = np.where(hold, self.confirm_since, np.nan)
         return hold & (t - self.confirm_since >= cfg.grasp_confirm_s)
 

@@ -66,6 +66,8 @@ def gripper_reward(
 ) -> np.ndarray:
     """Gripper instruction plus smoothness (N,): ``gripper`` in [-1, 1] (-1 closed)."""
     instruction = w.l6 * gripper * (0.5 - approach_done.astype(float))
+    if w.instruction_penalty_only:
+        instruction = instruction - 0.5 * w.l6
     return instruction - w.l7 * np.abs(gripper - prev_gripper)
 
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 from swooper_rt.control.contract import ACT_DIM
 from swooper_rt.training.config import PpoConfig, TrainingConfig, action_scaling
@@ -229,16 +230,35 @@ def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
     return model
 
 
-def _wrap(cfg: TrainingConfig, task: str, seed: int, obs_rms: Any | None = None) -> Any:
+class FixedObsStats(RunningMeanStd):
+    """Observation statistics that training does not move (``obs_scale``): mean 0,
+    variance the squared scales (VecNormalize's ``RunningMeanStd``, without updates)."""
+
+    def __init__(self, scale: tuple[float, ...]) -> None:
+        super().__init__(shape=(len(scale),))
+        self.var = np.square(np.asarray(scale, dtype=np.float64))
+
+    def update(self, arr: np.ndarray) -> None:
+        return None
+
+
+def wrap_env(env: Any, cfg: TrainingConfig, obs_rms: Any | None = None) -> Any:
+    """``env`` behind SB3's VecNormalize as the config says: observation statistics from
+    ``obs_rms`` (a previous stage's), else fixed (``obs_scale``) or running."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    env = SwoopVecEnv(cfg, task, seed=seed)  # type: ignore[arg-type]
     vn = VecNormalize(
         env, norm_obs=cfg.normalize_obs, norm_reward=cfg.normalize_reward, clip_obs=10.0
     )
     if obs_rms is not None:
         vn.obs_rms = obs_rms
+    elif cfg.obs_scale is not None:
+        vn.obs_rms = FixedObsStats(cfg.obs_scale)
     return vn
+
+
+def _wrap(cfg: TrainingConfig, task: str, seed: int, obs_rms: Any | None = None) -> Any:
+    return wrap_env(SwoopVecEnv(cfg, task, seed=seed), cfg, obs_rms)  # type: ignore[arg-type]
 
 
 def run_stage(
@@ -298,6 +318,14 @@ def config_provenance(cfg: TrainingConfig, rows: list[dict[str, Any]]) -> dict[s
 
 
 STAGE_DIRS = {"1": "stage1", "2": "stage2", "scratch": "scratch"}
+METHODS = {
+    "1": "ppo-stage1",
+    "2": "ppo-two-stage",
+    "both": "ppo-two-stage",
+    "scratch": "ppo-scratch",
+}
+"""The manifest's ``provenance.method`` per ``--stage``: PPO only, no demonstrations (the
+demonstration recipe, ``training/demos.py``, writes ``"demos"``)."""
 STAGES_OF = {"1": ("1",), "2": ("1", "2"), "both": ("1", "2"), "scratch": ("scratch",)}
 
 
@@ -362,6 +390,7 @@ def finish(
         plot_curves(rows, out / "curves.png", f"swooper-rt train --stage {stage}")
     provenance = {
         "tool": "swooper-rt train",
+        "method": METHODS[stage],
         "command": command,
         "commit": git_commit(),
         "seed": cfg.seed,

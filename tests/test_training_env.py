@@ -1,0 +1,139 @@
+"""Stage 2's environment as the runtime sees the grasp: every shipped object, the object
+released when the fingers reopen, and the grasp reward paid when the mission detects it.
+
+The classical pilot (the demonstration expert, ``training/demos.py``) flies the grasps;
+the tests change the gripper command or the reward weights and compare.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from swooper_rt.training.config import load_training_config
+from swooper_rt.training.demos import ExpertFleet
+from swooper_rt.training.env import SwoopVecEnv
+from swooper_rt.training.grasp import object_half_extents
+from swooper_rt.training.phases import GRASP, LIFT
+
+N = 8
+
+
+def grasp_env(l5: float = 10.0, objects: tuple[str, ...] | None = None) -> SwoopVecEnv:
+    cfg = load_training_config()
+    g = dataclasses.replace(cfg.grasp, near_start_frac=0.0, objects=objects or cfg.grasp.objects)
+    cfg = dataclasses.replace(
+        cfg,
+        grasp=g,
+        randomization=dataclasses.replace(cfg.randomization, enabled=False),
+        reward=dataclasses.replace(cfg.reward, l5=l5),
+    )
+    return SwoopVecEnv(cfg, "grasp", n_envs=N, seed=3)
+
+
+def fly(env: SwoopVecEnv, steps: int, gripper_override=None) -> list[dict]:
+    """The expert flies ``steps`` ticks (first episodes only); ``gripper_override(env, act)``
+    may change its actions. Returns per tick: rewards, done, infos and the env's state."""
+    obs = env.reset()
+    fleet = ExpertFleet(env, pilot_kwargs={"settle_max_s": 0.3})
+    out = []
+    for _ in range(steps):
+        act = fleet.act(obs)
+        if gripper_override is not None:
+            gripper_override(env, act)
+        before = {
+            "attached": env.attached.copy(),
+            "detected": env.done_phase[:, 2].copy(),
+            "phase": env.mission.phase.copy(),
+            "obj_z": env.obj_pos[:, 2].copy(),
+        }
+        obs, r, done, infos = env.step_actions(act)
+        out.append({"r": r.astype(float), "done": done.copy(), "infos": infos, **before,
+                    "attached_after": env.attached.copy(),
+                    "detected_after": env.done_phase[:, 2].copy()})  # fmt: skip
+    return out
+
+
+def test_every_object_is_drawn_with_its_size_and_mass() -> None:
+    env = SwoopVecEnv(load_training_config(), "grasp", n_envs=256, seed=0)
+    env.reset()
+    assert [o.name for o in env.objects] == ["foam_block", "cup", "rubber_toy", "pouch"]
+    assert set(env.obj_kind.tolist()) == {0, 1, 2, 3}
+    for i in range(env.num_envs):
+        spec = env.objects[env.obj_kind[i]]
+        np.testing.assert_allclose(env.shapes.half[i], object_half_extents(spec))
+        assert env.shapes.mass_kg[i] == spec.mass_kg
+        assert env.shapes.round_[i] == (spec.shape == "cylinder")
+        # the object stands on its table
+        assert env.table_top[i] == pytest.approx(env.obj_pos[i, 2] - spec.height_m / 2.0)
+    # and a new episode draws again
+    before = env.obj_kind.copy()
+    env._reset_idx(np.arange(env.num_envs))
+    assert (env.obj_kind != before).any()
+
+
+def test_grasp_reward_is_paid_when_the_mission_detects_the_grasp() -> None:
+    """Two runs differing only in l5: the reward differs by l5^i exactly on the ticks a
+    phase completes; l5^2 on the tick the mission confirms the grasp, several ticks after
+    the fingers closed on the object, never on the tick of the closing itself."""
+    foam = ("foam_block",)
+    a, b = fly(grasp_env(10.0, foam), 150), fly(grasp_env(11.0, foam), 150)
+    detections = 0
+    for i in range(N):
+        attach = next((k for k, s in enumerate(a) if s["attached_after"][i]), None)
+        detect = next((k for k, s in enumerate(a) if s["detected_after"][i]), None)
+        if attach is None or detect is None:
+            continue
+        detections += 1
+        diff = [b[k]["r"][i] - a[k]["r"][i] for k in range(len(a))]
+        assert diff[detect] == pytest.approx(11.0**2 - 10.0**2, abs=1e-3)
+        assert detect - attach >= 4  # grasp_confirm_s 0.15 s at 30 Hz
+        assert diff[attach] == pytest.approx(0.0, abs=1e-3)
+    assert detections >= N // 2
+
+
+def _open_once_closed(env: SwoopVecEnv, act: np.ndarray) -> None:
+    """Command the gripper open again on every drone whose fingers hold the object, before
+    the mission could confirm the grasp."""
+    act[:, 4] = np.where(env.attached & (env.mission.phase == GRASP), 1.0, act[:, 4])
+
+
+def test_reopening_lets_go_and_forfeits_the_grasp() -> None:
+    run = fly(grasp_env(objects=("foam_block",)), 150, _open_once_closed)
+    released = 0
+    for i in range(N):
+        held = [k for k, s in enumerate(run) if s["attached_after"][i]]
+        if not held:
+            continue
+        released += 1
+        # let go within the servo's slew, the object back on its table, no grasp confirmed
+        assert len(held) <= 3
+        assert not any(s["detected_after"][i] for s in run)
+        k = held[-1] + 1
+        assert not run[k]["attached_after"][i]
+        assert not run[-1]["infos"][i].get("dropped", False)
+    assert released >= N // 2
+    assert not any(s["detected_after"].any() for s in run)
+
+
+def test_an_object_let_go_in_the_air_is_dropped_and_ends_the_episode() -> None:
+    env = grasp_env(objects=("foam_block",))
+
+    def open_in_lift(env: SwoopVecEnv, act: np.ndarray) -> None:
+        lifted = env.obj_pos[:, 2] > env.obj_init[:, 2] + 0.05
+        act[:, 4] = np.where((env.mission.phase == LIFT) & lifted, 1.0, act[:, 4])
+
+    run = fly(env, 250, open_in_lift)
+    ended = 0
+    for i in range(N):
+        k = next((k for k, s in enumerate(run) if s["phase"][i] == LIFT and s["done"][i]), None)
+        if k is None:
+            continue
+        info = run[k]["infos"][i]
+        assert info["dropped"] and info["grasp_detected"] and not info["is_success"]
+        ended += 1
+    assert ended >= N // 2
