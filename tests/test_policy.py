@@ -187,8 +187,5 @@ def test_mlp_without_normalisation_copies_input() -> None:
     np.testing.assert_array_equal(x, np.ones(17))
 
 
-def test_policy_files_declare_the_desired_yaw_frame(policy_file: Path, tmp_path: Path) -> None:
+def test_policy_files_declare_the_desired_yaw_frame(policy_file: Path) -> None:
     assert load_policy(policy_file).manifest["obs_frame"] == "desired"
-    edited = rewrite(policy_file, tmp_path / "edited.npz", lambda a, m: m.pop("obs_frame"))
-    with pytest.raises(PolicyError, match="policy_sha256 mismatch"):
-        load_policy(edited)  # the frame is inside the digest

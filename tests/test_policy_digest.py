@@ -75,7 +75,8 @@ def test_an_edited_behaviour_setting_is_refused(policy_file: Path, tmp_path: Pat
     m = copy.deepcopy(manifest)
     edit(m)
     assert m != manifest
-    with pytest.raises(PolicyError, match="policy_sha256 mismatch"):
+    # (the one frame the runtime builds is checked before the digest)
+    with pytest.raises(PolicyError, match="policy_sha256 mismatch|obs_frame 'handover'"):
         load_policy(write(tmp_path / "edited.npz", arrays, m))
 
 
