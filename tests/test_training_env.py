@@ -137,3 +137,25 @@ def test_an_object_let_go_in_the_air_is_dropped_and_ends_the_episode() -> None:
         assert info["dropped"] and info["grasp_detected"] and not info["is_success"]
         ended += 1
     assert ended >= N // 2
+
+
+def test_the_terminal_pose_is_given_in_the_hand_over_heading() -> None:
+    """As Table I gives the object relative to the drone's pose at hand-over, the terminal
+    offset and yaw turn with the hover heading (the twin's scenarios hover at yaw 0)."""
+    env = SwoopVecEnv(load_training_config(), "grasp", n_envs=64, seed=2)
+    env.reset()
+    m, mc = env.mission, env.rt.mission
+    checked = 0
+    for i in range(env.num_envs):
+        near = np.linalg.norm(env.body.p[i, :2] - env.hover[:2]) < 0.2
+        if not near:  # a near start: the drone was placed by the grasp point
+            continue
+        yaw0 = np.arctan2(env.body.r[i, 1, 0], env.body.r[i, 0, 0])
+        c, s = np.cos(yaw0), np.sin(yaw0)
+        ox, oy, oz = mc.terminal_offset_m
+        want = env.obj_init[i] + [c * ox - s * oy, s * ox + c * oy, oz]
+        np.testing.assert_allclose(m.terminal[i], want, atol=1e-9)
+        dyaw = np.angle(np.exp(1j * (m.terminal_yaw[i] - yaw0 - np.radians(mc.terminal_yaw_deg))))
+        assert abs(dyaw) < 1e-9
+        checked += 1
+    assert checked >= 16

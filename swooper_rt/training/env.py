@@ -248,7 +248,11 @@ class SwoopVecEnv(VecEnv):
             oyaw = yaw0 + np.radians(self._uniform(-yaw_range, yaw_range, k))
             self.obj_pos[idx], self.obj_init[idx], self.obj_yaw[idx] = opos, opos, oyaw
             self.table_top[idx] = opos[:, 2] - self.shapes.half[idx, 2]
-            self.mission.start(idx, 0.0, opos, oyaw, yaw0)
+            terminal = opos + _rotate_xy(
+                np.tile(self.rt.mission.terminal_offset_m, (k, 1)), heading
+            )
+            terminal_yaw = wrap_angle_batch(yaw0 + math.radians(self.rt.mission.terminal_yaw_deg))
+            self.mission.start(idx, 0.0, opos, oyaw, yaw0, terminal, terminal_yaw)
             self._place_near_grasp_point(idx[self.rng.uniform(0.0, 1.0, k) < g.near_start_frac])
         self._refresh_rot(idx)
         self.history[idx] = self._state_vector(idx)[:, None, :]

@@ -33,7 +33,8 @@ class BatchMission:
         self.grasp_yaw = np.zeros(n)
         self.terminal = np.zeros((n, 3))
         self.offset = np.asarray(cfg.grasp_offset_m, dtype=float)
-        self.terminal_yaw = math.radians(cfg.terminal_yaw_deg)
+        self.terminal_yaw = np.full(n, math.radians(cfg.terminal_yaw_deg))
+        """Desired yaw (rad, world) at the terminal point, per episode."""
         self.abort_reason = np.zeros(n, dtype=np.int64)
 
     def start(
@@ -44,8 +45,10 @@ class BatchMission:
         object_yaw: np.ndarray,
         current_yaw: np.ndarray,
         terminal: np.ndarray | None = None,
+        terminal_yaw: np.ndarray | None = None,
     ) -> None:
-        """Approach starts for episodes ``idx`` (Mission._start_approach)."""
+        """Approach starts for episodes ``idx`` (Mission._start_approach); ``terminal``
+        (k, 3) m and ``terminal_yaw`` (k,) rad override the config's terminal pose."""
         self.phase[idx] = APPROACH
         self.t_phase[idx] = t
         self.confirm_since[idx] = np.nan
@@ -56,6 +59,8 @@ class BatchMission:
         ]
         off = np.asarray(self.cfg.terminal_offset_m, dtype=float)
         self.terminal[idx] = object_position + off if terminal is None else terminal
+        default_yaw = math.radians(self.cfg.terminal_yaw_deg)
+        self.terminal_yaw[idx] = default_yaw if terminal_yaw is None else terminal_yaw
         self.abort_reason[idx] = 0
 
     def desired(self) -> tuple[np.ndarray, np.ndarray]:
