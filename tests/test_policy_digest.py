@@ -76,7 +76,7 @@ def test_an_edited_behaviour_setting_is_refused(policy_file: Path, tmp_path: Pat
     edit(m)
     assert m != manifest
     # (the one frame the runtime builds is checked before the digest)
-    with pytest.raises(PolicyError, match="policy_sha256 mismatch|obs_frame 'handover'"):
+    with pytest.raises(PolicyError, match=r"policy_sha256 mismatch|obs_frame 'handover'"):
         load_policy(write(tmp_path / "edited.npz", arrays, m))
 
 
