@@ -211,6 +211,27 @@ def test_a_finished_run_is_skipped_and_a_half_written_one_redone(tmp_path: Path)
     assert summary["config"]["reward"]["l7"] == 2.0 and summary["config"]["seed"] == 3
 
 
+def test_a_run_is_done_only_with_a_whole_summary_of_its_own_config(tmp_path: Path) -> None:
+    from swooper_rt.training.sweep import training_done
+    from swooper_rt.training.train import config_dict
+
+    sweep = load_sweep(sweep_file(tmp_path, TWO_SETTINGS + "twin: {trials: 0}\n"))
+    job = plan_runs(sweep, tmp_path / "out")[0]
+    folder = Path(job.folder)
+    folder.mkdir(parents=True)
+    (folder / "policy.npz").write_bytes(b"weights")
+    whole = {"stage": "both", "steps": 1024, "config": config_dict(job.config)}
+    (folder / "summary.json").write_text(json.dumps(whole)[:-40])  # cut short
+    assert training_done(job) is None
+    (folder / "summary.json").write_text(json.dumps(whole, default=str))
+    assert training_done(job)["steps"] == 1024
+    other_seed = dataclasses.replace(job, config=dataclasses.replace(job.config, seed=4))
+    assert training_done(other_seed) is None
+    assert training_done(dataclasses.replace(job, stage="scratch")) is None
+    (folder / "policy.npz").unlink()
+    assert training_done(job) is None
+
+
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path: Path, monkeypatch, capsys):
     import swooper_rt.training.train as train_module
 
@@ -261,6 +282,8 @@ def test_fig4_rows_and_the_band_over_seeds(tmp_path: Path) -> None:
     write_run(runs[1].folder, [("1", 5, 0.0, -4.0), ("1", 15, 0.5, 0.0), ("1", 25, 1.0, 4.0),
                                ("2", 30, 0.4, 30.0), ("2", 40, 0.6, 40.0)])  # fmt: skip
     write_run(runs[2].folder, [("scratch", 0, 0.1, 1.0), ("scratch", 50, 0.3, 2.0)])
+    with open(runs[2].folder / "curves.csv", "a") as fh:
+        fh.write("scratch,")  # a row cut short by a stopped run: left out
     rows = [row for run in runs for row in fig4.curve_rows(run)]
     assert len(rows) == 12 and set(rows[0]) == set(fig4.FIG4_COLUMNS)
     assert rows[3] == {"setting": "a", "seed": 1, "stage": "2", "env_steps": 30,

@@ -18,6 +18,7 @@ Standard deviations are over seeds with Bessel's correction (n - 1; 0 for one se
 from __future__ import annotations
 
 import csv
+import io
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -25,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from swooper_rt.files import read_text
 
 FIG4_COLUMNS = ("setting", "seed", "stage", "env_steps", "success_rate", "mean_return")
 TWIN_COLUMNS = (
@@ -37,6 +40,8 @@ TWIN_SUMMARY_COLUMNS = (
 GOOD_SEED = 0.9
 """A seed counts as good at this twin success rate (issue 15: >= 4 of 5 at >= 90 %)."""
 GRID_POINTS = 200
+MAX_CURVE_BYTES = 64 * 1024 * 1024
+"""A run's curves.csv (one row of ~150 bytes per rollout: 20 M steps are ~200 kB)."""
 
 
 @dataclass(frozen=True)
@@ -73,18 +78,23 @@ def curve_rows(run: RunFiles) -> list[dict[str, Any]]:
     path = run.folder / "curves.csv"
     if not path.is_file():
         return []
-    with open(path, newline="") as fh:
-        return [
+    text = read_text(path, MAX_CURVE_BYTES, "learning curve")
+    rows = []
+    for r in csv.DictReader(io.StringIO(text, newline="")):
+        steps = _float(r.get("steps"))
+        if not math.isfinite(steps):
+            continue  # a row cut short (a run stopped while writing)
+        rows.append(
             {
                 "setting": run.setting,
                 "seed": run.seed,
-                "stage": r["stage"],
-                "env_steps": int(_float(r["steps"])),
-                "success_rate": _float(r["success_rate"]),
-                "mean_return": _float(r["mean_return"]),
+                "stage": r.get("stage", ""),
+                "env_steps": int(steps),
+                "success_rate": _float(r.get("success_rate")),
+                "mean_return": _float(r.get("mean_return")),
             }
-            for r in csv.DictReader(fh)
-        ]
+        )
+    return rows
 
 
 def write_csv(path: Path, columns: Sequence[str], rows: Iterable[dict[str, Any]]) -> Path:

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any, Literal, get_type_hints
 
 from swooper_rt.config import CONFIG_DIR, ConfigError, _read_yaml, convert, rng
+from swooper_rt.files import FileRefused, read_bytes, read_text
 from swooper_rt.training.config import PpoConfig, TrainingConfig, load_training_config
 
 SweepStage = Literal["1", "both", "scratch"]
@@ -279,10 +280,16 @@ def _normalised(obj: Any) -> Any:
     return json.loads(json.dumps(obj, default=str))
 
 
+MAX_RECORD_BYTES = 4 * 1024 * 1024
+"""A run's summary.json or twin.json (a few kB); larger is not a record of ours."""
+
+
 def _read_json(path: Path) -> dict[str, Any] | None:
+    """A run's JSON record, or None when it is missing, not a regular file, too large or
+    not a JSON object (the run is then not taken as done)."""
     try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
+        data = json.loads(read_text(path, MAX_RECORD_BYTES, "run record"))
+    except ValueError:  # FileRefused and JSONDecodeError alike
         return None
     return data if isinstance(data, dict) else None
 
@@ -302,8 +309,15 @@ def training_done(job: RunJob) -> dict[str, Any] | None:
     return summary
 
 
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def file_sha256(path: Path) -> str | None:
+    """The sha256 of a policy file's bytes (None if it is refused: not a regular file, too
+    large)."""
+    from swooper_rt.control.policy import MAX_POLICY_BYTES
+
+    try:
+        return hashlib.sha256(read_bytes(path, MAX_POLICY_BYTES, "policy")).hexdigest()
+    except FileRefused:
+        return None
 
 
 def twin_done(job: RunJob) -> dict[str, Any] | None:
@@ -315,7 +329,8 @@ def twin_done(job: RunJob) -> dict[str, Any] | None:
         return None
     if data.get("twin") != dataclasses.asdict(job.twin):
         return None
-    if data.get("policy_sha256") != file_sha256(policy):
+    sha = file_sha256(policy)
+    if sha is None or data.get("policy_sha256") != sha:
         return None
     return data
 
@@ -480,7 +495,10 @@ def gather(
         if training_done(job) is None:
             continue
         run = fig4.RunFiles(job.setting, job.seed, Path(job.folder))
-        rows += fig4.curve_rows(run)
+        try:
+            rows += fig4.curve_rows(run)
+        except FileRefused as exc:
+            print(f"sweep: {exc}: its curve is left out of fig4")
         flown = twin_done(job) if job.twin.trials else None
         if flown is not None:
             twin.append(fig4.twin_row(run, flown["summary"]))
