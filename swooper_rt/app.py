@@ -94,7 +94,7 @@ def build_hardware_drivers(cfg: Config) -> tuple[MocapSource, FlightController, 
             "hardware run needs drivers.mocap.kind=zmq, drivers.fc.kind=msp, "
             "drivers.gripper.kind=gpiozero (use --hil for the twin)"
         )
-    from swooper_rt.drivers.betaflight import BetaflightLink
+    from swooper_rt.betaflight.link import BetaflightLink
     from swooper_rt.drivers.gripper import ServoGripper
     from swooper_rt.drivers.mocap import ZmqMocap
 

@@ -13,16 +13,16 @@ import json
 import sys
 from typing import Any
 
-from swooper_rt.config import FcDriverConfig
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.base import DriverError
-from swooper_rt.drivers.betaflight import (
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.link import (
     SITL_ACC_1G_LSB,
     BetaflightLink,
     acc_to_m_s2,
     gyro_to_rad_s,
 )
-from swooper_rt.drivers.msp import BoxId, Cmd
+from swooper_rt.betaflight.msp import BoxId, Cmd
+from swooper_rt.config import FcDriverConfig
+from swooper_rt.drivers.base import DriverError
 
 AXES = ("roll", "pitch", "yaw")
 BOX_NAMES = {int(b): b.name for b in BoxId}

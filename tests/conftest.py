@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from swooper_rt.drivers.sitl import SitlRig
+from swooper_rt.betaflight.sitl import SitlRig
 
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:

@@ -20,8 +20,8 @@ from pathlib import Path
 
 SCRIPT = """
 import json, pathlib, socket, time
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.msp import ApiVersion, Cmd, ModeRange, Status
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.msp import ApiVersion, Cmd, ModeRange, Status
 
 t_start = time.monotonic()
 cfg = json.loads(pathlib.Path("standin.json").read_text())

@@ -15,18 +15,18 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import pytest
 
-from swooper_rt.clock import WallClock
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.base import DriverError, FlightController
-from swooper_rt.drivers.betaflight import (
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.link import (
     BetaflightLink,
     MspError,
     acc_to_m_s2,
     attitude_to_rad,
     gyro_to_rad_s,
 )
-from swooper_rt.drivers.msp import Cmd
+from swooper_rt.betaflight.msp import Cmd
+from swooper_rt.clock import WallClock
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
+from swooper_rt.drivers.base import DriverError, FlightController
 from swooper_rt.samples import Inbox
 
 BOX_IDS = (0, 1, 2, 27, 28)
@@ -393,6 +393,7 @@ async def test_set_rc_validates_and_clamps(fake: FakeFc) -> None:
     link.set_rc([100, 3000, 1500, 1500])
     assert await link.send_rc()
     assert await link.read_rc() == (885, 2115, 1500, 1500)
+    assert link.stats["rc_clamped"] == 1
     await link.close()
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from swooper_rt.drivers import msp
+from swooper_rt.betaflight import msp
 
 ROOT = Path(__file__).resolve().parent.parent
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from swooper_rt.config import FallbackConfig
-from swooper_rt.control.contract import GRAVITY
 from swooper_rt.control.fallback import (
     BUMPLESS_FADE_S,
     FallbackController,
@@ -18,6 +17,7 @@ from swooper_rt.control.fallback import (
     limit_tilt,
 )
 from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_rotmat
+from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import StateEstimate
 
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from swooper_rt.config import CONFIG_DIR, ConfigError, MissionConfig
-from swooper_rt.hil.airframe import GRAVITY, load_airframe
+from swooper_rt.frames import GRAVITY
+from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.objects import load_object
 from swooper_rt.hil.scenario import find_scenario, load_scenario, load_scenarios
 

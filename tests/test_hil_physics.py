@@ -11,7 +11,8 @@ import pytest
 pytest.importorskip("pybullet")
 
 from swooper_rt.config import CONFIG_DIR, Config, load_config
-from swooper_rt.hil.airframe import GRAVITY, MOTOR_SPIN_YAW
+from swooper_rt.frames import GRAVITY
+from swooper_rt.hil.airframe import MOTOR_SPIN_YAW
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.scripted import ScriptedPilot
 from swooper_rt.hil.twin import Twin

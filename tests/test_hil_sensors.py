@@ -10,11 +10,11 @@ import pytest
 
 pytest.importorskip("pybullet")
 
+from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.clock import SimClock
 from swooper_rt.config import CONFIG_DIR, Config, load_config
-from swooper_rt.control.rc import RcEncoder
 from swooper_rt.drivers.base import FlightController, Gripper, MocapSource
-from swooper_rt.hil.airframe import GRAVITY
+from swooper_rt.frames import GRAVITY
 from swooper_rt.hil.drivers import TwinFlightController, TwinGripper, TwinMocap
 from swooper_rt.hil.scenario import DropoutWindow, Scenario, find_scenario, load_scenario
 from swooper_rt.hil.scripted import ScriptedPilot

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.config import CONFIG_DIR, FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rc import RcEncoder
 from swooper_rt.hil.airframe import MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, load_airframe
 from swooper_rt.hil.simfc import SimFc, betaflight_rc_decoding, mix_motors, mixer_matrix
 

@@ -14,19 +14,19 @@ import numpy as np
 import pytest
 import zmq
 
-from swooper_rt.clock import WallClock
-from swooper_rt.config import Config, load_config
-from swooper_rt.control.rc import RcEncoder
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.betaflight import (
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.link import (
     BetaflightLink,
     acc_to_m_s2,
     attitude_to_rad,
     gyro_to_rad_s,
 )
+from swooper_rt.betaflight.msp import Cmd
+from swooper_rt.betaflight.rc import RcEncoder
+from swooper_rt.clock import WallClock
+from swooper_rt.config import Config, load_config
 from swooper_rt.drivers.gripper import pulse_for_width
 from swooper_rt.drivers.mocap import decode_pose
-from swooper_rt.drivers.msp import Cmd
 from swooper_rt.hil.fc_server import (
     FAILSAFE_DELAY_S,
     RX_LOSS_S,

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.msp import Cmd, MspFrame, MspParser, MspVersion, encode
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.msp import Cmd, MspFrame, MspParser, MspVersion, encode
 
 
 def test_crc8_dvb_s2_check_value() -> None:
@@ -293,11 +293,14 @@ def test_boxes_and_mode_ranges() -> None:
     assert msp.decode_mode_ranges(msp.encode_mode_ranges([r, r])) == (r, r)
 
 
-def test_set_raw_rc_clamps_to_valid_range() -> None:
+def test_set_raw_rc_encodes_the_values_given() -> None:
+    """The codec encodes; the link clamps (tests/test_betaflight_link.py)."""
     raw = msp.encode_set_raw_rc([500, 1500, 3000, 1000])
-    assert msp.decode_rc(raw) == (885, 1500, 2115, 1000)
-    with pytest.raises(ValueError):
+    assert msp.decode_rc(raw) == (500, 1500, 3000, 1000)
+    with pytest.raises(ValueError, match="channels"):
         msp.encode_set_raw_rc([1500] * 19)
+    with pytest.raises(ValueError, match="u16"):
+        msp.encode_set_raw_rc([1500, 70000])
 
 
 def test_feature_names() -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import random
 
-from swooper_rt.drivers.msp import MspFrame, MspParser, encode
+from swooper_rt.betaflight.msp import MspFrame, MspParser, encode
 
 SEED = 20240601
 

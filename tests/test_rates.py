@@ -8,14 +8,14 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from swooper_rt.config import RateProfileConfig
-from swooper_rt.control.rates import (
+from swooper_rt.betaflight.rates import (
     AxisRates,
     axis_rates_from_profile,
     stick_from_us,
     us_from_stick,
 )
-from swooper_rt.control.throttle import ThrottleCurve
+from swooper_rt.betaflight.throttle import ThrottleCurve
+from swooper_rt.config import RateProfileConfig
 
 RATES_TYPES = ("ACTUAL", "BETAFLIGHT", "QUICK", "KISS", "RACEFLIGHT")
 ONE_US = 1.0 / 500.0

@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rc import (
+from swooper_rt.betaflight.channels import frame_valid
+from swooper_rt.betaflight.rc import (
     BF_SETPOINT_SIGN_FROM_FLU,
     RcDecoder,
     RcEncoder,
     channel_indices,
-    frame_valid,
 )
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
 
 DEFAULT_PROFILE = RateProfileConfig()
 DEFAULT_FC = FcDriverConfig()

@@ -19,8 +19,8 @@ from pathlib import Path
 
 import pytest
 
-from swooper_rt.drivers.msp import Cmd
-from swooper_rt.drivers.sitl import (
+from swooper_rt.betaflight.msp import Cmd
+from swooper_rt.betaflight.sitl import (
     MSP_TCP_PORT,
     STATE_PORT,
     HostLock,
@@ -34,7 +34,7 @@ from swooper_rt.drivers.sitl import (
 from tests.sitl_standin import standin_firmware
 
 PROBE = (
-    "import sys; from swooper_rt.drivers.sitl import HostLock, SitlError\n"
+    "import sys; from swooper_rt.betaflight.sitl import HostLock, SitlError\n"
     "try:\n    HostLock().acquire(0.0)\nexcept SitlError as e:\n    print(e); sys.exit(1)\n"
 )
 

@@ -18,12 +18,10 @@ import time
 import numpy as np
 import pytest
 
-from swooper_rt.clock import WallClock
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.betaflight import BetaflightLink, attitude_to_rad
-from swooper_rt.drivers.msp import Cmd
-from swooper_rt.drivers.sitl import (
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.link import BetaflightLink, attitude_to_rad
+from swooper_rt.betaflight.msp import Cmd
+from swooper_rt.betaflight.sitl import (
     SWOOPER_CLI,
     MspClient,
     SimState,
@@ -31,6 +29,8 @@ from swooper_rt.drivers.sitl import (
     cli_apply,
     find_sitl_binary,
 )
+from swooper_rt.clock import WallClock
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
 from swooper_rt.estimation.rotations import euler_zyx_to_quat
 from swooper_rt.samples import Inbox
 

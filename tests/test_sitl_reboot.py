@@ -15,8 +15,8 @@ from typing import Any, ClassVar
 
 import pytest
 
+from swooper_rt.betaflight.sitl import SitlError, SitlProcess
 from swooper_rt.drivers.base import DriverError
-from swooper_rt.drivers.sitl import SitlError, SitlProcess
 from swooper_rt.hil import sitl_bridge
 from swooper_rt.hil.sitl_bridge import FcNotReady, fly_sitl
 from tests.sitl_standin import standin_firmware

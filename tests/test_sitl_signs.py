@@ -22,13 +22,13 @@ from collections.abc import AsyncIterator
 import numpy as np
 import pytest
 
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.link import BetaflightLink
+from swooper_rt.betaflight.msp import Cmd
+from swooper_rt.betaflight.rc import RcEncoder
+from swooper_rt.betaflight.sitl import MspClient, SimState, SitlRig, find_sitl_binary
 from swooper_rt.clock import WallClock
 from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rc import RcEncoder
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.betaflight import BetaflightLink
-from swooper_rt.drivers.msp import Cmd
-from swooper_rt.drivers.sitl import MspClient, SimState, SitlRig, find_sitl_binary
 from swooper_rt.samples import Inbox
 
 pytestmark = [

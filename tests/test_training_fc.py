@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from swooper_rt.betaflight.rc import RcEncoder, channel_indices
 from swooper_rt.config import CONFIG_DIR, FcDriverConfig, RateProfileConfig, load_config
-from swooper_rt.control.rc import RcEncoder, channel_indices
 from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.simfc import SimFc, betaflight_rc_decoding
 from swooper_rt.training.batchfc import BatchFc, RcTables

@@ -13,7 +13,7 @@ python tools/bench.py [--quick] [--json] [--realtime-s 12]
   |period - 33.3 ms|, CPU (whole process: daemon and the pybullet twin; and the control
   tick's own share) and RSS;
 - lockstep HIL real-time factor;
-- MSP codec: SET_RAW_RC encode and RAW_IMU reply parse, swooper_rt.drivers.msp vs YAMSPy.
+- MSP codec: SET_RAW_RC encode and RAW_IMU reply parse, swooper_rt.betaflight.msp vs YAMSPy.
 """
 
 from __future__ import annotations
@@ -432,7 +432,7 @@ def bench_tick_to_wire(cfg: Any, calls: list[tuple], repeats: int) -> dict[str, 
 
     import serial
 
-    from swooper_rt.drivers import msp
+    from swooper_rt.betaflight import msp
 
     master, slave = pty.openpty()
     port = serial.Serial(os.ttyname(slave), 115200, timeout=0, write_timeout=1)
@@ -580,7 +580,7 @@ class _Source:
 
 def bench_msp(n: int) -> dict[str, Any]:
     """Frames per second: SET_RAW_RC encode, RAW_IMU reply parse; ours vs YAMSPy."""
-    from swooper_rt.drivers import msp
+    from swooper_rt.betaflight import msp
 
     channels = [1500, 1500, 1500, 1000, 1800, 1000, 1000, 1000]
     imu = msp.encode(msp.Cmd.RAW_IMU, bytes(range(18)), direction=">")

@@ -23,10 +23,9 @@ from typing import Final
 import numpy as np
 
 from swooper_rt.estimation.rotations import wrap_angle
+from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp, vec3
-
-GRAVITY: Final = 9.80665
 
 OBS_LAYOUT: Final[tuple[str, ...]] = (
     "pos_err_x", "pos_err_y", "pos_err_z",

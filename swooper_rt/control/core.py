@@ -13,7 +13,7 @@
    controller; a non-finite or mis-shaped pilot action is replaced by the fallback's
    hold where the drone is, and reported to safety (latched HOLD);
 5. encode: OTE thrust -> throttle, body rates -> RC channels (the one module that
-   speaks Betaflight, :mod:`swooper_rt.control.rc`), arm switch.
+   speaks Betaflight, :mod:`swooper_rt.betaflight.rc`), arm switch.
 
 No I/O, no clock: ``t`` is an argument. The loop (``loop.py``) hands the result to the
 drivers and the telemetry.
@@ -27,6 +27,7 @@ from typing import Final
 
 import numpy as np
 
+from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.config import Config, GeofenceConfig
 from swooper_rt.control.blind import BlindDescent
 from swooper_rt.control.commands import Command, CommandReply, OperatorCommand
@@ -44,7 +45,6 @@ from swooper_rt.control.mission import Mission, MissionOutput
 from swooper_rt.control.ote import ThrottleEstimator
 from swooper_rt.control.phases import FLYING_PHASES, Phase
 from swooper_rt.control.pilots import Pilot, PilotInput, PilotKind
-from swooper_rt.control.rc import RcEncoder
 from swooper_rt.control.safety import Fault, Level, SafetyState, Supervisor, arming_check
 from swooper_rt.estimates import Vec3, frozen_array
 from swooper_rt.estimation.estimator import Estimator

@@ -39,8 +39,8 @@ import math
 from typing import Final
 
 from swooper_rt.config import OteConfig
+from swooper_rt.frames import GRAVITY
 
-GRAVITY: Final = 9.80665
 _COMMAND_BUFFER: Final = 512
 
 

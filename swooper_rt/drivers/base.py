@@ -46,7 +46,7 @@ class FlightController(Protocol):
     Delivers :class:`~swooper_rt.samples.ImuSample` (body FLU, SI) and
     :class:`~swooper_rt.samples.FcStatus`. Takes RC channels in microseconds
     in the FC's channel order (already mapped by
-    :mod:`swooper_rt.control.rc`); the driver sends the latest set at its
+    :mod:`swooper_rt.betaflight.rc`); the driver sends the latest set at its
     steady RC rate and never invents channel values of its own.
     """
 

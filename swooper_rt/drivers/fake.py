@@ -4,7 +4,7 @@ Not a simulator of record (that is the pybullet twin in ``hil/``): a rigid body
 with ideal first-order body-rate tracking and thrust proportional to throttle,
 enough to fly take-off, hover, a grasp and a landing in lockstep tests. The
 fake flight controller decodes RC channels with the same
-:class:`~swooper_rt.control.rc.RcDecoder` the twin uses.
+:class:`~swooper_rt.betaflight.rc.RcDecoder` the twin uses.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from swooper_rt.betaflight.rc import RcDecoder
 from swooper_rt.clock import Clock, SimClock
 from swooper_rt.config import Config
-from swooper_rt.control.contract import GRAVITY
-from swooper_rt.control.rc import RcDecoder
 from swooper_rt.estimation.rotations import quat_normalize
+from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
 from swooper_rt.vecmath import quat4, vec3
 

@@ -26,9 +26,9 @@ from swooper_rt.estimation.rotations import (
     tilt_angle,
     yaw_of_quat,
 )
+from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
 
-GRAVITY: Final = 9.80665
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
 ZERO3 = (0.0, 0.0, 0.0)
 OBJECT_POSE_REASONS: Final = gates.POSE_REASONS[:6]

@@ -17,8 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from swooper_rt.config import ConfigError, Vec3, _read_yaml, convert, rng
-
-GRAVITY = 9.80665
+from swooper_rt.frames import GRAVITY
 
 MOTOR_POS_SIGNS: tuple[tuple[float, float], ...] = ((-1, -1), (1, -1), (-1, 1), (1, 1))
 """(sign x, sign y) of motors 1..4 in body FLU (rear-right, front-right, rear-left, front-left)."""

@@ -2,7 +2,7 @@
 
 :class:`MspFcServer` answers the MSP subset swooper-rt's link uses, in
 Betaflight's units, signs and payload layouts (the exact inverse of the edge
-conversion in :mod:`swooper_rt.drivers.betaflight`):
+conversion in :mod:`swooper_rt.betaflight.link`):
 
 - RAW_IMU: gyro ``deg/s * gyro_lsb_per_dps`` and acc ``f / g * acc_1g_lsb``
   (i16, body FLU axes as the link reads them), from the twin's IMU model;
@@ -36,11 +36,12 @@ import struct
 from collections import deque
 from collections.abc import Callable, Sequence
 
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.channels import RC_VALID_MAX_US, RC_VALID_MIN_US
+from swooper_rt.betaflight.msp import BoxId, Cmd, ModeRange, MspFrame
 from swooper_rt.config import Config
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.msp import BoxId, Cmd, ModeRange, MspFrame
 from swooper_rt.estimation.rotations import quat_to_euler_zyx
-from swooper_rt.hil.airframe import GRAVITY
+from swooper_rt.frames import GRAVITY
 from swooper_rt.hil.twin import Twin
 
 API_VERSION = msp.ApiVersion(0, 1, 47)
@@ -56,7 +57,6 @@ BOXES: tuple[tuple[int, str], ...] = (
     (BoxId.AIRMODE, "AIR MODE"),
 )
 FEATURES = ("RX_MSP", "AIRMODE", "ANTI_GRAVITY")
-MULTIPLE_MSP = 230
 READ_COMMANDS = frozenset(
     (Cmd.API_VERSION, Cmd.FC_VARIANT, Cmd.FC_VERSION, Cmd.BOARD_INFO, Cmd.BOXIDS, Cmd.BOXNAMES,
      Cmd.RC_TUNING, Cmd.FEATURE_CONFIG, Cmd.MODE_RANGES, Cmd.STATUS, Cmd.STATUS_EX, Cmd.RAW_IMU,
@@ -257,7 +257,7 @@ class MspFcServer:
     def _set_raw_rc(self, payload: bytes, t: float) -> bytes | None:
         channels = msp.decode_u16_list(payload)
         if len(channels) < self._n_channels or not all(
-            msp.RC_MIN_US <= c <= msp.RC_MAX_US for c in channels[:4]
+            RC_VALID_MIN_US <= c <= RC_VALID_MAX_US for c in channels[:4]
         ):
             self.counts["rc_rejected"] += 1
             return b""
@@ -290,7 +290,7 @@ class MspFcServer:
         if frame.direction != "<":
             return b""
         self.counts["requests"] += 1
-        if frame.cmd == MULTIPLE_MSP:
+        if frame.cmd == Cmd.MULTIPLE_MSP:
             data: bytes | None = self._multiple(frame.payload, t)
         else:
             handler = self._handlers.get(frame.cmd)

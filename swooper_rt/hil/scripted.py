@@ -2,7 +2,7 @@
 
 Used by the twin's physics tests and handy for experiments: they drive a
 :class:`~swooper_rt.hil.twin.Twin` directly, step by step, through the same
-:class:`~swooper_rt.control.rc.RcEncoder` the runtime uses.
+:class:`~swooper_rt.betaflight.rc.RcEncoder` the runtime uses.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from swooper_rt.control.rc import RcEncoder
+from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.hil.twin import Twin
 
 

@@ -23,8 +23,9 @@ from typing import Protocol
 
 import numpy as np
 
+from swooper_rt.betaflight.channels import frame_valid
+from swooper_rt.betaflight.rc import RcDecoder
 from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rc import RcDecoder, frame_valid
 from swooper_rt.hil.airframe import MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, Airframe
 
 SMALL_ANGLE_RAD = math.radians(25.0)

@@ -9,7 +9,7 @@ events, truth, stats)`` out). Every physics step (:data:`PHYSICS_HZ`, wall clock
 - takes the newest SITL motor packet (UDP 9002, motors M1..M4 = rear right, front right,
   rear left, front left, 0..1) into :class:`ExternalMotorFc`,
 - steps the pybullet twin,
-- sends the twin's state to UDP 9003 (:func:`swooper_rt.drivers.sitl.pack_state`: FLU -> the
+- sends the twin's state to UDP 9003 (:func:`swooper_rt.betaflight.sitl.pack_state`: FLU -> the
   firmware's axes, IMU noise and bias of the twin),
 
 and publishes mocap on ZMQ as the wire twin does. Two measured causes of the earlier
@@ -20,7 +20,7 @@ take-off crashes are designed out here:
   until the next packet. Packets that queue up while its UDP thread is not scheduled arrive
   microseconds apart: ``simRate`` jumps to ~100, the firmware's time leaps past the 150 ms
   RX timeout, RXLOSS, failsafe, the motors stop in flight.
-  :func:`~swooper_rt.drivers.sitl.state_timestamp` steps by 25 ms (> 20 ms) per packet, so
+  :func:`~swooper_rt.betaflight.sitl.state_timestamp` steps by 25 ms (> 20 ms) per packet, so
   ``simRate`` stays at its initial 1.0 and the firmware runs on the wall clock like the daemon.
 - **CPU starvation.** On a loaded 2-core host the SITL's PID thread and this loop were
   descheduled for 10-20 ms at a time: motor outputs reached the physics 270 times/s instead
@@ -47,9 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.config import Config
-from swooper_rt.drivers.gripper import width_for_pulse
-from swooper_rt.drivers.sitl import (
+from swooper_rt.betaflight.sitl import (
     MOTOR_FORMAT,
     MOTOR_PORT,
     STATE_PORT,
@@ -60,6 +58,8 @@ from swooper_rt.drivers.sitl import (
     raise_priority,
     state_timestamp,
 )
+from swooper_rt.config import Config
+from swooper_rt.drivers.gripper import width_for_pulse
 from swooper_rt.hil.airframe import MOTOR_SPIN_YAW, Airframe
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.simfc import MIN_BATTERY_GAIN

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 from swooper_rt.config import CONFIG_DIR, Config
-from swooper_rt.hil.airframe import GRAVITY, Airframe, load_airframe
+from swooper_rt.frames import GRAVITY
+from swooper_rt.hil.airframe import Airframe, load_airframe
 from swooper_rt.hil.events import Event, EventMonitor, finger_touches
 from swooper_rt.hil.objects import RELEASE_MARGIN_M
 from swooper_rt.hil.scenario import Scenario

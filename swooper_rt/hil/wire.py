@@ -12,7 +12,7 @@ time on the wall clock and exposes
 - a ZMQ PUB socket on loopback (ephemeral port) publishing the drone and
   object poses in the project's mocap schema at ``hil.mocap_rate_hz``.
 
-The daemon side assembles :class:`~swooper_rt.drivers.betaflight.BetaflightLink`
+The daemon side assembles :class:`~swooper_rt.betaflight.link.BetaflightLink`
 on the pty path, :class:`~swooper_rt.drivers.mocap.ZmqMocap` on the endpoint
 and :class:`~swooper_rt.drivers.gripper.ServoGripper` on a gpiozero
 ``MockFactory`` pin with :func:`swooper_rt.app.assemble` on the
@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from swooper_rt.app import assemble, choose_pilot
+from swooper_rt.betaflight.link import BetaflightLink
 from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import (
     Config,
@@ -56,7 +57,6 @@ from swooper_rt.config import (
     find_config,
     load_config,
 )
-from swooper_rt.drivers.betaflight import BetaflightLink
 from swooper_rt.drivers.gripper import ServoGripper, width_for_pulse
 from swooper_rt.drivers.mocap import ZmqMocap, encode_pose
 from swooper_rt.hil.airframe import Airframe, load_airframe

@@ -20,7 +20,8 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.hil.airframe import GRAVITY, MOTOR_POS_SIGNS, Airframe
+from swooper_rt.frames import GRAVITY
+from swooper_rt.hil.airframe import MOTOR_POS_SIGNS, Airframe
 from swooper_rt.hil.objects import ObjectSpec
 
 try:

@@ -4,10 +4,10 @@ Same chain and equations as :class:`swooper_rt.hil.simfc.SimFc` (which stays
 the reference; ``tests/test_training_fc.py`` steps both side by side):
 
 - command side: mixer throttle and FLU body rates -> whole-µs RC channels the
-  way :class:`~swooper_rt.control.rc.RcEncoder` computes them (same rate-curve
+  way :class:`~swooper_rt.betaflight.rc.RcEncoder` computes them (same rate-curve
   inverse, same throttle curve, µs quantisation kept);
 - FC side: µs -> mixer throttle and rate setpoints by tables built from the
-  runtime's own :class:`~swooper_rt.control.rc.RcDecoder` at every whole µs
+  runtime's own :class:`~swooper_rt.betaflight.rc.RcDecoder` at every whole µs
   (exact, not an approximation);
 - rate PID (P, I with limit, D on the gyro, sum limit), QUADX mixer with
   airmode and the spread scaling, motor idle, first-order motor lag, thrust
@@ -23,16 +23,18 @@ import math
 
 import numpy as np
 
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rates import RC_HALF_RANGE_US, RC_MID_US, axis_rates_from_profile
-from swooper_rt.control.rc import (
-    BF_SETPOINT_SIGN_FROM_FLU,
+from swooper_rt.betaflight.channels import (
+    PWM_RANGE_MAX_US,
+    PWM_RANGE_MIN_US,
+    RC_HALF_RANGE_US,
+    RC_MID_US,
     RC_VALID_MAX_US,
     RC_VALID_MIN_US,
-    RcDecoder,
-    channel_indices,
 )
-from swooper_rt.control.throttle import PWM_RANGE_MIN_US, ThrottleCurve
+from swooper_rt.betaflight.rates import axis_rates_from_profile
+from swooper_rt.betaflight.rc import BF_SETPOINT_SIGN_FROM_FLU, RcDecoder, channel_indices
+from swooper_rt.betaflight.throttle import ThrottleCurve
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
 from swooper_rt.hil.airframe import MOTOR_POS_SIGNS, MOTOR_SPIN_YAW, Airframe
 from swooper_rt.hil.simfc import mixer_matrix
 
@@ -60,7 +62,7 @@ class RcTables:
         self.rate_of_us = rate_tab
         """FLU body-rate setpoint (rad/s) per axis for each whole µs of :attr:`us`."""
         curve = ThrottleCurve.from_profile(profile)
-        span = np.arange(PWM_RANGE_MIN_US, 2001)
+        span = np.arange(PWM_RANGE_MIN_US, PWM_RANGE_MAX_US + 1)
         self._thr_table = np.maximum.accumulate([curve.throttle_from_us(u) for u in span])
         axes = axis_rates_from_profile(profile)
         xs = np.linspace(0.0, 1.0, _STICK_SAMPLES)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
 from swooper_rt.control.contract import ActionScaling
+from swooper_rt.frames import GRAVITY
 
 
 @dataclass(frozen=True)
@@ -198,8 +199,8 @@ class PpoConfig:
 class ActionScalingConfig:
     """The policy file's :class:`~swooper_rt.control.contract.ActionScaling` (SI)."""
 
-    thrust_offset: float = rng(9.80665, 0.0, 50.0)
-    thrust_scale: float = rng(9.80665, 0.1, 50.0)
+    thrust_offset: float = rng(GRAVITY, 0.0, 50.0)
+    thrust_scale: float = rng(GRAVITY, 0.1, 50.0)
     rate_scale: Vec3 = rng([3.0, 3.0, 2.0], 0.1, 30.0)
     """Body rates (rad/s, FLU) at action +-1."""
 

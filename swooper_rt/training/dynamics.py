@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from swooper_rt.control.contract import GRAVITY
+from swooper_rt.frames import GRAVITY
 
 
 def rotmat_batch(q: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ Stick scaling (``updateRcCommands`` / ``processRcCommand``)::
     rc = clamp(us - 1500, -500, 500);  rc = deadband(rc, db);  x = rc / (500 - db)
 
 Units: microseconds on the channel, deg/s for setpoints. Which Betaflight axis
-and sign a body rate maps to is not decided here but in :mod:`swooper_rt.control.rc`.
+and sign a body rate maps to is not decided here but in :mod:`swooper_rt.betaflight.rc`.
 """
 
 from __future__ import annotations
@@ -22,13 +22,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Final, Literal
 
+from swooper_rt.betaflight.channels import RC_HALF_RANGE_US, RC_MID_US
 from swooper_rt.config import RateProfileConfig
 from swooper_rt.vecmath import clamp
 
 RatesType = Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"]
 
-RC_MID_US: Final = 1500
-RC_HALF_RANGE_US: Final = 500
 SETPOINT_RATE_LIMIT_DPS: Final = 1998.0
 """Hard setpoint limit inside the KISS and QUICK curves (``SETPOINT_RATE_LIMIT_MAX``)."""
 RC_RATE_INCREMENTAL: Final = 14.54

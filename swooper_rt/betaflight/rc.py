@@ -44,22 +44,25 @@ from typing import Final
 
 import numpy as np
 
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.control.rates import (
+from swooper_rt.betaflight.channels import (
+    PWM_RANGE_MIN_US,
+    RC_VALID_MAX_US,
+    RC_VALID_MIN_US,
+    clamp_channel_us,
+)
+from swooper_rt.betaflight.rates import (
     AxisRates,
     axis_rates_from_profile,
     stick_from_us,
     us_from_stick,
 )
-from swooper_rt.control.throttle import PWM_RANGE_MIN_US, ThrottleCurve
+from swooper_rt.betaflight.throttle import ThrottleCurve
+from swooper_rt.config import FcDriverConfig, RateProfileConfig
 from swooper_rt.vecmath import as_floats
 
 BF_SETPOINT_SIGN_FROM_FLU: Final[tuple[float, float, float]] = (1.0, 1.0, 1.0)
 """Betaflight (roll, pitch, yaw) rate setpoint = sign * FLU body rate (x, y, z). See module doc."""
 
-RC_VALID_MIN_US: Final = 885
-RC_VALID_MAX_US: Final = 2115
-"""Betaflight's valid channel range; a flight channel outside it marks the frame bad."""
 AUX_DEFAULT_US: Final = PWM_RANGE_MIN_US
 """Value of AUX channels nobody sets (switch low)."""
 
@@ -86,17 +89,6 @@ def channel_indices(channel_map: str) -> tuple[int, int, int, int]:
     for position, letter in enumerate(head):
         index[_LETTER_TO_AXIS[letter]] = position
     return index[ROLL], index[PITCH], index[YAW], index[THROTTLE]
-
-
-def clamp_channel_us(us: int) -> tuple[int, bool]:
-    """A channel value clamped to 885..2115 µs, and whether it was clamped."""
-    c = min(max(int(us), RC_VALID_MIN_US), RC_VALID_MAX_US)
-    return c, c != us
-
-
-def frame_valid(channels_us: Sequence[float]) -> bool:
-    """Whether every channel lies in Betaflight's valid range 885..2115 µs."""
-    return all(RC_VALID_MIN_US <= c <= RC_VALID_MAX_US for c in channels_us)
 
 
 class _RcMapping:
@@ -199,7 +191,7 @@ class RcEncoder:
         clamped = 0
         for i, us in enumerate(channels):
             if not RC_VALID_MIN_US <= us <= RC_VALID_MAX_US:
-                channels[i] = clamp_channel_us(us)[0]
+                channels[i] = clamp_channel_us(us)
                 clamped += 1
         if clamped:
             self.stats["channel_clamped"] += clamped

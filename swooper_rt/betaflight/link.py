@@ -41,16 +41,16 @@ import numpy as np
 import serial
 import serial_asyncio_fast
 
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.channels import MAX_RC_CHANNELS, clamp_channel_us
+from swooper_rt.betaflight.msp import BoxId, Cmd, MspFrame
+from swooper_rt.betaflight.sitl import SITL_ACC_1G_LSB
 from swooper_rt.clock import Clock
 from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.drivers import msp
 from swooper_rt.drivers.base import DriverError
-from swooper_rt.drivers.msp import BoxId, Cmd, MspFrame
+from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import FcStatus, ImuSample, Inbox
 
-GRAVITY = 9.80665
-SITL_ACC_1G_LSB = 256.0
-MULTIPLE_MSP = 230
 RX_MSP_FEATURE_BIT = 14
 LINK_LOST_AFTER = 3
 """Consecutive failed transactions (each after its retries) that mark the link lost."""
@@ -162,6 +162,7 @@ class BetaflightLink:
             "decode_errors": 0,
             "rc_sent": 0,
             "rc_late": 0,
+            "rc_clamped": 0,
             "imu_samples": 0,
             "imu_late": 0,
             "status_updates": 0,
@@ -287,7 +288,7 @@ class BetaflightLink:
         Keys: api_version ("1.47"), variant ("BTFL"), board ("SITL", ...),
         features (names), features_mask, box_ids (permanent ids in mode-flag
         order), arm_box_index, failsafe_box_index, override_box_index,
-        mode_ranges, rc_tuning (:class:`~swooper_rt.drivers.msp.RcTuning`),
+        mode_ranges, rc_tuning (:class:`~swooper_rt.betaflight.msp.RcTuning`),
         rate_profile (``RateProfileConfig`` keyword arguments),
         arming_disable_flags (names), armed. Raises DriverError when the FC
         does not run Betaflight.
@@ -386,9 +387,11 @@ class BetaflightLink:
     def set_rc(self, channels_us: Sequence[int]) -> None:
         """Latest RC channels (µs, FC channel order), clamped. Channels that changed go out
         as the scheduler's next transaction; unchanged ones are repeated at ``rc_rate_hz``."""
-        if not 1 <= len(channels_us) <= msp.MAX_RC_CHANNELS:
-            raise ValueError(f"fc: 1..{msp.MAX_RC_CHANNELS} channels, got {len(channels_us)}")
-        channels = tuple(min(msp.RC_MAX_US, max(msp.RC_MIN_US, int(c))) for c in channels_us)
+        if not 1 <= len(channels_us) <= MAX_RC_CHANNELS:
+            raise ValueError(f"fc: 1..{MAX_RC_CHANNELS} channels, got {len(channels_us)}")
+        channels = tuple(clamp_channel_us(c) for c in channels_us)
+        if channels != tuple(channels_us):
+            self._counts["rc_clamped"] += 1
         if channels != self._channels:
             self._rc_fresh = True
         self._channels = channels
@@ -431,7 +434,7 @@ class BetaflightLink:
         """
         if len(cmds) > 1 and self._multiple_ok:
             try:
-                frame = await self.request(MULTIPLE_MSP, bytes(cmds))
+                frame = await self.request(Cmd.MULTIPLE_MSP, bytes(cmds))
             except MspError as e:
                 if isinstance(e, MspTimeout):
                     raise

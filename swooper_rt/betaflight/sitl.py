@@ -40,8 +40,9 @@ from typing import ClassVar
 import numpy as np
 import serial
 
-from swooper_rt.drivers import msp
-from swooper_rt.drivers.msp import Cmd, ModeRange
+from swooper_rt.betaflight import msp
+from swooper_rt.betaflight.msp import Cmd, ModeRange
+from swooper_rt.frames import GRAVITY
 
 SITL_BINARY = "betaflight_4.6.0_SITL"
 MSP_TCP_PORT = 5761
@@ -543,7 +544,7 @@ class SimState:
 
     gyro: np.ndarray = field(default_factory=lambda: np.zeros(3))  # rad/s body FLU
     specific_force: np.ndarray = field(
-        default_factory=lambda: np.array([0.0, 0.0, 9.80665])
+        default_factory=lambda: np.array([0.0, 0.0, GRAVITY])
     )  # m/s^2 body FLU
     quaternion: np.ndarray = field(
         default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0])

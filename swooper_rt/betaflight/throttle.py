@@ -27,11 +27,9 @@ from typing import Final
 
 import numpy as np
 
+from swooper_rt.betaflight.channels import PWM_RANGE_MAX_US, PWM_RANGE_MIN_US, PWM_RANGE_US
 from swooper_rt.config import RateProfileConfig
 
-PWM_RANGE_MIN_US: Final = 1000
-PWM_RANGE_MAX_US: Final = 2000
-PWM_RANGE_US: Final = PWM_RANGE_MAX_US - PWM_RANGE_MIN_US
 THROTTLE_LOOKUP_LENGTH: Final = 12
 
 

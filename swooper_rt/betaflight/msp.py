@@ -30,6 +30,8 @@ from functools import reduce
 from operator import xor
 from typing import NamedTuple
 
+from swooper_rt.betaflight.channels import MAX_RC_CHANNELS
+
 
 class Cmd(IntEnum):
     """MSP command ids used by swooper-rt (Betaflight ``msp/msp_protocol.h``)."""
@@ -49,13 +51,17 @@ class Cmd(IntEnum):
     ATTITUDE = 108
     ANALOG = 110
     RC_TUNING = 111
+    PID = 112
     BOXNAMES = 116
     BOXIDS = 119
     STATUS_EX = 150
     SET_RAW_RC = 200
+    SET_PID = 202
+    MULTIPLE_MSP = 230
     SET_RTC = 246
     RTC = 247
     EEPROM_WRITE = 250
+    DEBUG = 254
     V2_FRAME = 255
 
 
@@ -697,19 +703,18 @@ def encode_u16_list(values: Sequence[int]) -> bytes:
 decode_rc = decode_u16_list
 decode_motor = decode_u16_list
 
-RC_MIN_US = 885
-RC_MAX_US = 2115
-MAX_RC_CHANNELS = 18
-
 
 def encode_set_raw_rc(channels_us: Sequence[int]) -> bytes:
-    """MSP_SET_RAW_RC payload: u16 µs per channel (FC channel order), clamped to 885..2115."""
+    """MSP_SET_RAW_RC payload: u16 µs per channel (FC channel order), as given.
+
+    Range checks belong to the caller (:class:`~swooper_rt.betaflight.link.BetaflightLink`
+    clamps to Betaflight's valid range); a value that is no u16 raises ValueError."""
     if not 1 <= len(channels_us) <= MAX_RC_CHANNELS:
         raise ValueError(f"1..{MAX_RC_CHANNELS} channels, got {len(channels_us)}")
-    return struct.pack(
-        f"<{len(channels_us)}H",
-        *(min(RC_MAX_US, max(RC_MIN_US, int(c))) for c in channels_us),
-    )
+    try:
+        return struct.pack(f"<{len(channels_us)}H", *(int(c) for c in channels_us))
+    except struct.error as e:
+        raise ValueError(f"channel values must be u16 µs, got {list(channels_us)}") from e
 
 
 def encode_set_rtc(seconds: int, millis: int = 0) -> bytes:
