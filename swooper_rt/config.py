@@ -23,6 +23,7 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 import yaml
 
+from swooper_rt.betaflight.channels import PWM_RANGE_MAX_US, RC_VALID_MIN_US
 from swooper_rt.files import FileRefused, read_text
 from swooper_rt.yamlfile import MAX_YAML_BYTES, YamlRefused, load_yaml
 
@@ -135,8 +136,10 @@ class RateProfileConfig:
     expo: Vec3 = rng([0, 0, 0], 0, 100)
     super_rate: Vec3 = rng([67, 67, 67], 0, 255)
     rate_limit: Vec3 = rng([1998, 1998, 1998], 200, 1998)
-    deadband_us: int = rng(0, 0, 100)
+    deadband_us: int = rng(0, 0, 32)
+    """Betaflight ``deadband`` (roll and pitch), its CLI range 0..32."""
     yaw_deadband_us: int = rng(0, 0, 100)
+    """Betaflight ``yaw_deadband``, its CLI range 0..100."""
     yaw_reversed: bool = True
     """Betaflight reverses yaw stick sense by default (stick right = yaw rate negative in FLU)."""
     quick_rates_rc_expo: bool = False
@@ -144,8 +147,11 @@ class RateProfileConfig:
     thr_mid: int = rng(50, 0, 100)
     thr_expo: int = rng(0, 0, 100)
     thr_hover: int = rng(50, 0, 100)
-    min_check_us: int = rng(1050, 885, 1500)
-    max_check_us: int = rng(1900, 1500, 2115)
+    min_check_us: int = rng(1050, 750, 2250)
+    """Betaflight ``min_check`` (CLI range 750..2250; flown only within 886..1999, see
+    :mod:`swooper_rt.betaflight.throttle`)."""
+    max_check_us: int = rng(1900, 750, 2250)
+    """Betaflight ``max_check`` (CLI range 750..2250)."""
 
 
 @dataclass(frozen=True)
@@ -609,6 +615,25 @@ def _cross_check(cfg: Config, file: str) -> None:
     if fc.arm_channel >= fc.n_channels:
         raise ConfigError(
             file, "drivers.fc.arm_channel", f"must be below n_channels ({fc.n_channels})"
+        )
+    from swooper_rt.betaflight.rates import profile_problems
+
+    for key, message in profile_problems(cfg.rates):
+        raise ConfigError(file, key, message)
+    min_check = cfg.rates.min_check_us
+    if min_check <= RC_VALID_MIN_US:
+        raise ConfigError(
+            file,
+            "rates.min_check_us",
+            f"{min_check}: Betaflight takes it, but no valid channel value (885..2115 us) is"
+            " below it, so the FC never sees throttle low and never arms (use 886 or more)",
+        )
+    if min_check >= PWM_RANGE_MAX_US:
+        raise ConfigError(
+            file,
+            "rates.min_check_us",
+            f"{min_check}: Betaflight takes it, but its throttle then never leaves 0"
+            " (use 1999 or less)",
         )
     if fc.rc_rate_hz < cfg.control.rate_hz:
         raise ConfigError(

@@ -149,3 +149,63 @@ def test_check_passes_on_shipped_drone_config_and_bundled_policy(config_dir: Pat
 
     pol = load_policy(bundled_policy_path())  # the shipped policy loads and self-tests
     assert pol.manifest["provenance"]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("deadband_us: 33", r"rates.deadband_us: expected a value in \[0, 32\]"),
+        ("yaw_deadband_us: 101", r"rates.yaw_deadband_us: expected a value in \[0, 100\]"),
+        ("min_check_us: 749", r"rates.min_check_us: expected a value in \[750, 2250\]"),
+        ("min_check_us: 2251", r"rates.min_check_us: expected a value in \[750, 2250\]"),
+        ("min_check_us: 885", r"rates.min_check_us: 885: .* never sees throttle low"),
+        ("min_check_us: 750", r"rates.min_check_us: 750: .* never sees throttle low"),
+        ("min_check_us: 2000", r"rates.min_check_us: 2000: .* never leaves 0"),
+    ],
+)
+def test_betaflight_ranges_and_unflyable_min_check(
+    tmp_path: Path, text: str, expected: str
+) -> None:
+    p = write(tmp_path, "x.yaml", f"rates:\n  {text}\n")
+    with pytest.raises(ConfigError, match=expected):
+        load_config(p)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "deadband_us: 32",
+        "yaw_deadband_us: 100",
+        "min_check_us: 886",
+        "min_check_us: 999",
+        "min_check_us: 1999",
+    ],
+)
+def test_what_passes_the_config_builds_the_rc_encoder(tmp_path: Path, text: str) -> None:
+    from swooper_rt.betaflight.rc import RcEncoder
+
+    cfg = load_config(write(tmp_path, "x.yaml", f"rates:\n  {text}\n"))
+    frame = RcEncoder(cfg.rates, cfg.drivers.fc).encode(0.0, [0.0, 0.0, 0.0], armed=False)
+    assert len(frame) == cfg.drivers.fc.n_channels
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("rates_type: QUICK\n  rc_rate: [0, 7, 7]", r"rates.rc_rate\[0\]: roll .* -1998 deg/s"),
+        ("rates_type: KISS\n  rc_rate: [7, 0, 7]", r"rates.rc_rate\[1\]: pitch .* 0 deg/s"),
+        ("super_rate: [201, 67, 67]", r"rates.super_rate\[0\]: 201 .* ACTUAL limit 200"),
+        ("rates_type: KISS\n  super_rate: [67, 100, 67]", r"rates.super_rate\[1\]: .* 99"),
+    ],
+)
+def test_rate_profiles_the_fc_would_not_fly_are_refused(
+    tmp_path: Path, text: str, expected: str
+) -> None:
+    with pytest.raises(ConfigError, match=expected):
+        load_config(write(tmp_path, "x.yaml", f"rates:\n  {text}\n"))
+
+
+def test_actual_rates_with_rc_rate_zero_are_flown(tmp_path: Path) -> None:
+    """ACTUAL keeps its stick movement term at rc_rate 0 (0 deg/s at centre)."""
+    cfg = load_config(write(tmp_path, "x.yaml", "rates:\n  rc_rate: [0, 0, 0]\n"))
+    assert cfg.rates.rc_rate == (0, 0, 0)

@@ -12,6 +12,7 @@ from swooper_rt.betaflight.rates import (
     AxisRates,
     axis_rates_from_profile,
     stick_from_us,
+    us_for_rate,
     us_from_stick,
 )
 from swooper_rt.betaflight.throttle import ThrottleCurve
@@ -232,7 +233,7 @@ throttle_curves = st.builds(
     thr_mid=st.integers(10, 90),
     thr_expo=st.integers(0, 100),
     thr_hover=st.integers(10, 90),
-    min_check_us=st.integers(1000, 1400),
+    min_check_us=st.integers(886, 1999),
 )
 
 
@@ -240,7 +241,7 @@ throttle_curves = st.builds(
 @given(throttle_curves)
 def test_throttle_inverse_recovers_every_distinct_channel_value(curve: ThrottleCurve) -> None:
     previous = -1.0
-    for us in range(1000, 2001):
+    for us in range(curve.low_us, 2001):
         u = curve.throttle_from_us(us)
         assert u >= previous
         if u > previous:
@@ -253,8 +254,8 @@ def test_throttle_inverse_recovers_every_distinct_channel_value(curve: ThrottleC
 def test_throttle_inverse_is_nearest_channel_value(curve: ThrottleCurve, u: float) -> None:
     us, clamped = curve.us_from_throttle(u)
     assert not clamped
-    assert 1000 <= us <= 2000
-    best = min(abs(curve.throttle_from_us(v) - u) for v in range(1000, 2001))
+    assert curve.low_us <= us <= 2000
+    best = min(abs(curve.throttle_from_us(v) - u) for v in range(885, 2116))
     assert abs(curve.throttle_from_us(us) - u) == pytest.approx(best, abs=1e-12)
 
 
@@ -265,3 +266,85 @@ def test_throttle_out_of_range_is_clamped_and_flagged() -> None:
     assert curve.us_from_throttle(0.0) == (1000, False)
     with pytest.raises(ValueError, match="finite"):
         curve.us_from_throttle(math.inf)
+
+
+@pytest.mark.parametrize("min_check", [886, 900, 999, 1000, 1001, 1050, 1500, 1999])
+def test_throttle_low_is_below_min_check_for_every_flyable_min_check(min_check: int) -> None:
+    """Betaflight arms only while the channel is below min_check; zero throttle is sent there,
+    and every flyable min_check builds a curve (885..999 used to raise)."""
+    curve = ThrottleCurve(min_check_us=min_check)
+    us, clamped = curve.us_from_throttle(0.0)
+    assert us == curve.low_us < min_check and not clamped
+    assert curve.throttle_from_us(us) == 0.0
+    assert curve.us_from_throttle(1.0) == (2000, False)
+
+
+@pytest.mark.parametrize("min_check", [750, 885, 2000, 2250])
+def test_min_check_the_fc_cannot_fly_is_refused(min_check: int) -> None:
+    with pytest.raises(ValueError, match="min_check_us"):
+        ThrottleCurve(min_check_us=min_check)
+
+
+# --------------------------------------------------------------------------- whole µs
+
+
+def test_the_whole_us_nearest_the_rate_not_the_rounded_stick() -> None:
+    """QUICK 1/50/45 (limit 1869): -191.6 deg/s lies between 1001 µs (-199.6) and 1002 µs
+    (-160.8); rounding the stick gave 1002, a miss of 30.8 deg/s instead of 8.0."""
+    axis = AxisRates("QUICK", 1, 50, 45, rate_limit=1869.0)
+    assert axis.rate_dps(stick_from_us(1001)) == pytest.approx(-199.6, abs=0.05)
+    assert axis.rate_dps(stick_from_us(1002)) == pytest.approx(-160.84, abs=0.05)
+    assert us_from_stick(axis.stick(-191.6)[0]) == 1002
+    assert us_for_rate(axis, -191.6) == (1001, False)
+
+
+@st.composite
+def any_axis(draw: st.DrawFn) -> AxisRates:
+    """Every profile Betaflight accepts, rc_rate 0 included."""
+    return AxisRates(
+        rates_type=draw(st.sampled_from(RATES_TYPES)),
+        rc_rate=draw(st.integers(0, 255)),
+        expo=draw(st.sampled_from([0, 0, 1, 30, 50, 100])),
+        super_rate=draw(st.integers(0, 255)),
+        rate_limit=float(draw(st.integers(200, 1998))),
+        quick_rc_expo=draw(st.booleans()),
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_axis(), st.floats(-1.3, 1.3), st.integers(0, 32), st.sampled_from([1.0, -1.0]))
+def test_us_for_rate_is_the_best_whole_us(
+    axis: AxisRates, fraction: float, deadband: int, sign: float
+) -> None:
+    """No whole µs Betaflight could be sent has a rate nearer the command (commands beyond
+    the curve: nearest its maximum)."""
+    command = fraction * axis.max_rate_dps
+    us, clamped = us_for_rate(axis, command, deadband, sign)
+    assert 1000 <= us <= 2000
+    assert clamped == (abs(command) > axis.max_rate_dps * (1 + 1e-12))
+    target = max(-axis.max_rate_dps, min(axis.max_rate_dps, command))
+
+    def miss(u: int) -> float:
+        return abs(axis.rate_dps(sign * stick_from_us(u, deadband)) - target)
+
+    best = min(miss(u) for u in range(1000, 2001))
+    assert miss(us) <= best + 1e-9 * max(1.0, abs(target))
+
+
+@pytest.mark.parametrize("rates_type", RATES_TYPES)
+def test_rc_rate_zero_inverts_without_raising(rates_type: str) -> None:
+    """Betaflight accepts rc_rate 0 (validateAndFixRatesSettings). ACTUAL keeps its stick
+    movement term (0 deg/s at centre, 670 at full stick); the others do not move with the
+    stick: flat at 0, QUICK at the firmware's -1998 (tests/test_sitl_rates.py), and command
+    nothing (the config refuses them, tests/test_config.py)."""
+    axis = AxisRates(rates_type, 0, 0, 67)  # type: ignore[arg-type]
+    assert axis.stick(0.0) == (0.0, False)
+    assert us_for_rate(axis, 0.0) == (1500, False)
+    if rates_type == "ACTUAL":
+        assert axis.max_rate_dps == pytest.approx(670.0)
+        x, clamped = axis.stick(167.5)
+        assert x == pytest.approx(0.5) and not clamped
+    else:
+        assert axis.max_rate_dps == 0.0 and axis.stick(10.0) == (0.0, True)
+        flat = -1998.0 if rates_type == "QUICK" else 0.0
+        assert axis.rate_dps(-1.0) == axis.rate_dps(0.0) == axis.rate_dps(1.0) == flat

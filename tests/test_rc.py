@@ -101,12 +101,35 @@ def test_commands_beyond_curve_are_clamped_and_counted() -> None:
     assert enc.stats["frames"] == 1
 
 
-def test_every_channel_is_clamped_to_valid_range() -> None:
+def test_frames_are_valid_and_aux_values_outside_the_range_are_refused() -> None:
     enc = encoder()
-    ch = enc.encode(0.2, np.zeros(3), armed=True, aux_us={5: 3000, 6: 100})
-    assert ch[5] == 2115 and ch[6] == 885
-    assert enc.stats["channel_clamped"] == 2
-    assert frame_valid(ch)
+    ch = enc.encode(0.2, rad(2000.0, -2000.0, 900.0), armed=True, aux_us={5: 2115, 6: 885})
+    assert ch[5] == 2115 and ch[6] == 885 and frame_valid(ch)
+    for bad in (3000, 100):
+        with pytest.raises(ValueError, match=r"outside 885\.\.2115"):
+            enc.encode(0.2, np.zeros(3), armed=True, aux_us={5: bad})
+    assert enc.stats["rejected"] == 2
+
+
+def test_hover_with_rc_rate_zero_encodes() -> None:
+    """``AxisRates("ACTUAL", 0, 0, 67)`` used to divide by zero on a zero rate command."""
+    profile = RateProfileConfig(rc_rate=(0, 0, 0))
+    enc = encoder(profile)
+    ch = enc.encode(0.4, np.zeros(3), armed=True)
+    assert ch[0] == ch[1] == ch[3] == 1500
+    dec = RcDecoder(profile, DEFAULT_FC)
+    _, rates, _ = dec.decode(enc.encode(0.4, rad(100.0, -50.0, 0.0), armed=True))
+    assert np.degrees(rates) == pytest.approx([100.0, -50.0, 0.0], abs=3.0)
+
+
+@pytest.mark.parametrize("min_check", [886, 950, 1000])
+def test_min_check_below_1000_disarms_and_arms_below_it(min_check: int) -> None:
+    """Throttle low must be below min_check for Betaflight to arm: 885 µs there."""
+    profile = RateProfileConfig(min_check_us=min_check)
+    enc = encoder(profile)
+    thr = channel_indices(DEFAULT_FC.channel_map)[3]
+    assert enc.encode(0.0, np.zeros(3), armed=False)[thr] == 885 < min_check
+    assert enc.encode(0.0, np.zeros(3), armed=True)[thr] == 885
 
 
 def test_non_finite_command_raises_and_is_counted() -> None:

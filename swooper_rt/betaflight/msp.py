@@ -57,6 +57,7 @@ class Cmd(IntEnum):
     STATUS_EX = 150
     SET_RAW_RC = 200
     SET_PID = 202
+    SET_RC_TUNING = 204
     MULTIPLE_MSP = 230
     SET_RTC = 246
     RTC = 247
@@ -628,7 +629,8 @@ def decode_rc_tuning(payload: bytes) -> RcTuning:
 
 
 def encode_rc_tuning(r: RcTuning) -> bytes:
-    """The MSP_RC_TUNING reply payload (not the differently laid out SET_RC_TUNING)."""
+    """The MSP_RC_TUNING reply payload; MSP_SET_RC_TUNING takes the same layout (4.6 SITL:
+    a profile set so reads back equal, tests/test_sitl_rates.py)."""
     out = bytearray(24 if r.thr_hover is not None else 23)
     out[0], out[1] = r.rc_rate[0], r.expo[0]
     out[2:5] = bytes(r.super_rate)

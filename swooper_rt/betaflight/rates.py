@@ -22,7 +22,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Final, Literal
 
-from swooper_rt.betaflight.channels import RC_HALF_RANGE_US, RC_MID_US
+from swooper_rt.betaflight.channels import (
+    PWM_RANGE_MAX_US,
+    PWM_RANGE_MIN_US,
+    RC_HALF_RANGE_US,
+    RC_MID_US,
+)
 from swooper_rt.config import RateProfileConfig
 from swooper_rt.vecmath import clamp
 
@@ -86,12 +91,14 @@ def quick_rate_dps(
     """QUICK rates: centre ``2*rc_rate`` deg/s, maximum ``10*super_rate`` deg/s.
 
     ``rc_expo`` is Betaflight's ``quickrates_rc_expo`` (expo applied to the
-    stick instead of the super factor). A zero ``rc_rate`` gives a zero curve
-    (the firmware divides by zero there).
+    stick instead of the super factor). With ``rc_rate`` 0 the firmware divides by zero
+    (its super factor is NaN) and its clamp turns that into -1998 deg/s at every stick,
+    centre included (measured on 4.6 SITL, tests/test_sitl_rates.py); the config refuses
+    such a profile (:func:`profile_problems`).
     """
     centre = 2.0 * rc_rate
     if centre <= 0.0:
-        return 0.0
+        return -SETPOINT_RATE_LIMIT_DPS
     a = abs(x)
     max_dps = max(super_rate * 10.0, centre)
     e = expo / 100.0
@@ -119,7 +126,10 @@ def _invert_super(w: float, k_lin: float, s: float) -> float:
 
 
 def _invert_quadratic(w: float, c: float, m: float) -> float:
-    """Root ``a >= 0`` of ``c*a + m*a^2 = w`` (w >= 0, c >= 0, m >= 0, c + m > 0)."""
+    """Root ``a >= 0`` of ``c*a + m*a^2 = w`` (w >= 0, c >= 0, m >= 0, c + m > 0; ``c`` is 0
+    for an ACTUAL profile with rc_rate 0, which Betaflight accepts)."""
+    if w <= 0.0:
+        return 0.0
     if m <= 0.0:
         return w / c
     return 2.0 * w / (c + math.sqrt(c * c + 4.0 * m * w))
@@ -155,8 +165,10 @@ class AxisRates:
             raise ValueError(f"rate profile values must be finite and >= 0, got {values}")
         if self.expo > 100:
             raise ValueError(f"expo must be in [0, 100], got {self.expo}")
-        # the inverse runs every control tick: its constants are fixed per profile
-        w_max = min(abs(self.curve_dps(1.0)), self.rate_limit)
+        # the inverse runs every control tick: its constants are fixed per profile. A curve
+        # that does not move with the stick (rc_rate 0 outside ACTUAL) commands nothing.
+        flat = self.curve_dps(1.0) == self.curve_dps(0.0)
+        w_max = 0.0 if flat else min(abs(self.curve_dps(1.0)), self.rate_limit)
         object.__setattr__(self, "_w_max", w_max)
         object.__setattr__(self, "_closed", self._closed_form_constants())
 
@@ -236,7 +248,7 @@ class AxisRates:
             return False, 2.0 * r, s / 100.0
         centre = 2.0 * r
         max_dps = max(10.0 * s, centre)
-        return False, centre, 1.0 - centre / max_dps
+        return False, centre, 1.0 - centre / max_dps if max_dps > 0.0 else 0.0
 
 
 _CURVES: dict[str, Callable[[float, float, float, float], float]] = {
@@ -246,6 +258,50 @@ _CURVES: dict[str, Callable[[float, float, float, float], float]] = {
     "KISS": kiss_rate_dps,
     "RACEFLIGHT": raceflight_rate_dps,
 }
+
+
+RATES_SETTING_LIMITS: Final = {
+    "BETAFLIGHT": (255, 100, 100),
+    "RACEFLIGHT": (200, 255, 100),
+    "KISS": (255, 99, 100),
+    "ACTUAL": (200, 200, 100),
+    "QUICK": (255, 200, 100),
+}
+"""Betaflight's ``ratesSettingLimits`` (``fc/controlrate_profile.c``): the largest rc_rate,
+super rate and expo per rates type; ``validateAndFixRatesSettings`` clamps to 0..these."""
+_AXES: Final = ("roll", "pitch", "yaw")
+
+
+def profile_problems(profile: RateProfileConfig) -> list[tuple[str, str]]:
+    """(config key, reason) for each value of a rate profile the FC would not fly as
+    configured: beyond Betaflight's per-type limits (it clamps them at boot, so the FC's
+    profile would differ from the config's), or a curve that does not move with the stick."""
+    limits = RATES_SETTING_LIMITS[profile.rates_type]
+    out: list[tuple[str, str]] = []
+    for i in range(3):
+        for key, value, limit in zip(
+            ("rc_rate", "super_rate", "expo"),
+            (profile.rc_rate[i], profile.super_rate[i], profile.expo[i]),
+            limits,
+            strict=True,
+        ):
+            if value > limit:
+                out.append(
+                    (
+                        f"rates.{key}[{i}]",
+                        f"{value:g} is above Betaflight's {profile.rates_type} limit {limit}",
+                    )
+                )
+    for i, axis_rates in enumerate(axis_rates_from_profile(profile)):
+        if axis_rates.max_rate_dps > 0.0:
+            continue
+        why = (
+            "the firmware's QUICK curve divides by zero and commands -1998 deg/s at every stick"
+            if profile.rates_type == "QUICK"
+            else "the curve is 0 deg/s at every stick"
+        )
+        out.append((f"rates.rc_rate[{i}]", f"{_AXES[i]} cannot be flown: {why}"))
+    return out
 
 
 def axis_rates_from_profile(
@@ -277,13 +333,44 @@ def stick_from_us(us: float, deadband_us: float = 0.0) -> float:
     return rc / (RC_HALF_RANGE_US - deadband_us)
 
 
-def us_from_stick(x: float, deadband_us: float = 0.0) -> int:
-    """Channel value (whole µs, 1000..2000) whose stick is nearest ``x`` (clamped to [-1, 1])."""
-    if not math.isfinite(x):
-        raise ValueError(f"stick must be finite, got {x}")
+def _stick_offset_us(x: float, deadband_us: float) -> float:
+    """Channel offset from centre (µs, continuous) whose stick is ``x`` (clamped to [-1, 1])."""
     offset = clamp(x, -1.0, 1.0) * (RC_HALF_RANGE_US - deadband_us)
     if offset > 0.0:
         offset += deadband_us
     elif offset < 0.0:
         offset -= deadband_us
-    return math.floor(RC_MID_US + offset + 0.5)
+    return offset
+
+
+def us_from_stick(x: float, deadband_us: float = 0.0) -> int:
+    """Channel value (whole µs, 1000..2000) whose stick is nearest ``x`` (clamped to [-1, 1])."""
+    if not math.isfinite(x):
+        raise ValueError(f"stick must be finite, got {x}")
+    return math.floor(RC_MID_US + _stick_offset_us(x, deadband_us) + 0.5)
+
+
+def us_for_rate(
+    axis: AxisRates, rate_dps: float, deadband_us: float = 0.0, stick_sign: float = 1.0
+) -> tuple[int, bool]:
+    """The whole-µs channel value whose Betaflight rate setpoint is nearest ``rate_dps``, and
+    whether the command was beyond the curve's maximum (then the nearest is the maximum).
+
+    ``stick_sign`` is the sign from Betaflight's command to the stick (-1 on a reversed yaw).
+    The curve is monotone in µs, so the best whole µs is one of the two neighbours of the
+    continuous inverse; rounding the stick instead is up to 0.8 µs-steps worse where the
+    curve bends hard (the rate limit, the 0.01 floor of the super-factor denominator;
+    FACTS section 5). On a tie the rounded stick's µs is kept.
+    """
+    x, clamped = axis.stick(rate_dps)
+    exact = RC_MID_US + _stick_offset_us(stick_sign * x, deadband_us)
+    rounded = math.floor(exact + 0.5)
+    other = rounded + 1 if exact > rounded else rounded - 1
+    if not PWM_RANGE_MIN_US <= other <= PWM_RANGE_MAX_US or rounded == exact:
+        return rounded, clamped
+    target = clamp(rate_dps, -axis.max_rate_dps, axis.max_rate_dps)
+
+    def miss(us: int) -> float:
+        return abs(axis.rate_dps(stick_sign * stick_from_us(us, deadband_us)) - target)
+
+    return (other if miss(other) < miss(rounded) else rounded), clamped

@@ -46,15 +46,15 @@ import numpy as np
 
 from swooper_rt.betaflight.channels import (
     PWM_RANGE_MIN_US,
+    RC_MID_US,
     RC_VALID_MAX_US,
     RC_VALID_MIN_US,
-    clamp_channel_us,
 )
 from swooper_rt.betaflight.rates import (
     AxisRates,
     axis_rates_from_profile,
     stick_from_us,
-    us_from_stick,
+    us_for_rate,
 )
 from swooper_rt.betaflight.throttle import ThrottleCurve
 from swooper_rt.config import FcDriverConfig, RateProfileConfig
@@ -121,8 +121,8 @@ class RcEncoder:
     """Throttle (0..1) + body rates (rad/s, FLU) + arm state -> channel values (µs).
 
     ``stats`` counts encoded frames, rate commands clamped to a curve's maximum
-    (per axis), throttle requests outside [0, 1], channels clamped to
-    885..2115 µs and rejected (non-finite) commands.
+    (per axis), throttle requests outside [0, 1] and rejected commands (non-finite, or AUX
+    values outside Betaflight's valid 885..2115 µs). Every frame it returns is valid.
     """
 
     def __init__(self, profile: RateProfileConfig, fc: FcDriverConfig) -> None:
@@ -133,7 +133,6 @@ class RcEncoder:
             "rate_clamped_pitch": 0,
             "rate_clamped_yaw": 0,
             "throttle_clamped": 0,
-            "channel_clamped": 0,
             "rejected": 0,
         }
 
@@ -159,9 +158,11 @@ class RcEncoder:
         """``fc.n_channels`` channel values (µs) in the FC's channel order.
 
         ``throttle`` is the mixer throttle in [0, 1], ``rates_flu`` the body
-        rates (rad/s, FLU). Disarmed frames carry centred sticks and throttle
-        1000 µs (below min_check, as arming requires). ``aux_us`` sets other
-        AUX channels by index. Non-finite commands raise ValueError (counted).
+        rates (rad/s, FLU); each stick gets the whole µs whose Betaflight rate is nearest
+        the command (:func:`~swooper_rt.betaflight.rates.us_for_rate`). Disarmed frames carry
+        centred sticks and throttle low (below min_check, as arming requires:
+        :attr:`ThrottleCurve.low_us`). ``aux_us`` sets other AUX channels by index.
+        Non-finite commands and AUX values outside 885..2115 µs raise ValueError (counted).
         """
         m = self._map
         rates = as_floats(rates_flu, 3)
@@ -174,6 +175,9 @@ class RcEncoder:
                 if not 4 <= index < m.n_channels or index == m.arm_channel:
                     self.stats["rejected"] += 1
                     raise ValueError(f"aux channel index {index} is not a free AUX channel")
+                if not RC_VALID_MIN_US <= value <= RC_VALID_MAX_US:
+                    self.stats["rejected"] += 1
+                    raise ValueError(f"aux channel {index}: {value} µs is outside 885..2115")
                 channels[index] = int(value)
         channels[m.arm_channel] = m.arm_us if armed else m.disarm_us
         if armed:
@@ -182,19 +186,12 @@ class RcEncoder:
                 self.stats["throttle_clamped"] += 1
             sticks = self._sticks_us(rates)
         else:
-            thr_us, sticks = PWM_RANGE_MIN_US, [us_from_stick(0.0)] * 3
+            thr_us, sticks = m.throttle_curve.low_us, [RC_MID_US] * 3
         channels[m.throttle_channel] = thr_us
         rate_channels = m.rate_channels
         channels[rate_channels[0]] = sticks[0]
         channels[rate_channels[1]] = sticks[1]
         channels[rate_channels[2]] = sticks[2]
-        clamped = 0
-        for i, us in enumerate(channels):
-            if not RC_VALID_MIN_US <= us <= RC_VALID_MAX_US:
-                channels[i] = clamp_channel_us(us)
-                clamped += 1
-        if clamped:
-            self.stats["channel_clamped"] += clamped
         self.stats["frames"] += 1
         return channels
 
@@ -203,10 +200,12 @@ class RcEncoder:
         sticks = []
         for axis in range(3):
             setpoint_dps = BF_SETPOINT_SIGN_FROM_FLU[axis] * math.degrees(rates_flu[axis])
-            x, clamped = m.axes[axis].stick(setpoint_dps)
+            us, clamped = us_for_rate(
+                m.axes[axis], setpoint_dps, m.deadbands[axis], m.stick_sign(axis)
+            )
             if clamped:
                 self.stats[f"rate_clamped_{_AXIS_NAMES[axis]}"] += 1
-            sticks.append(us_from_stick(m.stick_sign(axis) * x, m.deadbands[axis]))
+            sticks.append(us)
         return sticks
 
 

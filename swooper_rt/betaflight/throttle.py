@@ -13,9 +13,15 @@ within the table's 1 µs rounding. Betaflight 4.5 used a different mid/expo
 table that is also the identity at its defaults; this module follows the
 firmware the SITL builds (4.6).
 
-The inverse picks the whole-µs channel value in 1000..2000 whose throttle is
-nearest the request (the lowest such value on ties, so zero throttle is sent
-as 1000 µs, below min_check, where Betaflight allows arming).
+Betaflight reads the throttle as low (``calculateThrottleStatus``, the arming check) while
+the channel is below ``min_check``. The inverse picks the whole-µs channel value from
+:attr:`ThrottleCurve.low_us` to 2000 whose throttle is nearest the request (the lowest such
+value on ties, so zero throttle is sent throttle-low, where Betaflight allows arming).
+
+``min_check``: Betaflight's CLI takes 750..2250; the curve flies 886..1999. At 885 or
+below no valid channel value (885..2115) is below it, so the FC never sees throttle low and
+never arms; at 2000 and above the throttle stays 0 whatever the channel (at exactly 2000
+the firmware divides by zero). The config refuses both ends with that reason.
 """
 
 from __future__ import annotations
@@ -27,10 +33,17 @@ from typing import Final
 
 import numpy as np
 
-from swooper_rt.betaflight.channels import PWM_RANGE_MAX_US, PWM_RANGE_MIN_US, PWM_RANGE_US
+from swooper_rt.betaflight.channels import (
+    PWM_RANGE_MAX_US,
+    PWM_RANGE_MIN_US,
+    PWM_RANGE_US,
+    RC_VALID_MIN_US,
+)
 from swooper_rt.config import RateProfileConfig
 
 THROTTLE_LOOKUP_LENGTH: Final = 12
+MIN_CHECK_FLYABLE_US: Final = (RC_VALID_MIN_US + 1, PWM_RANGE_MAX_US - 1)
+"""``min_check`` values the FC can arm and fly with (module doc)."""
 
 
 def quadratic_bezier_y(
@@ -89,13 +102,20 @@ class ThrottleCurve:
     _table: list[float] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        if not PWM_RANGE_MIN_US <= self.min_check_us < PWM_RANGE_MAX_US:
-            raise ValueError(f"min_check_us must be in [1000, 2000), got {self.min_check_us}")
+        if not MIN_CHECK_FLYABLE_US[0] <= self.min_check_us <= MIN_CHECK_FLYABLE_US[1]:
+            lo, hi = MIN_CHECK_FLYABLE_US
+            raise ValueError(f"min_check_us must be in [{lo}, {hi}], got {self.min_check_us}")
         lookup = throttle_lookup_table(self.thr_mid, self.thr_expo, self.thr_hover)
         object.__setattr__(self, "lookup", lookup)
-        us = range(PWM_RANGE_MIN_US, PWM_RANGE_MAX_US + 1)
+        us = range(self.low_us, PWM_RANGE_MAX_US + 1)
         table = np.array([self.throttle_from_us(u) for u in us])
         object.__setattr__(self, "_table", np.maximum.accumulate(table).tolist())
+
+    @property
+    def low_us(self) -> int:
+        """The throttle-low channel value: 1000 µs, or 885 (the lowest valid value) when
+        ``min_check`` is 1000 or below."""
+        return PWM_RANGE_MIN_US if self.min_check_us > PWM_RANGE_MIN_US else RC_VALID_MIN_US
 
     @classmethod
     def from_profile(cls, profile: RateProfileConfig) -> ThrottleCurve:
@@ -117,7 +137,8 @@ class ThrottleCurve:
         return (self.rc_command_us(us) - PWM_RANGE_MIN_US) / PWM_RANGE_US
 
     def us_from_throttle(self, throttle: float) -> tuple[int, bool]:
-        """Channel value (µs, 1000..2000) nearest to ``throttle``, and whether it was clamped.
+        """Channel value (µs, :attr:`low_us`..2000) nearest to ``throttle``, and whether it was
+        clamped.
 
         ``throttle`` outside [0, 1] is clamped (flag True); non-finite raises.
         """
@@ -132,4 +153,4 @@ class ThrottleCurve:
         elif i > 0 and u - table[i - 1] <= table[i] - u:
             i -= 1
         i = bisect_left(table, table[i])
-        return PWM_RANGE_MIN_US + i, clamped
+        return self.low_us + i, clamped

@@ -62,7 +62,8 @@ class RcTables:
         self.rate_of_us = rate_tab
         """FLU body-rate setpoint (rad/s) per axis for each whole µs of :attr:`us`."""
         curve = ThrottleCurve.from_profile(profile)
-        span = np.arange(PWM_RANGE_MIN_US, PWM_RANGE_MAX_US + 1)
+        self._thr_low_us = curve.low_us
+        span = np.arange(curve.low_us, PWM_RANGE_MAX_US + 1)
         self._thr_table = np.maximum.accumulate([curve.throttle_from_us(u) for u in span])
         axes = axis_rates_from_profile(profile)
         xs = np.linspace(0.0, 1.0, _STICK_SAMPLES)
@@ -84,12 +85,15 @@ class RcTables:
         back = (i > 0) & (u - table[prev] <= table[i] - u)
         i = np.where(back, prev, i)
         i = np.searchsorted(table, table[i], side="left")
-        return PWM_RANGE_MIN_US + i
+        return self._thr_low_us + i
 
     def rate_us(self, rates_flu: np.ndarray) -> np.ndarray:
-        """Roll, pitch, yaw stick channels (whole µs, (N, 3)) for FLU body rates (rad/s)."""
+        """Roll, pitch, yaw stick channels (whole µs, (N, 3)) for FLU body rates (rad/s): the
+        µs whose Betaflight rate is nearest the command, like ``us_for_rate`` (the rounded
+        stick's µs or its other neighbour, kept on a tie)."""
         w = np.degrees(rates_flu) * np.asarray(BF_SETPOINT_SIGN_FROM_FLU)
         out = np.empty(w.shape, dtype=np.int64)
+        rate_of_us = np.degrees(self.rate_of_us) * np.asarray(BF_SETPOINT_SIGN_FROM_FLU)
         for axis in range(3):
             mag = np.minimum(np.abs(w[:, axis]), self._max_dps[axis])
             x = np.interp(mag, self._stick_w[axis], self._stick_x)
@@ -97,7 +101,15 @@ class RcTables:
             db = self._deadband[axis]
             offset = x * (RC_HALF_RANGE_US - db)
             offset = offset + np.sign(offset) * db
-            out[:, axis] = np.floor(RC_MID_US + offset + 0.5).astype(np.int64)
+            exact = RC_MID_US + offset
+            rounded = np.floor(exact + 0.5).astype(np.int64)
+            other = np.where(exact > rounded, rounded + 1, rounded - 1)
+            other = np.clip(other, PWM_RANGE_MIN_US, PWM_RANGE_MAX_US)
+            target = np.sign(w[:, axis]) * mag
+            table = rate_of_us[:, axis]
+            miss_r = np.abs(table[rounded - RC_VALID_MIN_US] - target)
+            miss_o = np.abs(table[other - RC_VALID_MIN_US] - target)
+            out[:, axis] = np.where(miss_o < miss_r, other, rounded)
         return out
 
     def decode(self, thr_us: np.ndarray, rate_us: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
