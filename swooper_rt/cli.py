@@ -15,14 +15,20 @@ moved).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import logging
 import os
 import sys
 from pathlib import Path
-from typing import NoReturn
+from typing import TYPE_CHECKING, NoReturn
 
 from swooper_rt import __version__
+from swooper_rt.cliargs import seed_value
 from swooper_rt.config import Config, ConfigError, default_config_path, find_config, load_config
+
+if TYPE_CHECKING:
+    from swooper_rt.telemetry.worker import BackgroundSink
 
 log = logging.getLogger("swooper_rt")
 
@@ -49,17 +55,6 @@ class OneLineParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def seed_value(text: str) -> int:
-    """A ``--seed``: a whole number 0 .. 2**63 - 1 (NumPy's generators take no negative)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= value < 2**63:
-        raise argparse.ArgumentTypeError(f"expected 0 or more, got {value}")
-    return value
 
 
 OPTIONAL_MODULES = {
@@ -162,14 +157,112 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def cmd_hil(args: argparse.Namespace) -> int:
-    from swooper_rt.hil.runner import hil_main
+    """``swooper-rt --hil``: exit 0 success, 1 failed mission, 2 bad input."""
     from swooper_rt.hil.world import PybulletMissing
 
     try:
-        return hil_main(args)
+        return _fly_hil(args)
     except PybulletMissing as exc:
         print(f"swooper-rt: {exc}", file=sys.stderr)
         return 2
+
+
+def _fly_hil(args: argparse.Namespace) -> int:
+    """One ``--hil`` mission as the arguments say: exit 0 success, 1 failed mission."""
+    from swooper_rt.app import choose_pilot
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+    from swooper_rt.hil.scoring import summary_text
+    from swooper_rt.hil.world import require_pybullet
+
+    require_pybullet()  # here, not in the twin's own process (--wire) or after the checks
+    cfg = _load(args.config, hil=True)
+    scenario = load_scenario(find_scenario(args.scenario))
+    scenario.check(cfg.mission, cfg.safety)  # before any process starts (--wire, --fc sitl)
+    controller = args.controller or cfg.control.controller
+    if controller == "policy" or args.policy:
+        choice = choose_pilot(cfg, controller, args.policy)
+        if choice.error:  # a policy that would refuse to arm: say so, fly nothing
+            print(f"swooper-rt: policy refused: {choice.error}", file=sys.stderr)
+            return 2
+    wire, sitl = getattr(args, "wire", False), getattr(args, "fc", "twin") == "sitl"
+    sinks = telemetry_sinks(args, cfg, realtime=args.realtime or wire or sitl)
+    try:
+        if wire:
+            from swooper_rt.hil.wire import run_wire_mission
+
+            result = run_wire_mission(
+                cfg, scenario, args.seed, args.controller, args.policy, sinks=sinks
+            )
+        elif sitl:
+            from swooper_rt.hil.sitl_bridge import run_sitl_mission
+
+            result = run_sitl_mission(
+                cfg, scenario, args.seed, args.controller, args.policy, sinks=sinks
+            )
+        else:
+            result = run_mission(
+                cfg, scenario, args.seed, args.controller, args.policy, args.realtime, args.gui,
+                sinks=sinks, ground=getattr(args, "ground", False),
+            )  # fmt: skip
+    finally:
+        for s in sinks:
+            s.close()
+    if args.json:
+        print(json.dumps(result.to_json()))
+    else:
+        print(summary_text(result))
+    return 0 if result.success or result.stopped_safely else 1
+
+
+def telemetry_sinks(
+    args: argparse.Namespace, cfg: Config, realtime: bool | None = None
+) -> list[BackgroundSink]:
+    """Telemetry and recorder sinks asked for on the command line (none by default), on
+    one shared timeline.
+
+    Lockstep runs have no deadline to protect, so their queues hold the whole
+    mission (nothing is dropped); realtime runs (``realtime``, else ``args.realtime``) use
+    the configured sizes.
+    """
+    sinks: list[BackgroundSink] = []
+    tcfg = cfg.telemetry
+    if not (getattr(args, "realtime", False) if realtime is None else realtime):
+        whole = int(cfg.hil.max_mission_s * cfg.control.rate_hz) + 64
+        tcfg = dataclasses.replace(
+            tcfg,
+            queue_size=max(tcfg.queue_size, whole),
+            log_queue_size=max(tcfg.log_queue_size, whole),
+        )
+    from swooper_rt.hil.runner import hil_config
+
+    cfg = dataclasses.replace(hil_config(cfg, args.controller), telemetry=tcfg)
+    from swooper_rt.files import output_dir_problem, output_file_problem
+
+    # outputs are checked before anything is built: a bad path is an error, not a traceback
+    if args.rerun_save and (why := output_file_problem(args.rerun_save)):
+        raise ConfigError("--rerun-save", "", why)
+    log_dir = getattr(args, "log", None)
+    if log_dir and (why := output_dir_problem(log_dir)):
+        raise ConfigError("--log", "", why)
+    if log_dir and (Path(log_dir) / "meta.json").exists():
+        raise ConfigError("--log", "", f"{log_dir} already holds a flight log: choose a new one")
+    from swooper_rt.telemetry.snapshot import MissionTimeline
+
+    timeline = MissionTimeline()  # the live view and the log carry the same times
+    wants_rerun = args.rerun or args.rerun_connect or args.rerun_save
+    if wants_rerun:
+        from swooper_rt.telemetry.rerun_sink import RerunSink
+
+        sinks.append(RerunSink.from_args(args, cfg, timeline))
+    if getattr(args, "log", None):
+        from swooper_rt.app import policy_path
+        from swooper_rt.telemetry.recorder import FlightRecorder
+
+        uses_policy = cfg.control.controller == "policy" or args.policy
+        policy = policy_path(cfg, args.policy) if uses_policy else None
+        sinks.append(FlightRecorder.open_dir(args.log, cfg, policy_file=policy, timeline=timeline))
+    return sinks
 
 
 def build_parser() -> argparse.ArgumentParser:

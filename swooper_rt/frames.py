@@ -2,7 +2,7 @@
 
 - World: the mocap frame, right-handed, z up (m). Body: FLU (x forward, y left, z up).
 - Quaternions scalar-first ``(w, x, y, z)``, body -> world; Euler angles ZYX, reported as
-  ``(roll, pitch, yaw)`` in rad (helpers in :mod:`swooper_rt.estimation.rotations`).
+  ``(roll, pitch, yaw)`` in rad (helpers in :mod:`swooper_rt.rotations`).
 - SI inside the runtime; Betaflight's units (µs, deg/s, LSB) only in
   :mod:`swooper_rt.betaflight`.
 """

@@ -16,7 +16,7 @@ from swooper_rt.control.contract import (
     decode_action,
     encode_action,
 )
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, wrap_angle
+from swooper_rt.rotations import euler_zyx_to_quat, wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
 
 

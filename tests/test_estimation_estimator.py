@@ -10,7 +10,7 @@ import pytest
 
 from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation.estimator import Estimator
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_integrate_body_rates
+from swooper_rt.rotations import euler_zyx_to_quat, quat_integrate_body_rates
 from swooper_rt.samples import ImuSample, PoseSample
 
 DT = 1 / 150

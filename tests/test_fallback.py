@@ -16,8 +16,8 @@ from swooper_rt.control.fallback import (
     desired_rotation,
     limit_tilt,
 )
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_rotmat
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import euler_zyx_to_quat, quat_to_rotmat
 from swooper_rt.samples import StateEstimate
 
 

@@ -11,8 +11,8 @@ from swooper_rt.config import MissionConfig
 from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.mission import Mission
 from swooper_rt.control.phases import Phase
-from swooper_rt.estimation.rotations import euler_zyx_to_quat
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import euler_zyx_to_quat
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 
 

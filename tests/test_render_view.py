@@ -79,6 +79,7 @@ def test_rendered_pictures_are_not_empty_and_follow_the_time(recording, tmp_path
 def test_live_realtime_view_and_the_flight_log_show_the_same_timeline(tmp_path):
     pytest.importorskip("pybullet")
     import swooper_rt.hil.runner as runner
+    from swooper_rt.cli import telemetry_sinks
     from swooper_rt.config import default_config_path, load_config
     from swooper_rt.hil.scenario import find_scenario, load_scenario
     from swooper_rt.telemetry.recorder import read_log
@@ -95,7 +96,7 @@ def test_live_realtime_view_and_the_flight_log_show_the_same_timeline(tmp_path):
             realtime=True, controller="classical", policy=None, rerun=False,
             rerun_connect=client.url, rerun_save=None, log=str(tmp_path / "log"),
         )  # fmt: skip
-        sinks = runner.telemetry_sinks(args, cfg)
+        sinks = telemetry_sinks(args, cfg)
         try:
             runner.run_mission(
                 cfg, load_scenario(find_scenario("default")), 0, "classical", realtime=True,

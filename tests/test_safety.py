@@ -9,8 +9,8 @@ import pytest
 
 from swooper_rt.config import EstimationConfig, SafetyConfig
 from swooper_rt.control.safety import REACTIONS, Fault, Level, Supervisor, arming_check
-from swooper_rt.estimation.rotations import euler_zyx_to_quat
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import euler_zyx_to_quat
 from swooper_rt.samples import FcStatus, StateEstimate
 
 

@@ -31,7 +31,7 @@ from swooper_rt.betaflight.sitl import (
 )
 from swooper_rt.clock import WallClock
 from swooper_rt.config import FcDriverConfig, RateProfileConfig
-from swooper_rt.estimation.rotations import euler_zyx_to_quat
+from swooper_rt.rotations import euler_zyx_to_quat
 from swooper_rt.samples import Inbox
 
 pytestmark = [

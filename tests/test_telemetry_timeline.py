@@ -35,6 +35,7 @@ def times(path, entity: str) -> list[tuple[int, int]]:
 def realtime_run(tmp_path_factory):
     pytest.importorskip("pybullet")
     import swooper_rt.hil.runner as runner
+    from swooper_rt.cli import telemetry_sinks
     from swooper_rt.config import default_config_path, load_config
     from swooper_rt.hil.scenario import find_scenario, load_scenario
 
@@ -45,7 +46,7 @@ def realtime_run(tmp_path_factory):
         realtime=True, controller="classical", policy=None, rerun=False, rerun_connect=None,
         rerun_save=str(d / "live.rrd"), log=str(d / "log"),
     )  # fmt: skip
-    sinks = runner.telemetry_sinks(args, cfg)
+    sinks = telemetry_sinks(args, cfg)
     wall0, mono0 = time.time(), time.monotonic()
     try:
         runner.run_mission(

@@ -10,7 +10,7 @@ import numpy as np
 from swooper_rt.config import MissionConfig
 from swooper_rt.control.mission import Mission
 from swooper_rt.control.phases import Phase
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_rotmat
+from swooper_rt.rotations import euler_zyx_to_quat, quat_to_rotmat
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.training.phases import ABORT, APPROACH, GRASP, LIFT, TERMINAL, BatchMission
 

@@ -15,7 +15,7 @@ from swooper_rt.control.contract import (
     decode_action,
     decode_action_batch,
 )
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_euler_zyx
+from swooper_rt.rotations import euler_zyx_to_quat, quat_to_euler_zyx
 from swooper_rt.samples import StateEstimate
 from swooper_rt.training.config import CurriculumConfig, RewardConfig
 from swooper_rt.training.curriculum import YawCurriculum

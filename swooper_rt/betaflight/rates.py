@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Final, Literal
+from typing import TYPE_CHECKING, Final, Literal
 
 from swooper_rt.betaflight.channels import (
     PWM_RANGE_MAX_US,
@@ -28,8 +28,10 @@ from swooper_rt.betaflight.channels import (
     RC_HALF_RANGE_US,
     RC_MID_US,
 )
-from swooper_rt.config import RateProfileConfig
 from swooper_rt.vecmath import clamp
+
+if TYPE_CHECKING:
+    from swooper_rt.config import RateProfileConfig
 
 RatesType = Literal["BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "QUICK"]
 

@@ -568,7 +568,7 @@ def sitl_quaternion(q_flu: Sequence[float]) -> tuple[float, float, float, float]
     project angles (roll, pitch nose-down positive, yaw counter-clockwise
     positive) that means sending the ZYX quaternion of (roll, pitch, -yaw).
     """
-    from swooper_rt.estimation.rotations import euler_zyx_to_quat, quat_to_euler_zyx
+    from swooper_rt.rotations import euler_zyx_to_quat, quat_to_euler_zyx
 
     roll, pitch, yaw = quat_to_euler_zyx(np.asarray(q_flu, dtype=float))
     q = euler_zyx_to_quat(roll, pitch, -yaw)

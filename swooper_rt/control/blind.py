@@ -22,8 +22,8 @@ import numpy as np
 from swooper_rt.config import SafetyConfig
 from swooper_rt.control.fallback import attitude_error, desired_rotation, limit_tilt
 from swooper_rt.estimation.inertial import InertialTracker
-from swooper_rt.estimation.rotations import quat_to_euler_zyx, quat_to_rotmat
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import quat_to_euler_zyx, quat_to_rotmat
 from swooper_rt.samples import CtbrCommand
 
 BRAKE_GAIN: Final = 2.5

@@ -22,8 +22,8 @@ from typing import Final
 
 import numpy as np
 
-from swooper_rt.estimation.rotations import wrap_angle
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp, vec3
 

@@ -17,8 +17,8 @@ import numpy as np
 
 from swooper_rt.config import FallbackConfig
 from swooper_rt.estimates import Vec3, _FloatVectors
-from swooper_rt.estimation.rotations import rotmat_entries
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
 from swooper_rt.vecmath import clamp, vec3
 

@@ -12,7 +12,7 @@ import math
 
 from swooper_rt.config import MissionConfig
 from swooper_rt.estimates import Vec3
-from swooper_rt.estimation.rotations import rotmat_entries
+from swooper_rt.rotations import rotmat_entries
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist3, norm3
 

@@ -37,8 +37,8 @@ from swooper_rt.control.grasping import GraspDetector, HoverEnvelope
 from swooper_rt.control.landing import Landing
 from swooper_rt.control.phases import FLYING_PHASES, PILOT_PHASES, Phase
 from swooper_rt.estimates import Vec3
-from swooper_rt.estimation.rotations import wrap_angle
 from swooper_rt.geometry import Airspace, grasp_plan, grasp_problem
+from swooper_rt.rotations import wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.vecmath import dist3, vec3
 

@@ -19,8 +19,8 @@ import numpy as np
 from swooper_rt.betaflight.rc import RcDecoder
 from swooper_rt.clock import Clock, SimClock
 from swooper_rt.config import Config
-from swooper_rt.estimation.rotations import quat_normalize
 from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import quat_normalize
 from swooper_rt.samples import FcStatus, ImuSample, Inbox, PoseSample
 from swooper_rt.vecmath import quat4, vec3
 

@@ -19,14 +19,14 @@ from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation import gates
 from swooper_rt.estimation.kalman import ConstantVelocityKF
 from swooper_rt.estimation.ordering import time_key, time_order
-from swooper_rt.estimation.rotations import (
+from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import (
     body_rates_from_quats,
     quat_to_euler_zyx,
     rotmat_entries,
     tilt_angle,
     yaw_of_quat,
 )
-from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
 
 IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)

@@ -15,12 +15,12 @@ from typing import Final
 
 import numpy as np
 
-from swooper_rt.estimation.rotations import (
+from swooper_rt.frames import GRAVITY
+from swooper_rt.rotations import (
     quat_integrate_body_rates,
     quat_to_rotmat,
     rotmat_entries,
 )
-from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import ImuSample, StateEstimate
 from swooper_rt.vecmath import vec3
 

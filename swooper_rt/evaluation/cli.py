@@ -16,10 +16,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 from pathlib import Path
 from typing import Any
 
+from swooper_rt.cliargs import seed_value
 from swooper_rt.config import (
     CONFIG_DIR,
     ConfigError,
@@ -41,8 +41,6 @@ def add_eval_parser(sub: Any) -> argparse.ArgumentParser:
     )
     e.add_argument("--faults", help="fault campaign file or name (config/scenarios/faults)")
     e.add_argument("--trials", type=int, help="trials per scenario (default 20, or the campaign's)")
-    from swooper_rt.cli import seed_value
-
     e.add_argument("--seed", type=seed_value, default=0, help="base seed (default 0)")
     e.add_argument("--controller", choices=("policy", "classical"), help="pilot for the grasp")
     e.add_argument("--policy", help="policy file (.npz) for the policy controller")
@@ -178,9 +176,3 @@ def eval_main(args: argparse.Namespace) -> int:
         )
         return 0 if ok else 1
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    from swooper_rt.cli import main as cli_main
-
-    return cli_main(["eval", *(argv if argv is not None else sys.argv[1:])])

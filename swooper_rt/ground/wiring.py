@@ -10,14 +10,16 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from swooper_rt.app import Runtime
 from swooper_rt.control import commands
 from swooper_rt.ground.protocol import Command, Reply
 from swooper_rt.ground.server import CommandServer
+
+if TYPE_CHECKING:
+    from swooper_rt.app import Runtime
 
 
 def operator_command(cmd: Command) -> commands.OperatorCommand:

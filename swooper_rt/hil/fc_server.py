@@ -40,9 +40,9 @@ from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.channels import RC_VALID_MAX_US, RC_VALID_MIN_US
 from swooper_rt.betaflight.msp import BoxId, Cmd, ModeRange, MspFrame
 from swooper_rt.config import Config
-from swooper_rt.estimation.rotations import quat_to_euler_zyx
 from swooper_rt.frames import GRAVITY
 from swooper_rt.hil.twin import Twin
+from swooper_rt.rotations import quat_to_euler_zyx
 
 API_VERSION = msp.ApiVersion(0, 1, 47)
 FIRMWARE_VERSION = (4, 6, 0)

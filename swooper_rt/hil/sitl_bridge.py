@@ -49,8 +49,9 @@ from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import Config
 from swooper_rt.drivers.mocap import ZmqMocap
 from swooper_rt.hil.airframe import load_airframe
-from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
+from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import Scenario
+from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.sitl_physics import (
     ExternalMotorFc,
     attach_external_motors,
@@ -404,7 +405,7 @@ def run_sitl_mission(
     """Fly one realtime mission with Betaflight SITL as the flight controller; ``sinks``:
     telemetry (rerun, flight recorder) fed every tick from the daemon's start."""
     wall0 = time.perf_counter()
-    watch: dict[str, _Watch] = {}
+    watch: dict[str, MissionWatch] = {}
 
     def stop_when(r: Any) -> bool:
         return watch["w"](r) if "w" in watch else False
@@ -413,7 +414,7 @@ def run_sitl_mission(
         proxy = session.twin
         assert proxy is not None
         proxy.finish(SHUTDOWN_TIMEOUT_S)
-        w = watch.get("w") or _Watch(proxy, rt)  # type: ignore[arg-type]
+        w = watch.get("w") or MissionWatch(proxy, rt)  # type: ignore[arg-type]
         result = score(rt, proxy, w, seed, time.perf_counter() - wall0, scenario)  # type: ignore[arg-type]
         last = rt.loop.last
         mission_t = round(last.t - t_start, 6) if last is not None and t_start < math.inf else 0.0
@@ -430,7 +431,7 @@ def run_sitl_mission(
 
     def make_watch(rt: Runtime, session: SitlSession) -> None:
         assert session.twin is not None
-        watch["w"] = _Watch(session.twin, rt, max_mission_s=cfg.hil.max_mission_s)  # type: ignore[arg-type]
+        watch["w"] = MissionWatch(session.twin, rt, max_mission_s=cfg.hil.max_mission_s)  # type: ignore[arg-type]
         rt.loop.sinks.extend(sinks)
 
     return fly_sitl(

@@ -62,8 +62,9 @@ from swooper_rt.drivers.mocap import ZmqMocap, encode_pose
 from swooper_rt.hil.airframe import Airframe, load_airframe
 from swooper_rt.hil.events import Event
 from swooper_rt.hil.fc_server import MspFcServer, SerialTask
-from swooper_rt.hil.runner import MissionResult, _Watch, hil_config, score
+from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
+from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.twin import Truth, Twin
 from swooper_rt.loop import Sink
 
@@ -273,7 +274,7 @@ class TwinProxy:
     """The daemon's view of the twin process's ground truth, for scoring only.
 
     Has the members of :class:`~swooper_rt.hil.twin.Twin` that
-    :func:`~swooper_rt.hil.runner.score` and the mission watch read.
+    :func:`~swooper_rt.hil.scoring.score` and the mission watch read.
     """
 
     conn: multiprocessing.connection.Connection
@@ -446,7 +447,7 @@ def run_wire_mission(
             sinks=sinks,
         )
         rt.core.set_terminal(scenario.terminal_point(wcfg.mission))
-        watch = _Watch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]
+        watch = MissionWatch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]
         t_start = 0.0
 
         def stop_when(r: Any) -> bool:

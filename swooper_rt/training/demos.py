@@ -55,7 +55,7 @@ from swooper_rt.control.contract import (
 from swooper_rt.control.mission import MissionOutput
 from swooper_rt.control.phases import Phase
 from swooper_rt.control.pilots import ClassicalPilot, PilotInput
-from swooper_rt.estimation.rotations import euler_zyx_to_quat, wrap_angle
+from swooper_rt.rotations import euler_zyx_to_quat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.training.config import TrainingConfig, action_scaling, load_training_config
 from swooper_rt.training.env import SwoopVecEnv

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from swooper_rt.estimation import rotations as rot
+from swooper_rt import rotations as rot
 
 N = 500
 
