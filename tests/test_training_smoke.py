@@ -165,3 +165,27 @@ def test_gripper_log_std_resets_the_gripper_exploration_only(tmp_path) -> None:
     before = s1[0].policy.log_std.detach().numpy()
     assert abs(got[4] - -0.7) < 0.05  # one small update after the reset
     np.testing.assert_allclose(got[:4], before[:4], atol=0.05)
+
+
+def test_learning_rate_falls_linearly_to_its_final_value(tmp_path) -> None:
+    from swooper_rt.training.train import learning_rate_schedule, run_stage
+
+    assert learning_rate_schedule(TINY) == TINY.learning_rate  # no final value: constant
+    p = dataclasses.replace(TINY, total_steps=4096, learning_rate=1e-3, learning_rate_final=1e-4)
+    lr = learning_rate_schedule(p)
+    assert lr(1.0) == pytest.approx(1e-3) and lr(0.0) == pytest.approx(1e-4)
+    assert lr(0.5) == pytest.approx(5.5e-4)
+    model, _, _, _ = run_stage(tiny_config(tmp_path), "1", "fly", p, tmp_path / "s1", progress=False)
+    # SB3 sets the rate before each update from the progress after its rollout: the last
+    # update ran at the final value
+    got = model.policy.optimizer.param_groups[0]["lr"]
+    assert got == pytest.approx(1e-4, rel=1e-6)
+
+
+@pytest.mark.parametrize("words", [["--seed", "-1"], ["--seed", "4294967296"], ["--steps", "0"]])
+def test_train_refuses_a_bad_seed_or_budget(words, tmp_path, capsys) -> None:
+    from swooper_rt.cli import main as cli_main
+
+    assert cli_main(["train", "--out", str(tmp_path / "o"), *words]) == 2
+    assert words[0] in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()

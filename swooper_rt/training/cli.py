@@ -65,6 +65,10 @@ def cmd_train(args: argparse.Namespace, argv: list[str] | None = None) -> int:
         )  # fmt: skip
     if args.out is None:
         raise ConfigError("--out", "", "expected an output folder")
+    if args.seed is not None and not 0 <= args.seed < 2**31:
+        raise ConfigError("--seed", "", f"expected 0 .. 2147483647, got {args.seed}")
+    if args.steps is not None and args.steps < 1:
+        raise ConfigError("--steps", "", f"expected a positive number, got {args.steps}")
     stage = args.stage or "both"
     cfg = load_training_config(args.train_config)
     if args.seed is not None:

@@ -174,6 +174,9 @@ class PpoConfig:
 
     total_steps: int = rng(2_000_000, 1, 10**10)
     learning_rate: float = rng(3e-4, 1e-7, 1.0)
+    learning_rate_final: float | None = rng(None, 1e-7, 1.0)
+    """Learning rate at the end of the stage, reached linearly from ``learning_rate``
+    (None: constant)."""
     n_steps: int = rng(128, 8, 100000)
     batch_size: int = rng(4096, 8, 10**7)
     n_epochs: int = rng(5, 1, 100)

@@ -18,6 +18,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
@@ -194,6 +195,15 @@ def plot_curves(rows: list[dict[str, Any]], out_png: Path, title: str) -> None:
     plt.close(fig)
 
 
+def learning_rate_schedule(p: PpoConfig) -> float | Callable[[float], float]:
+    """SB3's learning rate: constant, or linear from ``learning_rate`` to
+    ``learning_rate_final`` over the stage (SB3 passes the remaining progress, 1 -> 0)."""
+    if p.learning_rate_final is None:
+        return p.learning_rate
+    lo, hi = p.learning_rate_final, p.learning_rate
+    return lambda remaining: lo + (hi - lo) * remaining
+
+
 def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
     """SB3 PPO with the paper's network (pi/vf [64, 64], tanh)."""
     import torch.nn as nn
@@ -203,7 +213,7 @@ def make_ppo(env: Any, p: PpoConfig, seed: int, verbose: int = 0) -> Any:
     model = PPO(
         "MlpPolicy",
         env,
-        learning_rate=p.learning_rate,
+        learning_rate=learning_rate_schedule(p),
         n_steps=p.n_steps,
         batch_size=p.batch_size,
         n_epochs=p.n_epochs,
