@@ -219,7 +219,7 @@ def test_grasp_speed_term_pays_when_the_mission_detects_the_grasp(cfg):
         extra = r_fast.astype(float) - r_plain.astype(float)
         grasped = plain_env.done_phase[:, 2] & ~before
         for i in np.flatnonzero(grasped):
-            paid.append((extra[i], 100.0 * min(float(plain_env.grasp_speed[i]), 1.0)))
+            paid.append((extra[i], 100.0 * min(float(plain_env.scene.grasp_speed[i]), 1.0)))
         # nothing on any other step: the same flight, the same reward
         assert np.allclose(extra[~grasped], 0.0, atol=1e-3)
     assert len(paid) >= 4  # the expert grasps in most of the 8 episodes

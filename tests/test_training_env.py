@@ -46,14 +46,14 @@ def fly(env: SwoopVecEnv, steps: int, gripper_override=None) -> list[dict]:
         if gripper_override is not None:
             gripper_override(env, act)
         before = {
-            "attached": env.attached.copy(),
+            "attached": env.scene.attached.copy(),
             "detected": env.done_phase[:, 2].copy(),
             "phase": env.mission.phase.copy(),
-            "obj_z": env.obj_pos[:, 2].copy(),
+            "obj_z": env.scene.pos[:, 2].copy(),
         }
         obs, r, done, infos = env.step_actions(act)
         out.append({"r": r.astype(float), "done": done.copy(), "infos": infos, **before,
-                    "attached_after": env.attached.copy(),
+                    "attached_after": env.scene.attached.copy(),
                     "detected_after": env.done_phase[:, 2].copy()})  # fmt: skip
     return out
 
@@ -61,19 +61,19 @@ def fly(env: SwoopVecEnv, steps: int, gripper_override=None) -> list[dict]:
 def test_every_object_is_drawn_with_its_size_and_mass() -> None:
     env = SwoopVecEnv(load_training_config(), "grasp", n_envs=256, seed=0)
     env.reset()
-    assert [o.name for o in env.objects] == ["foam_block", "cup", "rubber_toy", "pouch"]
-    assert set(env.obj_kind.tolist()) == {0, 1, 2, 3}
+    assert [o.name for o in env.scene.objects] == ["foam_block", "cup", "rubber_toy", "pouch"]
+    assert set(env.scene.kind.tolist()) == {0, 1, 2, 3}
     for i in range(env.num_envs):
-        spec = env.objects[env.obj_kind[i]]
-        np.testing.assert_allclose(env.shapes.half[i], object_half_extents(spec))
-        assert env.shapes.mass_kg[i] == spec.mass_kg
-        assert env.shapes.round_[i] == (spec.shape == "cylinder")
+        spec = env.scene.objects[env.scene.kind[i]]
+        np.testing.assert_allclose(env.scene.shapes.half[i], object_half_extents(spec))
+        assert env.scene.shapes.mass_kg[i] == spec.mass_kg
+        assert env.scene.shapes.round_[i] == (spec.shape == "cylinder")
         # the object stands on its table
-        assert env.table_top[i] == pytest.approx(env.obj_pos[i, 2] - spec.height_m / 2.0)
+        assert env.scene.table_top[i] == pytest.approx(env.scene.pos[i, 2] - spec.height_m / 2.0)
     # and a new episode draws again
-    before = env.obj_kind.copy()
+    before = env.scene.kind.copy()
     env._reset_idx(np.arange(env.num_envs))
-    assert (env.obj_kind != before).any()
+    assert (env.scene.kind != before).any()
 
 
 def test_grasp_reward_is_paid_when_the_mission_detects_the_grasp() -> None:
@@ -99,7 +99,7 @@ def test_grasp_reward_is_paid_when_the_mission_detects_the_grasp() -> None:
 def _open_once_closed(env: SwoopVecEnv, act: np.ndarray) -> None:
     """Command the gripper open again on every drone whose fingers hold the object, before
     the mission could confirm the grasp."""
-    act[:, 4] = np.where(env.attached & (env.mission.phase == GRASP), 1.0, act[:, 4])
+    act[:, 4] = np.where(env.scene.attached & (env.mission.phase == GRASP), 1.0, act[:, 4])
 
 
 def test_reopening_lets_go_and_forfeits_the_grasp() -> None:
@@ -124,7 +124,7 @@ def test_an_object_let_go_in_the_air_is_dropped_and_ends_the_episode() -> None:
     env = grasp_env(objects=("foam_block",))
 
     def open_in_lift(env: SwoopVecEnv, act: np.ndarray) -> None:
-        lifted = env.obj_pos[:, 2] > env.obj_init[:, 2] + 0.05
+        lifted = env.scene.pos[:, 2] > env.scene.init[:, 2] + 0.05
         act[:, 4] = np.where((env.mission.phase == LIFT) & lifted, 1.0, act[:, 4])
 
     run = fly(env, 250, open_in_lift)
@@ -153,7 +153,7 @@ def test_the_terminal_pose_is_given_in_the_hand_over_heading() -> None:
         yaw0 = np.arctan2(env.body.r[i, 1, 0], env.body.r[i, 0, 0])
         c, s = np.cos(yaw0), np.sin(yaw0)
         ox, oy, oz = mc.terminal_offset_m
-        want = env.obj_init[i] + [c * ox - s * oy, s * ox + c * oy, oz]
+        want = env.scene.init[i] + [c * ox - s * oy, s * ox + c * oy, oz]
         np.testing.assert_allclose(m.terminal[i], want, atol=1e-9)
         dyaw = np.angle(np.exp(1j * (m.terminal_yaw[i] - yaw0 - np.radians(mc.terminal_yaw_deg))))
         assert abs(dyaw) < 1e-9

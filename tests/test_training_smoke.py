@@ -175,7 +175,9 @@ def test_learning_rate_falls_linearly_to_its_final_value(tmp_path) -> None:
     lr = learning_rate_schedule(p)
     assert lr(1.0) == pytest.approx(1e-3) and lr(0.0) == pytest.approx(1e-4)
     assert lr(0.5) == pytest.approx(5.5e-4)
-    model, _, _, _ = run_stage(tiny_config(tmp_path), "1", "fly", p, tmp_path / "s1", progress=False)
+    model, _, _, _ = run_stage(
+        tiny_config(tmp_path), "1", "fly", p, tmp_path / "s1", progress=False
+    )
     # SB3 sets the rate before each update from the progress after its rollout: the last
     # update ran at the final value
     got = model.policy.optimizer.param_groups[0]["lr"]

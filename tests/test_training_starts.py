@@ -87,7 +87,7 @@ def test_near_starts_sit_behind_the_grasp_point_facing_it() -> None:
     yaw = euler_zyx_batch(env.body.r)[:, 2]
     yaw_err = np.abs(wrap_angle_batch(yaw - heading))
     assert np.all(yaw_err <= math.radians(g.near_start_yaw_deg) + 1e-9)
-    assert np.all(env.width == 1.0) and not env.attached.any()
+    assert np.all(env.width == 1.0) and not env.scene.attached.any()
 
 
 def test_near_start_fraction_and_default_off() -> None:
@@ -113,7 +113,7 @@ def soft_contact_run(ends: bool, table: float = -3.0, crash: float = -10.0):
     )
     env = SwoopVecEnv(cfg, "grasp", n_envs=2, seed=4)
     env.reset()
-    obj = env.obj_init
+    obj = env.scene.init
     half_t = np.asarray(cfg.grasp.table_size_m) / 2.0
     env.body.p[0, :2] = [obj[0, 0] + half_t[0] - 0.02, obj[0, 1]]
     # drone 1: the open left finger's inner face on the block's centre, 8.5 cm below the
@@ -122,7 +122,7 @@ def soft_contact_run(ends: bool, table: float = -3.0, crash: float = -10.0):
     env.body.v[:] = 0.0
     rewards, dones, infos = [], [], []
     for _ in range(2):
-        env.body.p[0, 2] = env.table_top[0] - 0.01 - env.geo.skid_bottom
+        env.body.p[0, 2] = env.scene.table_top[0] - 0.01 - env.geo.skid_bottom
         env.body.v[0] = 0.0
         env.history[:] = env._state_vector()[:, None, :]
         _, r, done, info = env.step_actions(np.tile(HOVER, (2, 1)))
@@ -148,7 +148,7 @@ def test_soft_contacts_cost_a_penalty_and_the_episode_goes_on() -> None:
     r_t, _, _, _ = soft_contact_run(False, table=0.0, crash=-10.0)
     r_c, _, _, _ = soft_contact_run(False, table=-3.0, crash=-25.0)
     assert len(r) == 2 and not any(d.any() for d in dones)
-    assert env.knocked[1] and not env.knocked[0]
+    assert env.scene.knocked[1] and not env.scene.knocked[0]
     for k in range(2):
         assert r[k][0] - r_t[k][0] == pytest.approx(-3.0, abs=1e-5)  # on the table
         assert r[k][1] - r_t[k][1] == pytest.approx(0.0, abs=1e-5)  # not on the table

@@ -132,8 +132,8 @@ class ExpertFleet:
             est = estimate_from_observation(obs[i], pd[i], float(yd[i]), t)
             if env.steps[i] == 0:
                 pilot.reset(t, est, GRAVITY)
-            obj_pos = env.obj_pos[i].copy()
-            oyaw = float(env.obj_yaw[i])
+            obj_pos = env.scene.pos[i].copy()
+            oyaw = float(env.scene.yaw[i])
             obj = ObjectEstimate(
                 t, obj_pos, euler_zyx_to_quat(0.0, 0.0, oyaw), oyaw, 0.0, 0.0, True
             )

@@ -49,19 +49,19 @@ from swooper_rt.training.dynamics import (
     rotmat_from_euler_batch,
     yaw_quat_batch,
 )
-from swooper_rt.training.grasp import GripperBoxes, ObjectShapes, grasp_and_hits, released
+from swooper_rt.training.grasp import GripperBoxes
 from swooper_rt.training.phases import ABORT, GRASP, LIFT, TERMINAL, BatchMission
+from swooper_rt.training.rclink import RcLink
 from swooper_rt.training.rewards import (
     fly_reward,
     grasp_speed_reward,
     gripper_reward,
     phase_reward,
 )
+from swooper_rt.training.scene import GraspScene
 
 Task = Literal["fly", "grasp"]
 ABORT_REASONS = ("", "approach timeout", "grasp timeout", "lift timeout")
-CMD_SLOTS = 4
-"""RC frames in flight at once (latency up to ~3 policy periods)."""
 
 
 def runtime_config(cfg: TrainingConfig) -> Config:
@@ -104,15 +104,16 @@ class SwoopVecEnv(VecEnv):
         self.dt = 1.0 / cfg.physics_hz
         self.period = self.substeps * self.dt
         a = self.airframe
-        self.tables = RcTables(self.rt.rates, self.rt.drivers.fc)
+        self.link = RcLink(a, RcTables(self.rt.rates, self.rt.drivers.fc), n)
         self.fc = BatchFc(a, n)
         self.body = RigidBodies(n, a.inertia_kgm2, a.drag_n_per_mps)
         self.geo = GripperBoxes.from_airframe(a)
         self.mission = BatchMission(self.rt.mission, n)
-        self.objects: list[ObjectSpec] = [
+        objects: list[ObjectSpec] = [
             load_object(name, (CONFIG_DIR / "objects",)) for name in cfg.grasp.objects
         ]
-        """The objects an episode draws from (``grasp.objects``, uniformly)."""
+        self.scene = GraspScene(objects, self.geo, cfg.grasp.table_size_m, n)
+        """The objects (``grasp.objects``, drawn uniformly per episode) and their tables."""
         self.curriculum = YawCurriculum(cfg.curriculum)
         w = cfg.reward
         grasp_bonus = w.alive_bonus if w.grasp_alive_bonus is None else w.grasp_alive_bonus
@@ -156,29 +157,10 @@ class SwoopVecEnv(VecEnv):
         self.ep_return = np.zeros(n)
         self.prev_action = np.zeros((n, ACT_DIM))
         self.p_des, self.yaw_des = z3(), np.zeros(n)
-        self.k_est = np.ones(n)
-        self.latency = np.zeros(n)
         self.mocap_delay = np.zeros(n, dtype=np.int64)
-        self.cmd_thr = np.full((n, CMD_SLOTS), 1000, dtype=np.int64)
-        self.cmd_rate = np.full((n, CMD_SLOTS, 3), 1500, dtype=np.int64)
-        self.cmd_due = np.full((n, CMD_SLOTS), np.inf)
         self.width = np.ones(n)
         self.grip_target = np.ones(n)
-        self.obj_pos, self.obj_yaw = z3(), np.zeros(n)
-        self.obj_init = z3()
-        self.obj_rel = z3()
-        self.obj_kind = np.zeros(n, dtype=np.int64)
-        """Index into :attr:`objects` of each episode's object."""
-        self.shapes = ObjectShapes.of(self.objects, self.obj_kind)
-        self.attached = np.zeros(n, dtype=bool)
-        self.hold_opening = np.zeros(n)
-        """Finger opening (m) at which the fingers closed on the held object."""
-        self.knocked = np.zeros(n, dtype=bool)
-        self.dropped = np.zeros(n, dtype=bool)
-        """The object was released away from its table (it cannot be grasped again)."""
-        self.grasp_speed = np.full(n, np.nan)
         self.done_phase = np.zeros((n, 4), dtype=bool)
-        self.table_top = np.zeros(n)
         self.history = np.zeros((n, self.substeps, 12))
         self.max_steps = np.zeros(n, dtype=np.int64)
         self.near_steps = np.zeros(n, dtype=np.int64)
@@ -210,13 +192,11 @@ class SwoopVecEnv(VecEnv):
         b.mass[idx] = mass
         b.inertia[idx] = np.asarray(a.inertia_kgm2) * (mass / a.mass_kg)[:, None]
         full = 4.0 * a.max_thrust_per_motor_n * gain / mass  # m/s^2 at full motor output
-        self.k_est[idx] = full * ote
         hover_shape = GRAVITY / full
         thr = (hover_shape - a.motor_idle) / (1.0 - a.motor_idle)
         self.fc.reset(idx, thr, gain)
-        self.latency[idx] = lat
+        self.link.reset(idx, full * ote, lat)
         self.mocap_delay[idx] = np.minimum(np.round(md / self.dt), self.substeps - 1).astype(int)
-        self.cmd_due[idx] = np.inf
         self.t[idx] = 0.0
         self.steps[idx] = 0
         self.near_steps[idx] = 0
@@ -224,8 +204,6 @@ class SwoopVecEnv(VecEnv):
         self.prev_action[idx] = 0.0
         self.prev_action[idx, 4] = 1.0
         self.width[idx] = self.grip_target[idx] = 1.0
-        self.attached[idx] = self.knocked[idx] = self.dropped[idx] = False
-        self.grasp_speed[idx] = np.nan
         self.done_phase[idx] = False
         self.max_steps[idx] = round(task.episode_s / self.period)
         heading = np.stack([np.cos(yaw0), np.sin(yaw0)], axis=1)
@@ -234,20 +212,17 @@ class SwoopVecEnv(VecEnv):
             self.p_des[idx] = self.hover + _rotate_xy(off, heading)
             rng_rad = math.radians(self.curriculum.range_deg)
             self.yaw_des[idx] = wrap_angle_batch(yaw0 + self._uniform(-rng_rad, rng_rad, k))
-            self.obj_pos[idx] = [0.0, 0.0, -10.0]
-            self.table_top[idx] = -10.0
+            self.scene.remove(idx)
         else:
             g = cfg.grasp
-            self.obj_kind[idx] = self.rng.integers(0, len(self.objects), k)
-            self.shapes = ObjectShapes.of(self.objects, self.obj_kind)
+            kind = self.rng.integers(0, len(self.scene.objects), k)
             off = self.rng.uniform(g.object_min_m, g.object_max_m, (k, 3))
             opos = self.hover + _rotate_xy(off, heading)
             yaw_range = g.object_yaw_deg
             if g.yaw_curriculum:
                 yaw_range = min(yaw_range, self.curriculum.range_deg)
             oyaw = yaw0 + np.radians(self._uniform(-yaw_range, yaw_range, k))
-            self.obj_pos[idx], self.obj_init[idx], self.obj_yaw[idx] = opos, opos, oyaw
-            self.table_top[idx] = opos[:, 2] - self.shapes.half[idx, 2]
+            self.scene.place(idx, kind, opos, oyaw)
             terminal = opos + _rotate_xy(
                 np.tile(self.rt.mission.terminal_offset_m, (k, 1)), heading
             )
@@ -352,41 +327,13 @@ class SwoopVecEnv(VecEnv):
     # ------------------------------------------------------------------ stepping
 
     def _command(self, action: np.ndarray) -> None:
-        """Encode the action as RC channels and queue them with latency + jitter."""
+        """Send the action's thrust and rates as RC channels (latency + jitter); the
+        gripper's width is the servo's new target."""
         thrust, rates, grip = decode_action_batch(action, self.scaling)
-        a = self.airframe
-        shape = thrust / self.k_est
-        q, idle = a.thrust_curve_quadratic, a.motor_idle
-        if q > 0.0:
-            b = 1.0 - q
-            hs = np.maximum(shape, 0.0)
-            m = np.where(shape > 0.0, 2.0 * hs / (b + np.sqrt(b * b + 4.0 * q * hs)), 0.0)
-        else:
-            m = shape
-        throttle = np.clip((m - idle) / (1.0 - idle), 0.0, 1.0)
-        thr_us = self.tables.throttle_us(throttle)
-        rate_us = self.tables.rate_us(rates)
         dr = self.cfg.randomization
         jitter = self.rng.uniform(0.0, dr.jitter_s, self.num_envs) if dr.enabled else 0.0
-        due = self.t + self.latency + jitter
-        due = np.maximum(due, np.max(np.where(np.isfinite(self.cmd_due), self.cmd_due, -1), 1))
-        self.cmd_thr = np.roll(self.cmd_thr, 1, axis=1)
-        self.cmd_rate = np.roll(self.cmd_rate, 1, axis=1)
-        self.cmd_due = np.roll(self.cmd_due, 1, axis=1)
-        self.cmd_thr[:, 0], self.cmd_rate[:, 0], self.cmd_due[:, 0] = thr_us, rate_us, due
+        self.link.send(self.t, thrust, rates, jitter)
         self.grip_target = grip
-
-    def _apply_due_rc(self, t: np.ndarray) -> None:
-        due = self.cmd_due <= t[:, None] + 1e-9
-        if not due.any():
-            return
-        newest = np.argmax(due, axis=1)  # slot 0 is the newest
-        rows = np.flatnonzero(due.any(axis=1))
-        slot = newest[rows]
-        thr, sp = self.tables.decode(self.cmd_thr[rows, slot], self.cmd_rate[rows, slot])
-        self.fc.set_rc(rows, thr, sp)
-        keep = np.arange(CMD_SLOTS)[None, :] < slot[:, None]
-        self.cmd_due[rows] = np.where(keep, self.cmd_due[rows], np.inf)
 
     def _servo(self) -> None:
         rate = 2.0 / self.airframe.gripper.close_time_s * self.dt
@@ -397,68 +344,23 @@ class SwoopVecEnv(VecEnv):
 
     def _physics_substep(self, k: int, crashed: np.ndarray) -> None:
         t_sub = self.t + k * self.dt
-        self._apply_due_rc(t_sub)
+        self.link.deliver(t_sub, self.fc)
         prev_width = self.width
         self._servo()
         b = self.body
         thrusts = self.fc.step(self.dt, b.w)
         torque = self.fc.body_torque(thrusts)
-        extra = np.where(self.attached, self.shapes.mass_kg, 0.0)
+        extra = self.scene.held_mass()
         mass = b.mass
         b.mass = mass + extra
         b.step(self.dt, thrusts.sum(axis=1), torque)
         b.mass = mass
         self.history[:, k] = self._state_vector()
         if self.task == "grasp":
-            self._gripper_contacts(prev_width, crashed)
-
-    def _gripper_contacts(self, prev_width: np.ndarray, crashed: np.ndarray) -> None:
-        b = self.body
-        held = self.attached
-        self.obj_pos = np.where(
-            held[:, None], b.p + np.einsum("nij,nj->ni", b.r, self.obj_rel), self.obj_pos
-        )
-        opening = self.geo.max_opening * (self.width + 1.0) / 2.0
-        let_go = released(held, opening, self.hold_opening)
-        if let_go.any():
-            self._release(let_go)
-        free = ~self.attached & ~self.knocked & ~self.dropped
-        if not free.any():
-            return
-        rel = np.einsum("nji,nj->ni", b.r, self.obj_pos - b.p)
-        yaw = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
-        closing = self.width < prev_width
-        grasped, hit, push = grasp_and_hits(
-            self.geo, rel, self.obj_yaw - yaw, self.shapes.half, opening, closing,
-            self.shapes.round_,
-        )  # fmt: skip
-        push = np.where(free, push, 0.0)
-        self.obj_pos = self.obj_pos + b.r[:, :, 1] * push[:, None]
-        self.obj_pos[:, 2] = np.where(free, self.obj_init[:, 2], self.obj_pos[:, 2])
-        rel[:, 1] += push
-        new = free & grasped
-        if new.any():
-            self.attached |= new
-            self.hold_opening = np.where(new, opening, self.hold_opening)
-            self.obj_rel = np.where(new[:, None], rel, self.obj_rel)
-            speed = np.linalg.norm(b.v, axis=1)
-            self.grasp_speed = np.where(new, speed, self.grasp_speed)
-        knock = free & hit & ~new
-        self.knocked |= knock
-        self.knock_now |= knock
-        if self.cfg.grasp.contact_ends_episode:
-            crashed |= knock
-
-    def _release(self, idx: np.ndarray) -> None:
-        """The fingers let go of the objects ``idx`` (N,) bool: an object still standing on
-        its table (within 2 cm of its place's height, over the table) stays there and can be
-        grasped again; one released anywhere else falls and is lost (``dropped``)."""
-        self.attached &= ~idx
-        half_t = np.asarray(self.cfg.grasp.table_size_m) / 2.0
-        over = np.all(np.abs(self.obj_pos[:, :2] - self.obj_init[:, :2]) < half_t, axis=1)
-        on_table = over & (np.abs(self.obj_pos[:, 2] - self.obj_init[:, 2]) < 0.02)
-        self.obj_pos[:, 2] = np.where(idx & on_table, self.obj_init[:, 2], self.obj_pos[:, 2])
-        self.dropped |= idx & ~on_table
+            knock = self.scene.step(b, self.width, prev_width)
+            self.knock_now |= knock
+            if self.cfg.grasp.contact_ends_episode:
+                crashed |= knock
 
     def _safety(self) -> tuple[np.ndarray, np.ndarray]:
         """(safety violations, on the table) (N,) bool; the table is counted among the
@@ -470,9 +372,8 @@ class SwoopVecEnv(VecEnv):
         out = np.any((b.p < lo) | (b.p > hi), axis=1)
         low = b.p[:, 2] + self.geo.skid_bottom
         ground = low < 0.0
-        half_t = np.asarray(self.cfg.grasp.table_size_m) / 2.0
-        over = np.all(np.abs(b.p[:, :2] - self.obj_init[:, :2]) < half_t + 0.06, axis=1)
-        table = (self.task == "grasp") & over & (low < self.table_top)
+        over = self.scene.over_table(b.p, 0.06)
+        table = (self.task == "grasp") & over & (low < self.scene.table_top)
         bad = (tilt > math.radians(s.max_tilt_deg)) | (speed > s.max_speed_mps) | out | ground
         if self.cfg.grasp.contact_ends_episode:
             bad = bad | table
@@ -530,19 +431,20 @@ class SwoopVecEnv(VecEnv):
         if self.task == "grasp" and self.cfg.grasp.bootstrap_mission_end:
             truncated = done & ~crashed
         finished = np.flatnonzero(done)
+        sc = self.scene
         for i in finished:
             info = infos[i]
             info["terminal_observation"] = obs[i].copy()
             info["TimeLimit.truncated"] = bool(truncated[i])
             info["is_success"] = bool(success[i])
             info["crash"] = bool(crashed[i])
-            info["grasped"] = bool(np.isfinite(self.grasp_speed[i]))
+            info["grasped"] = bool(np.isfinite(sc.grasp_speed[i]))
             info["grasp_detected"] = bool(self.done_phase[i, 2])
-            info["grasp_speed"] = float(self.grasp_speed[i])
+            info["grasp_speed"] = float(sc.grasp_speed[i])
             info["episode"] = {"r": float(self.ep_return[i]), "l": int(self.steps[i])}
-            info["knocked"] = bool(self.knocked[i])
-            info["dropped"] = bool(self.dropped[i])
-            info["object"] = self.objects[int(self.obj_kind[i])].name
+            info["knocked"] = bool(sc.knocked[i])
+            info["dropped"] = bool(sc.dropped[i])
+            info["object"] = sc.objects[int(sc.kind[i])].name
             info["abort_reason"] = ABORT_REASONS[int(self.mission.abort_reason[i])]
             if self.task == "fly":
                 info["tracked"] = bool(tracked[i]) and not crashed[i]
@@ -561,23 +463,23 @@ class SwoopVecEnv(VecEnv):
         mission detects the grasp (gripper closed on the object near the grasp point for
         ``grasp_confirm_s``, as the runtime does) of an object really held; the lift
         reward when the drone holds it at the terminal point."""
-        m, w = self.mission, self.cfg.reward
+        m, w, sc = self.mission, self.cfg.reward, self.scene
         rot = rotmat_from_euler_batch(s[:, 3:6])
         active = np.ones(self.num_envs, dtype=bool)
-        ev = m.step(self.t, s[:, 0:3], s[:, 5], rot, self.obj_pos, self.width, active)
+        ev = m.step(self.t, s[:, 0:3], s[:, 5], rot, sc.pos, self.width, active)
         approach_now = (m.phase >= GRASP) & (m.phase != ABORT) & ~self.done_phase[:, 1]
         self.done_phase[:, 1] |= approach_now
-        grasp_now = ev["grasp_detected"] & self.attached & ~self.done_phase[:, 2]
+        grasp_now = ev["grasp_detected"] & sc.attached & ~self.done_phase[:, 2]
         self.done_phase[:, 2] |= grasp_now
-        lift_now = ev["lift_done"] & self.attached & ~self.done_phase[:, 3]
+        lift_now = ev["lift_done"] & sc.attached & ~self.done_phase[:, 3]
         self.done_phase[:, 3] |= lift_now
         r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
         r += phase_reward(lift_now, 3, w)
-        r += grasp_speed_reward(grasp_now, self.grasp_speed, w)
+        r += grasp_speed_reward(grasp_now, sc.grasp_speed, w)
         r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
-        success |= (m.phase == TERMINAL) & self.attached
+        success |= (m.phase == TERMINAL) & sc.attached
         ended |= m.phase == ABORT
-        ended |= (m.phase >= LIFT) & ~self.attached
+        ended |= (m.phase >= LIFT) & ~sc.attached
         return r
 
 
