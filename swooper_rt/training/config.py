@@ -8,6 +8,7 @@ weights are the paper's (FACTS 1). Keys are documented in docs/training.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 from pathlib import Path
 
 from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
@@ -217,6 +218,11 @@ class TrainingConfig:
     config: str = "hil.yaml"
     """Runtime config (relative to config/) whose mission, safety, rates and airframe are used."""
     normalize_obs: bool = True
+    mirror_symmetry: Literal["none", "y", "xy"] = "none"
+    """Keep the policy symmetric under the y mirror (y -> -y), or both the x and the y
+    mirror, while it trains (``training/symmetry.py``): zero roll, pitch and yaw rate in the
+    states the mirrors leave unchanged, so no output bias holds a constant yaw or horizontal
+    offset from the target (needs ``obs_scale``)."""
     obs_scale: tuple[float, ...] | None = None
     """Fixed observation normalisation: the 17 scales (the observation's units) the policy's
     input is divided by, mean 0 (None: VecNormalize's running mean and variance). Zero error
@@ -237,14 +243,19 @@ class TrainingConfig:
 
 
 def check_obs_scale(cfg: TrainingConfig) -> None:
-    """``obs_scale`` must hold one positive scale per observation value."""
+    """``obs_scale`` must hold one positive scale per observation value, and a mirror-
+    symmetric policy needs it."""
     from swooper_rt.config import ConfigError
     from swooper_rt.control.contract import OBS_DIM
 
     sc = cfg.obs_scale
+    file = Path(cfg.source).name if cfg.source else "training config"
     if sc is not None and (len(sc) != OBS_DIM or min(sc) <= 0.0):
-        file = Path(cfg.source).name if cfg.source else "training config"
         raise ConfigError(file, "obs_scale", f"expected {OBS_DIM} positive numbers")
+    if cfg.mirror_symmetry != "none" and sc is None:
+        raise ConfigError(
+            file, "mirror_symmetry", "needs obs_scale (a running mean breaks the symmetry)"
+        )
 
 
 def action_scaling(cfg: TrainingConfig) -> ActionScaling:

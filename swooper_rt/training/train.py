@@ -292,6 +292,10 @@ def run_stage(
     model = make_ppo(env, ppo_cfg, seed)
     if init_from is not None:
         model.policy.load_state_dict(init_from[0].policy.state_dict())
+    if cfg.mirror_symmetry != "none":
+        from swooper_rt.training.symmetry import MirrorProjection
+
+        MirrorProjection(model.policy, cfg.mirror_symmetry).attach()
     if ppo_cfg.gripper_log_std is not None:
         with torch.no_grad():
             model.policy.log_std[ACT_DIM - 1] = ppo_cfg.gripper_log_std  # the gripper action
