@@ -8,8 +8,8 @@ weights are the paper's (FACTS 1). Keys are documented in docs/training.md.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 from pathlib import Path
+from typing import Literal
 
 from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
 from swooper_rt.control.contract import ActionScaling

@@ -85,10 +85,8 @@ def mirror_image(
         else:
             perm = block_permutation(w.shape[0], g, order)
             w2, b2 = w[perm], b[perm]
-        if k == 0:
-            w2 = w2 * obs[g][None, :]
-        else:
-            w2 = w2[:, block_permutation(w.shape[1], g, order)]
+        cols = obs[g][None, :] if k == 0 else None
+        w2 = w2 * cols if cols is not None else w2[:, block_permutation(w.shape[1], g, order)]
         out_w.append(w2)
         out_b.append(b2)
     return out_w, out_b
