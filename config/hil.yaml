@@ -4,14 +4,14 @@ control:
   controller: policy
 drivers:
   mocap:
-    kind: twin
+    kind: plant
     endpoint: tcp://127.0.0.1:5560
   fc:
-    kind: twin
+    kind: plant
     port: ""
     acc_1g_lsb: 256
   gripper:
-    kind: twin
+    kind: plant
     pin_factory: mock
 safety:
   min_battery_v: 0.0

@@ -1,21 +1,24 @@
-"""Composition root: builds drivers from config, runs the tasks, shuts down cleanly.
+"""Composition root: builds the runtime from config, runs its tasks, shuts down cleanly.
 
-Nothing else in the package chooses an implementation: ``drivers.*.kind``
-selects hardware (``msp``, ``zmq``, ``gpiozero``), the HIL twin (``twin``, built
-by :mod:`swooper_rt.hil.runner`) or the fakes (``fake``).
+:func:`build_runtime` is the one way a runtime is put together, for every entry point (the
+daemon, ``--hil``, ``--wire``, ``--fc sitl``, eval, the bench, the tests): the drivers are the
+kinds ``drivers.*.kind`` names (:mod:`swooper_rt.drivers.registry`: hardware ``zmq`` /
+``msp`` / ``gpiozero``, or ``plant`` on a simulated world handed in), the core and the loop
+around them, and a plant kept at the clock's time. Nothing else chooses an implementation.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from swooper_rt.clock import Clock, SimClock, WallClock
+from swooper_rt.clock import Clock, WallClock
 from swooper_rt.config import Config
 from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.contract import ActionScaling
@@ -23,10 +26,14 @@ from swooper_rt.control.core import FlightCore, TickResult
 from swooper_rt.control.pilots import ClassicalPilot, Pilot, PolicyPilot
 from swooper_rt.control.policy import Policy, PolicyError, bundled_policy_path, load_policy
 from swooper_rt.drivers.base import DriverError, FlightController, Gripper, MocapSource
+from swooper_rt.drivers.registry import build_drivers
 from swooper_rt.loop import ControlLoop, Sink
 from swooper_rt.realtime import RealtimeReport, session_for
 from swooper_rt.samples import Inbox
 from swooper_rt.stopping import StopControl, signal_handlers
+
+if TYPE_CHECKING:
+    from swooper_rt.drivers.plant import Plant
 
 log = logging.getLogger("swooper_rt.app")
 
@@ -61,6 +68,14 @@ def policy_path(cfg: Config, override: str | None = None) -> str:
     return str(path.resolve())
 
 
+def with_controller(cfg: Config, controller: str | None) -> Config:
+    """The config with ``control.controller`` set to ``controller`` (None: unchanged)."""
+    if not controller:
+        return cfg
+    control = dataclasses.replace(cfg.control, controller=controller)  # type: ignore[arg-type]
+    return dataclasses.replace(cfg, control=control)
+
+
 def choose_pilot(
     cfg: Config, controller: str | None = None, policy_file: str | None = None
 ) -> PilotChoice:
@@ -86,23 +101,6 @@ def choose_pilot(
     return PilotChoice(ClassicalPilot(cfg.fallback, scaling), scaling, policy, True, error)
 
 
-def build_hardware_drivers(cfg: Config) -> tuple[MocapSource, FlightController, Gripper]:
-    """Drivers for the drone (``kind`` msp / zmq / gpiozero)."""
-    d = cfg.drivers
-    if d.mocap.kind != "zmq" or d.fc.kind != "msp" or d.gripper.kind != "gpiozero":
-        raise DriverError(
-            "hardware run needs drivers.mocap.kind=zmq, drivers.fc.kind=msp, "
-            "drivers.gripper.kind=gpiozero (use --hil for the twin)"
-        )
-    from swooper_rt.betaflight.link import BetaflightLink
-    from swooper_rt.drivers.gripper import ServoGripper
-    from swooper_rt.drivers.mocap import ZmqMocap
-
-    # the link refuses to start when the FC's rate profile differs from the config's:
-    # the inverse rate curves would otherwise command the wrong body rates
-    return ZmqMocap(d.mocap), BetaflightLink(d.fc, cfg.rates), ServoGripper(d.gripper)
-
-
 @dataclass
 class Runtime:
     """One assembled daemon: clock, drivers, core and loop."""
@@ -121,19 +119,23 @@ class Runtime:
     """What the host granted the last wall-clock run (``cfg.realtime``); None in lockstep."""
     stop: StopControl | None = None
     """The stop requests (SIGTERM, SIGINT) of the last run: a landing in the air."""
+    plant: Plant | None = None
+    """The simulated world the ``plant`` drivers read (HIL, tests); None on the drone."""
 
     def command(self, kind: Command | str, target: tuple[float, float, float, float] | None = None):
         """An operator command now (``kind`` by name or enum; ``target`` for a grasp)."""
         return self.core.command(OperatorCommand(Command(kind), target), self.clock.now())
 
     async def start(self) -> None:
+        if self.plant is not None:
+            self.plant.rebase(self.clock.now())  # the plant's t = 0 is the run's start
         await self.mocap.start()
         self.fc_info = dict(await self.fc.start() or {})
 
     async def run(self, stop_when: Callable[[TickResult], bool] | None = None) -> None:
         """Run driver tasks and the control loop until the loop stops; then shut down. On a
         wall clock, the host's realtime requests (``cfg.realtime``) are held meanwhile."""
-        if isinstance(self.clock, SimClock):
+        if not self.clock.realtime:
             await self._run(stop_when)
             return
         with session_for(self.cfg) as report:
@@ -160,14 +162,17 @@ class Runtime:
         ]
         tasks += [asyncio.create_task(f(), name="extra") for f in self.extra_tasks]
         loop_task = asyncio.create_task(self.loop.run(stop_when), name="control")
-        try:
-            done, _ = await asyncio.wait([loop_task, *tasks], return_when=asyncio.FIRST_COMPLETED)
-            for t in done:
-                if t is not loop_task and t.exception() is not None:
-                    log.error("driver task %s died: %r", t.get_name(), t.exception())
-                    raise DriverError(f"driver task {t.get_name()} died: {t.exception()!r}")
-        finally:
-            await self.shutdown([*tasks, loop_task])
+        async with self.clock.running():
+            try:
+                done, _ = await asyncio.wait(
+                    [loop_task, *tasks], return_when=asyncio.FIRST_COMPLETED
+                )
+                for t in done:
+                    if t is not loop_task and t.exception() is not None:
+                        log.error("driver task %s died: %r", t.get_name(), t.exception())
+                        raise DriverError(f"driver task {t.get_name()} died: {t.exception()!r}")
+            finally:
+                await self.shutdown([*tasks, loop_task])
 
     async def shutdown(self, tasks: Sequence[asyncio.Task] = ()) -> None:
         """Disarm, gripper failsafe, stop tasks, close drivers. Safe to call twice."""
@@ -195,18 +200,27 @@ class Runtime:
             self.gripper.close()
 
 
-def assemble(
+def build_runtime(
     cfg: Config,
-    mocap: MocapSource,
-    fc: FlightController,
-    gripper: Gripper,
     clock: Clock,
-    choice: PilotChoice,
+    plant: Plant | None = None,
+    *,
+    pilot: PilotChoice | None = None,
     auto: bool = False,
     sinks: Sequence[Sink] = (),
-    measure_overruns: bool = True,
+    measure_overruns: bool | None = None,
     kick: Callable[[], None] | None = None,
 ) -> Runtime:
+    """A runtime: the drivers ``drivers.*.kind`` names (``plant`` kinds read ``plant``), the
+    core flying ``pilot`` (default: the config's, :func:`choose_pilot`), the loop with its
+    ``sinks`` on ``clock``, and ``plant`` (when given) kept at the clock's time at
+    ``hil.physics_hz``. ``auto``: the mission flies itself once armed-ready (HIL); otherwise
+    operator commands fly it. ``measure_overruns`` defaults to whether the clock is realtime;
+    ``kick`` is called after every tick (the systemd watchdog). Driver construction errors
+    (a bad endpoint, a kind without the plant it needs) raise DriverError before anything
+    starts."""
+    mocap, fc, gripper = build_drivers(cfg, plant)
+    choice = pilot if pilot is not None else choose_pilot(cfg)
     inbox = Inbox()
     core = FlightCore(cfg, choice.pilot, choice.scaling, choice.policy_ok, auto=auto)
     loop = ControlLoop(
@@ -218,10 +232,15 @@ def assemble(
         sinks,
         cfg.control.rate_hz,
         cfg.control.overrun_fraction,
-        measure_overruns=measure_overruns,
+        measure_overruns=clock.realtime if measure_overruns is None else measure_overruns,
         kick=kick,
     )
-    return Runtime(cfg, clock, mocap, fc, gripper, core, loop, inbox)
+    rt = Runtime(cfg, clock, mocap, fc, gripper, core, loop, inbox, plant=plant)
+    if plant is not None:
+        stepping = clock.attach(plant.step_to, cfg.hil.physics_hz)
+        if stepping is not None:
+            rt.extra_tasks.append(stepping)
+    return rt
 
 
 def daemon_sinks(cfg: Config, policy_file: str | None) -> list:
@@ -269,10 +288,9 @@ async def run_daemon(cfg: Config) -> int:
     choice = choose_pilot(cfg)
     if choice.error:
         log.error("policy refused, the drone will not arm: %s", choice.error)
-    mocap, fc, gripper = build_hardware_drivers(cfg)
     wd = Watchdog()
     sinks = daemon_sinks(cfg, choice.policy.path if choice.policy is not None else None)
-    rt = assemble(cfg, mocap, fc, gripper, WallClock(), choice, sinks=sinks, kick=wd.kick)
+    rt = build_runtime(cfg, WallClock(), pilot=choice, sinks=sinks, kick=wd.kick)
     try:
         return await serve(rt, wd)
     finally:

@@ -234,9 +234,9 @@ def telemetry_sinks(
             queue_size=max(tcfg.queue_size, whole),
             log_queue_size=max(tcfg.log_queue_size, whole),
         )
-    from swooper_rt.hil.runner import hil_config
+    from swooper_rt.app import with_controller
 
-    cfg = dataclasses.replace(hil_config(cfg, args.controller), telemetry=tcfg)
+    cfg = dataclasses.replace(with_controller(cfg, args.controller), telemetry=tcfg)
     from swooper_rt.files import output_dir_problem, output_file_problem
 
     # outputs are checked before anything is built: a bad path is an error, not a traceback

@@ -8,22 +8,34 @@ its physics there). A lockstep run is therefore deterministic and as fast as
 the computation allows.
 
 The core never reads time itself; it is handed ``t`` by the loop.
+
+The clocks own their differences, so nothing else asks which one it has: a task that must
+keep lockstep registers with :meth:`Clock.participant` (nothing to register on the wall
+clock), a simulation is kept at the clock's time with :meth:`Clock.attach` (the SimClock
+steps it as time advances; the wall clock gives a task that steps it at a rate), a run
+holds :meth:`Clock.running` (the SimClock advances only inside it) and
+:attr:`Clock.realtime` says whether time is the host's (overruns are real, the host's
+realtime requests apply).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import heapq
 import itertools
 import selectors
-from collections.abc import Callable, Coroutine
-from typing import Any, Protocol, TypeVar
+from collections.abc import AsyncIterator, Awaitable, Callable, Coroutine
+from typing import Any, ClassVar, Protocol, TypeVar
 
 T = TypeVar("T")
 
 
 class Clock(Protocol):
     """What drivers and the control loop need from a clock."""
+
+    realtime: ClassVar[bool]
+    """Whether time is the host's wall time."""
 
     def now(self) -> float:
         """Current time in seconds (arbitrary epoch, monotonic)."""
@@ -37,9 +49,26 @@ class Clock(Protocol):
         """Return after ``dt`` seconds."""
         ...
 
+    def participant(self) -> contextlib.AbstractContextManager[object]:
+        """Register the calling task as one that time waits for, while inside."""
+        ...
+
+    def attach(
+        self, step_to: Callable[[float], None], rate_hz: float
+    ) -> Callable[[], Awaitable[None]] | None:
+        """Keep a simulation at this clock's time: ``step_to(t)`` with the clock's time. A
+        task to run alongside (stepping at ``rate_hz``), or None when the clock steps it."""
+        ...
+
+    def running(self) -> contextlib.AbstractAsyncContextManager[None]:
+        """Hold while a run's tasks are alive: time advances inside it."""
+        ...
+
 
 class WallClock:
     """Monotonic wall clock (the event loop's own time base)."""
+
+    realtime: ClassVar[bool] = True
 
     def now(self) -> float:
         return asyncio.get_running_loop().time()
@@ -53,6 +82,30 @@ class WallClock:
 
     async def sleep(self, dt: float) -> None:
         await asyncio.sleep(max(dt, 0.0))
+
+    def participant(self) -> contextlib.AbstractContextManager[object]:
+        """Nothing to register: wall time passes whoever waits."""
+        return contextlib.nullcontext()
+
+    def attach(
+        self, step_to: Callable[[float], None], rate_hz: float
+    ) -> Callable[[], Awaitable[None]] | None:
+        """A task stepping the simulation to the wall clock at ``rate_hz``."""
+
+        async def step() -> None:
+            t0 = self.now()
+            k = 0
+            while True:
+                k += 1
+                await self.sleep_until(t0 + k / rate_hz)
+                step_to(self.now())
+
+        return step
+
+    @contextlib.asynccontextmanager
+    async def running(self) -> AsyncIterator[None]:
+        """Wall time runs by itself."""
+        yield
 
 
 def precise_event_loop() -> asyncio.AbstractEventLoop:
@@ -87,6 +140,8 @@ class SimClock:
     synchronously before waiters at ``t_to`` are released.
     """
 
+    realtime: ClassVar[bool] = False
+
     def __init__(self, start: float = 0.0) -> None:
         self._now = start
         self._heap: list[tuple[float, int, asyncio.Future[None]]] = []
@@ -105,6 +160,25 @@ class SimClock:
 
     def participant(self) -> _Participant:
         return _Participant(self)
+
+    def attach(
+        self, step_to: Callable[[float], None], rate_hz: float
+    ) -> Callable[[], Awaitable[None]] | None:
+        """Step the simulation in the advance hooks, before any waiter at the new time runs
+        (``rate_hz`` is the wall clock's business: the simulation keeps its own grid)."""
+        self.add_advance_hook(lambda t_from, t_to: step_to(t_to))
+        return None
+
+    @contextlib.asynccontextmanager
+    async def running(self) -> AsyncIterator[None]:
+        """Advance time (:meth:`run`) while inside; stopped on the way out."""
+        self._stopped = False
+        runner = asyncio.create_task(self.run(), name="sim-clock")
+        try:
+            yield
+        finally:
+            self.stop()
+            await runner
 
     def _event(self) -> asyncio.Event:
         if self._changed is None:

@@ -24,6 +24,7 @@ from typing import Any, Literal, get_args, get_origin, get_type_hints
 import yaml
 
 from swooper_rt.betaflight.channels import PWM_RANGE_MAX_US, RC_VALID_MIN_US
+from swooper_rt.drivers.registry import PARTS, kinds
 from swooper_rt.files import FileRefused, read_text
 from swooper_rt.yamlfile import MAX_YAML_BYTES, YamlRefused, load_yaml
 
@@ -65,7 +66,8 @@ class ControlConfig:
 
 @dataclass(frozen=True)
 class MocapDriverConfig:
-    kind: Literal["zmq", "twin", "fake"] = "zmq"
+    kind: str = "zmq"
+    """The driver (``drivers/registry.py``): ``zmq`` (the mocap relay), ``plant`` (HIL)."""
     endpoint: str = "tcp://127.0.0.1:5560"
     drone_body: str = "drone"
     object_body: str = "object"
@@ -78,7 +80,8 @@ class MocapDriverConfig:
 
 @dataclass(frozen=True)
 class FcDriverConfig:
-    kind: Literal["msp", "twin", "fake"] = "msp"
+    kind: str = "msp"
+    """The driver (``drivers/registry.py``): ``msp`` (Betaflight over MSP), ``plant`` (HIL)."""
     port: str = "/dev/serial0"
     """Serial device path or ``socket://host:port`` (Betaflight SITL: socket://127.0.0.1:5761)."""
     baudrate: int = rng(115200, 9600, 2000000)
@@ -103,7 +106,8 @@ class FcDriverConfig:
 
 @dataclass(frozen=True)
 class GripperDriverConfig:
-    kind: Literal["gpiozero", "twin", "fake"] = "gpiozero"
+    kind: str = "gpiozero"
+    """The driver (``drivers/registry.py``): ``gpiozero`` (the servo), ``plant`` (HIL)."""
     pin: int = rng(18, 0, 53)
     pin_factory: Literal["pigpio", "lgpio", "rpigpio", "native", "mock"] = "pigpio"
     closed_pulse_s: float = rng(0.0010, 0.0005, 0.0025)
@@ -586,6 +590,7 @@ def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> tuple[dict, tuple[str,
     raw = _read_yaml(path, display)
     base_name = raw.pop("base", None)
     convert(raw, Config, display, "")  # validate this file on its own
+    _check_kinds(raw, display)
     here = (str(path.resolve().parent),)
     if base_name is None:
         return raw, here
@@ -593,6 +598,18 @@ def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> tuple[dict, tuple[str,
         raise ConfigError(display, "base", f"expected a file name, got {_describe(base_name)}")
     base, dirs = _load_raw(path.parent / base_name, (*seen, path.resolve()))
     return _merge(base, raw), here + tuple(d for d in dirs if d not in here)
+
+
+def _check_kinds(raw: dict, file: str) -> None:
+    """Every ``drivers.<part>.kind`` a file sets names a kind the registry has."""
+    drivers = raw.get("drivers") or {}
+    for part in PARTS:
+        kind = (drivers.get(part) or {}).get("kind")
+        if kind is not None and kind not in kinds(part):
+            known = ", ".join(kinds(part))
+            raise ConfigError(
+                file, f"drivers.{part}.kind", f"unknown kind {kind!r} (kinds: {known})"
+            )
 
 
 def _cross_check(cfg: Config, file: str) -> None:

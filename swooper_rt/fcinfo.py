@@ -14,13 +14,10 @@ import sys
 from typing import Any
 
 from swooper_rt.betaflight import msp
-from swooper_rt.betaflight.link import (
-    SITL_ACC_1G_LSB,
-    BetaflightLink,
-    acc_to_m_s2,
-    gyro_to_rad_s,
-)
+from swooper_rt.betaflight.link import BetaflightLink, acc_to_m_s2, gyro_to_rad_s
 from swooper_rt.betaflight.msp import BoxId, Cmd
+from swooper_rt.betaflight.setup import setup_problems
+from swooper_rt.betaflight.sitl import SITL_ACC_1G_LSB
 from swooper_rt.config import FcDriverConfig
 from swooper_rt.drivers.base import DriverError
 
@@ -52,14 +49,12 @@ async def gather(port: str, timeout_s: float, baudrate: int) -> dict[str, Any]:
         info = await link.identify()
         receiver = detect_receiver(info)
         acc_1g = SITL_ACC_1G_LSB if info["board"] == "SITL" else probe_cfg.acc_1g_lsb
-        judge = BetaflightLink(
-            FcDriverConfig(
-                port=port,
-                receiver="msp_override" if receiver == "msp_override" else "msp",
-                acc_1g_lsb=acc_1g,
-            )
+        judged = FcDriverConfig(
+            port=port,
+            receiver="msp_override" if receiver == "msp_override" else "msp",
+            acc_1g_lsb=acc_1g,
         )
-        problems = judge.problems(info)
+        problems = setup_problems(info, judged)
         if receiver == "other":
             problems.insert(0, "no MSP receiver: enable feature RX_MSP or the MSP OVERRIDE mode")
         raw = msp.decode_raw_imu((await link.request(Cmd.RAW_IMU)).payload)

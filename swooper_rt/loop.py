@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swooper_rt.clock import Clock, SimClock
+from swooper_rt.clock import Clock
 from swooper_rt.control.core import FlightCore, TickResult
 from swooper_rt.drivers.base import FlightController, Gripper
 from swooper_rt.samples import Inbox
@@ -146,10 +146,7 @@ class ControlLoop:
         self._stop = True
 
     async def run(self, stop_when: Callable[[TickResult], bool] | None = None) -> None:
-        if isinstance(self.clock, SimClock):
-            with self.clock.participant():
-                await self._run(stop_when)
-        else:
+        with self.clock.participant():
             await self._run(stop_when)
 
     async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:

@@ -1,4 +1,4 @@
-"""A whole runtime in lockstep on the point-mass plant and fake drivers (for tests)."""
+"""A whole runtime in lockstep on the point-mass plant (for tests)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ from swooper_rt.app import Runtime
 from swooper_rt.clock import SimClock
 from swooper_rt.config import Config, load_config
 from swooper_rt.control.core import TickResult
-from swooper_rt.drivers.fake import PointMassPlant, fake_runtime
+from swooper_rt.hil import pointmass
+from swooper_rt.hil.pointmass import PointMassPlant
 from tests.conftest import CONFIG_DIR
 
 
@@ -26,7 +27,7 @@ def point_mass_runtime(
     """The automatic mission (classical pilot) on the plant, an object on the table;
     ``dropouts``: mocap silent over these (start, end) times (s)."""
     clock = SimClock()
-    rt, plant = fake_runtime(cfg, clock, dropouts, hover_throttle)
+    rt, plant = pointmass.point_mass_runtime(cfg, clock, dropouts, hover_throttle)
     return rt, clock, plant
 
 
@@ -35,9 +36,6 @@ def fly_until(rt: Runtime, clock: SimClock, stop_when: Callable[[TickResult], bo
 
     async def main() -> None:
         await rt.start()
-        runner = asyncio.create_task(clock.run())
         await rt.run(stop_when=stop_when)
-        clock.stop()
-        await runner
 
     asyncio.run(main())

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from swooper_rt.app import build_hardware_drivers, choose_pilot, daemon_sinks, policy_path
+from swooper_rt.app import build_runtime, choose_pilot, daemon_sinks, policy_path
 from swooper_rt.config import load_config
 from swooper_rt.control.contract import ActionScaling
 from swooper_rt.control.policy import bundled_policy_path, save_policy
@@ -59,9 +59,12 @@ def test_policy_path_command_line_is_cwd_relative_config_is_file_relative(
     assert policy_path(relative) == str(cfg.resolve("p.npz"))  # config values: next to the file
 
 
-def test_hardware_run_refuses_twin_drivers(config_dir: Path) -> None:
-    with pytest.raises(DriverError, match="--hil"):
-        build_hardware_drivers(load_config(config_dir / "hil.yaml"))
+def test_plant_kinds_without_a_plant_are_refused_naming_the_key(config_dir: Path) -> None:
+    """The daemon (no simulated world) on the HIL config: an error before anything starts."""
+    from swooper_rt.clock import WallClock
+
+    with pytest.raises(DriverError, match=r"drivers.mocap.kind: 'plant' .* --hil"):
+        build_runtime(load_config(config_dir / "hil.yaml"), WallClock())
 
 
 def test_daemon_sinks_from_config(tmp_path: Path, config_dir: Path) -> None:

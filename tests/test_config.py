@@ -28,7 +28,7 @@ def test_shipped_configs_load(config_dir: Path, name: str) -> None:
 def test_hil_overrides_base(config_dir: Path) -> None:
     drone = load_config(config_dir / "drone.yaml")
     hil = load_config(config_dir / "hil.yaml")
-    assert drone.drivers.fc.kind == "msp" and hil.drivers.fc.kind == "twin"
+    assert drone.drivers.fc.kind == "msp" and hil.drivers.fc.kind == "plant"
     # inherited untouched from the base
     assert hil.mission.d_dist_m == drone.mission.d_dist_m
     assert hil.safety.geofence.max == drone.safety.geofence.max
@@ -58,7 +58,9 @@ def test_range_and_enum(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"control.rate_hz: expected a value in \[1.0, 500.0\]"):
         load_config(p)
     p = write(tmp_path, "y.yaml", "drivers:\n  fc:\n    kind: usb\n")
-    with pytest.raises(ConfigError, match=r"drivers.fc.kind: expected one of 'msp', 'twin'"):
+    with pytest.raises(
+        ConfigError, match=r"drivers.fc.kind: unknown kind 'usb' \(kinds: msp, plant\)"
+    ):
         load_config(p)
 
 

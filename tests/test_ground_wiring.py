@@ -12,9 +12,9 @@ import pytest
 from swooper_rt.app import Runtime
 from swooper_rt.clock import WallClock
 from swooper_rt.control.phases import Phase
-from swooper_rt.drivers.fake import PointMassPlant, fake_runtime
 from swooper_rt.ground.ctl import main as ctl_main
 from swooper_rt.ground.wiring import attach_ground_link
+from swooper_rt.hil.pointmass import PointMassPlant, point_mass_runtime
 from tests.test_loop_integration import fake_config
 
 
@@ -28,7 +28,7 @@ def ground_runtime(config_dir) -> tuple[Runtime, PointMassPlant]:
         status_rate_hz=20.0,
     )
     cfg = dataclasses.replace(cfg, ground=ground)
-    rt, plant = fake_runtime(cfg, WallClock(), auto=False)
+    rt, plant = point_mass_runtime(cfg, WallClock(), auto=False)
     return rt, plant
 
 

@@ -12,10 +12,10 @@ pytest.importorskip("pybullet")
 
 from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.clock import SimClock
-from swooper_rt.config import CONFIG_DIR, Config, load_config
+from swooper_rt.config import CONFIG_DIR, Config, RateProfileConfig, load_config
 from swooper_rt.drivers.base import FlightController, Gripper, MocapSource
+from swooper_rt.drivers.plant import PlantFlightController, PlantGripper, PlantMocap
 from swooper_rt.frames import GRAVITY
-from swooper_rt.hil.drivers import TwinFlightController, TwinGripper, TwinMocap
 from swooper_rt.hil.scenario import DropoutWindow, Scenario, find_scenario, load_scenario
 from swooper_rt.hil.scripted import ScriptedPilot
 from swooper_rt.hil.twin import Twin
@@ -93,7 +93,11 @@ def run_lockstep(twin: Twin, cfg: Config, seconds: float, pilot=None) -> tuple[I
     clock = SimClock(start=twin.start_time)
     clock.add_advance_hook(lambda t0, t1: twin.step_to(t1))
     inbox = Inbox(limit=100000)
-    mocap, fc, grip = TwinMocap(twin, cfg), TwinFlightController(twin, cfg), TwinGripper(twin, cfg)
+    mocap, fc, grip = (
+        PlantMocap(twin, cfg),
+        PlantFlightController(twin, cfg),
+        PlantGripper(twin, cfg),
+    )
     collected: dict = {"mocap": [], "imu": [], "status": [], "widths": []}
 
     async def control() -> None:
@@ -133,9 +137,9 @@ def run_lockstep(twin: Twin, cfg: Config, seconds: float, pilot=None) -> tuple[I
 def test_drivers_satisfy_the_protocols() -> None:
     cfg = config()
     twin = Twin(cfg, scenario(), seed=0)
-    assert isinstance(TwinMocap(twin, cfg), MocapSource)
-    assert isinstance(TwinFlightController(twin, cfg), FlightController)
-    assert isinstance(TwinGripper(twin, cfg), Gripper)
+    assert isinstance(PlantMocap(twin, cfg), MocapSource)
+    assert isinstance(PlantFlightController(twin, cfg), FlightController)
+    assert isinstance(PlantGripper(twin, cfg), Gripper)
     twin.close()
 
 
@@ -176,13 +180,14 @@ def test_fc_driver_arms_flies_and_reports_on_a_simclock() -> None:
     enc = RcEncoder(cfg.rates, cfg.drivers.fc)
     h = twin.hover_throttle()
 
-    def pilot(t: float, fc: TwinFlightController, grip: TwinGripper) -> None:
+    def pilot(t: float, fc: PlantFlightController, grip: PlantGripper) -> None:
         armed = t >= 0.2
         fc.set_rc(enc.encode(h + 0.1 if t >= 0.5 else 0.0, np.zeros(3), armed))
         grip.command(-1.0 if t >= 1.0 else 1.0, t)
 
     _, got = run_lockstep(twin, cfg, 1.5, pilot)
-    assert got["info"]["variant"] == "BTFL" and got["info"]["rate_profile"] == cfg.rates
+    assert got["info"]["variant"] == "BTFL"
+    assert RateProfileConfig(**got["info"]["rate_profile"]) == cfg.rates
     imu_t = np.array([s.t for s in got["imu"]])
     assert np.diff(imu_t) == pytest.approx(np.full(len(imu_t) - 1, 1 / cfg.drivers.fc.imu_rate_hz))
     assert [s.armed for s in got["status"]][:1] == [False] and got["status"][-1].armed
@@ -223,7 +228,7 @@ def test_twin_runs_on_a_clock_that_does_not_start_at_zero() -> None:
     twin = Twin(cfg, sc, seed=0, start_time=start)
     enc = RcEncoder(cfg.rates, cfg.drivers.fc)
 
-    def pilot(t: float, fc: TwinFlightController, grip: TwinGripper) -> None:
+    def pilot(t: float, fc: PlantFlightController, grip: PlantGripper) -> None:
         fc.set_rc(enc.encode(twin.hover_throttle() + 0.1 if t > start + 0.2 else 0.0,
                              np.zeros(3), t > start + 0.1))  # fmt: skip
 
@@ -246,7 +251,7 @@ def test_realtime_wallclock_with_rebase_delivers_and_flies() -> None:
     cfg = config()
     twin = Twin(cfg, scenario(), seed=0)
     enc = RcEncoder(cfg.rates, cfg.drivers.fc)
-    mocap, fc = TwinMocap(twin, cfg), TwinFlightController(twin, cfg)
+    mocap, fc = PlantMocap(twin, cfg), PlantFlightController(twin, cfg)
     inbox = Inbox(limit=100000)
 
     async def main() -> None:

@@ -34,7 +34,6 @@ from swooper_rt.config import load_config
 from swooper_rt.control.phases import Phase
 from swooper_rt.drivers.base import DriverError
 from swooper_rt.hil.airframe import load_airframe
-from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.sitl_bridge import SITL_PIDS, ExternalMotorFc, fly_sitl, pid_payload
 from swooper_rt.hil.sitl_physics import SitlPhysics
@@ -166,7 +165,7 @@ def run_for(physics: SitlPhysics, seconds: float, until: Callable[[], bool] = la
 
 def test_physics_process_loop_exchanges_state_and_motors_over_loopback() -> None:
     """The loop without firmware: packet layout, pinned clock, motor order, bad packets."""
-    cfg = hil_config(load_config(CONFIG_DIR / "hil.yaml"), None)
+    cfg = load_config(CONFIG_DIR / "hil.yaml")
     with contextlib.ExitStack() as stack:
         lock = HostLock()
         lock.acquire(300.0)

@@ -9,6 +9,7 @@ import itertools
 import math
 import os
 import tty
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -23,9 +24,10 @@ from swooper_rt.betaflight.link import (
 )
 from swooper_rt.betaflight.msp import Cmd
 from swooper_rt.betaflight.rc import RcEncoder
+from swooper_rt.betaflight.setup import setup_problems
 from swooper_rt.clock import WallClock
 from swooper_rt.config import Config, load_config
-from swooper_rt.drivers.gripper import pulse_for_width
+from swooper_rt.drivers.gripper import ServoGripper, pulse_for_width
 from swooper_rt.drivers.mocap import decode_pose
 from swooper_rt.hil.fc_server import (
     FAILSAFE_DELAY_S,
@@ -41,7 +43,7 @@ from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.twin import Twin
 from swooper_rt.hil.wire import (
     MocapPublisher,
-    PinForwardingGripper,
+    ServoPulseForward,
     WireEndpoints,
     run_wire_mission,
     wire_config,
@@ -250,7 +252,7 @@ def test_betaflight_link_handshakes_and_flies_rc_through_the_pty(twin: Twin) -> 
     finally:
         os.close(master)
         os.close(slave)
-    assert link.problems(info) == []
+    assert setup_problems(info, link.cfg, link.expected_rates) == []
     assert info["variant"] == "BTFL" and "RX_MSP" in info["features"]
     _, imu, status = inbox.drain()
     assert len(imu) >= 20
@@ -295,21 +297,25 @@ def test_mocap_publisher_sends_schema_poses_at_the_mocap_rate(twin: Twin) -> Non
         pub.close()
 
 
-def test_gripper_forwards_the_pins_pulse_width() -> None:
+def test_the_servo_pulse_width_goes_to_the_twin_when_it_changes() -> None:
     cfg = config()
-    g = dataclasses.replace(cfg.drivers.gripper, close_time_s=0.0)
+    g = dataclasses.replace(cfg.drivers.gripper, close_time_s=0.0, pin_factory="mock")
     sent: list[float] = []
-    grip = PinForwardingGripper(g, sent.append)
+    grip = ServoGripper(g)
+    forward = ServoPulseForward(grip, SimpleNamespace(send=lambda m: sent.append(m[1])))
     try:
         assert sent[-1] == pytest.approx(
             pulse_for_width(g.initial_width, g.closed_pulse_s, g.open_pulse_s)
         )
         grip.command(-1.0, 0.0)
+        forward.forward()
         assert sent[-1] == pytest.approx(g.closed_pulse_s)
         n = len(sent)
         grip.command(-1.0, 0.1)
+        forward.forward()
         assert len(sent) == n  # unchanged pulse: nothing sent
         grip.command(0.0, 0.2)
+        forward.forward()
         assert sent[-1] == pytest.approx((g.closed_pulse_s + g.open_pulse_s) / 2)
     finally:
         grip.close()

@@ -25,7 +25,15 @@ def run_mission(cfg: Config, dropouts=(), until: float = 25.0, hover_throttle: f
     rt, clock, plant = point_mass_runtime(cfg, dropouts, hover_throttle)
     results = []
     rt.loop.sinks.append(results.append)
-    fly_until(rt, clock, lambda r: r.t >= until or (r.phase == Phase.DISARMED and r.t > 1.0))
+    disarmed_at: list[float] = []
+
+    def done(r) -> bool:
+        """Past ``until``, or 0.1 s after disarming (the FC link resends RC at its rate)."""
+        if r.phase == Phase.DISARMED and r.t > 1.0 and not disarmed_at:
+            disarmed_at.append(r.t)
+        return r.t >= until or bool(disarmed_at and r.t >= disarmed_at[0] + 0.1)
+
+    fly_until(rt, clock, done)
     return rt, results, plant
 
 

@@ -14,10 +14,10 @@ import time
 import numpy as np
 import pytest
 
-from swooper_rt.app import assemble, choose_pilot
+from swooper_rt.app import build_runtime, choose_pilot
 from swooper_rt.clock import SimClock
 from swooper_rt.control.phases import Phase
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from swooper_rt.hil.pointmass import PointMassPlant
 from swooper_rt.telemetry.recorder import FlightRecorder, LogError, read_log
 from swooper_rt.telemetry.snapshot import FIELDS, INDEX, ROW_WIDTH, TickSnapshot
 from swooper_rt.telemetry.worker import BackgroundSink
@@ -26,24 +26,18 @@ from tests.test_loop_integration import fake_config
 
 
 def fly(cfg, sinks, until: float = 25.0):
-    """A lockstep fake-driver mission; returns the TickResults the loop produced."""
-    plant = PointMassPlant(hover_throttle=0.3)
+    """A lockstep point-mass mission; returns the TickResults the loop produced."""
+    plant = PointMassPlant(cfg, hover_throttle=0.3)
     plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
     results: list = []
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, sinks=[*sinks, results.append],
-        measure_overruns=False,
+    rt = build_runtime(
+        cfg, SimClock(), plant, pilot=choose_pilot(cfg, "classical"), auto=True,
+        sinks=[*sinks, results.append],
     )  # fmt: skip
 
     async def main() -> None:
         await rt.start()
-        runner = asyncio.create_task(clock.run())
         await rt.run(stop_when=lambda r: r.t >= until or (r.phase == Phase.DISARMED and r.t > 1))
-        clock.stop()
-        await runner
 
     asyncio.run(main())
     return results

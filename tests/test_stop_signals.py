@@ -256,15 +256,15 @@ def test_sigterm_with_curve_keys_exits_0_with_the_summary(tmp_path: Path) -> Non
 
 
 def test_the_daemon_lands_on_sigterm_and_returns_0() -> None:
-    """The daemon's own path (``app.serve``: start, ready, fly until stopped) on the fake
+    """The daemon's own path (``app.serve``: start, ready, fly until stopped) on the plant
     drivers over the point-mass plant, wall clock, a real SIGTERM from between two ticks."""
     from swooper_rt.app import serve
     from swooper_rt.clock import WallClock, run_realtime
-    from swooper_rt.drivers.fake import fake_runtime
+    from swooper_rt.hil.pointmass import point_mass_runtime
     from swooper_rt.watchdog import Watchdog
     from tests.pointmass import fake_config
 
-    rt, plant = fake_runtime(fake_config(), WallClock())
+    rt, plant = point_mass_runtime(fake_config(), WallClock())
     seen: list = []
 
     def sink(r: TickResult) -> None:
@@ -289,11 +289,11 @@ def test_a_sigterm_while_the_daemon_starts_stops_it_cleanly() -> None:
 
     from swooper_rt.app import serve
     from swooper_rt.clock import WallClock, run_realtime
-    from swooper_rt.drivers.fake import fake_runtime
+    from swooper_rt.hil.pointmass import point_mass_runtime
     from swooper_rt.watchdog import Watchdog
     from tests.pointmass import fake_config
 
-    rt, _ = fake_runtime(fake_config(), WallClock())
+    rt, _ = point_mass_runtime(fake_config(), WallClock())
     start = rt.fc.start
 
     async def slow_start():

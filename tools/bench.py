@@ -169,11 +169,10 @@ def record_mission_inputs(cfg: Any) -> tuple[list[tuple], Any]:
 
 
 def fresh_core(cfg: Any, controller: str, policy_file: str | None = None) -> Any:
-    from swooper_rt.app import choose_pilot
+    from swooper_rt.app import choose_pilot, with_controller
     from swooper_rt.control.core import FlightCore
-    from swooper_rt.hil.runner import hil_config
 
-    cfg = hil_config(cfg, controller)
+    cfg = with_controller(cfg, controller)
     choice = choose_pilot(cfg, controller, policy_file)
     return FlightCore(cfg, choice.pilot, choice.scaling, choice.policy_ok, auto=True)
 
@@ -505,19 +504,18 @@ def bench_realtime(cfg: Any, seconds: float) -> dict[str, Any]:
 
 def bench_realtime_daemon(cfg: Any, seconds: float) -> dict[str, Any]:
     """The daemon as on the drone, without a physics engine: the automatic mission on the
-    wall clock with the fake drivers (point-mass plant stepped at 240 Hz in the loop, a few
-    us a step), the realtime requests of ``cfg.realtime`` held as the daemon holds them.
+    wall clock on the point-mass plant (its ``plant`` drivers; stepped at ``hil.physics_hz``
+    in the loop, a few us a step), the realtime requests of ``cfg.realtime`` held as the
+    daemon holds them.
     Period jitter (tick starts), the loop's own compute figure, process CPU."""
     import dataclasses
 
     from swooper_rt.clock import WallClock, run_realtime
-    from swooper_rt.drivers.fake import fake_runtime
-    from swooper_rt.hil.runner import hil_config
+    from swooper_rt.hil.pointmass import point_mass_runtime
 
-    cfg = hil_config(cfg, "classical")
     cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
     clock = WallClock()
-    rt, _ = fake_runtime(cfg, clock, measure_overruns=True)
+    rt, _ = point_mass_runtime(cfg, clock, measure_overruns=True)
     t0 = [0.0]  # the wall clock reads the running event loop: set in main()
     starts: list[float] = []
 

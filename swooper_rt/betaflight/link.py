@@ -44,14 +44,13 @@ import serial_asyncio_fast
 from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.channels import MAX_RC_CHANNELS, clamp_channel_us
 from swooper_rt.betaflight.msp import BoxId, Cmd, MspFrame
-from swooper_rt.betaflight.sitl import SITL_ACC_1G_LSB
+from swooper_rt.betaflight.setup import setup_problems
 from swooper_rt.clock import Clock
-from swooper_rt.config import FcDriverConfig, RateProfileConfig
+from swooper_rt.config import Config, FcDriverConfig, RateProfileConfig
 from swooper_rt.drivers.base import DriverError
 from swooper_rt.frames import GRAVITY
 from swooper_rt.samples import FcStatus, ImuSample, Inbox
 
-RX_MSP_FEATURE_BIT = 14
 LINK_LOST_AFTER = 3
 """Consecutive failed transactions (each after its retries) that mark the link lost."""
 
@@ -262,7 +261,8 @@ class BetaflightLink:
     # ------------------------------------------------------------------ handshake
 
     async def start(self) -> Mapping[str, Any]:
-        """Connect, :meth:`identify` the FC and refuse it when :meth:`problems` finds any.
+        """Connect, :meth:`identify` the FC and refuse it when
+        :func:`~swooper_rt.betaflight.setup.setup_problems` finds any.
 
         Returns the :meth:`identify` mapping. Raises DriverError naming every
         reason the FC must not be flown by swooper-rt as configured.
@@ -276,7 +276,7 @@ class BetaflightLink:
         except DriverError:
             await self.close()
             raise
-        problems = self.problems(info)
+        problems = setup_problems(info, self.cfg, self.expected_rates)
         if problems:
             await self.close()
             raise DriverError("fc: " + "; ".join(problems))
@@ -329,60 +329,13 @@ class BetaflightLink:
         }
         return self.info
 
-    def problems(self, info: Mapping[str, Any]) -> list[str]:
-        """Reasons the identified FC must not be flown with this link's config (empty: fine)."""
-        out: list[str] = []
-        if info["arm_box_index"] is None:
-            out.append("the FC reports no ARM mode")
-        out += self._receiver_problems(info)
-        out += self._arm_range_problems(info["mode_ranges"])
-        out += self._rate_problems(info["rc_tuning"])
-        if info["board"] == "SITL" and self.cfg.acc_1g_lsb != SITL_ACC_1G_LSB:
-            out.append("the SITL's accelerometer reads 1 g = 256 LSB; set acc_1g_lsb: 256")
-        return out
-
-    def _receiver_problems(self, info: Mapping[str, Any]) -> list[str]:
-        rx_msp = bool(info["features_mask"] >> RX_MSP_FEATURE_BIT & 1)
-        if self.cfg.receiver == "msp" and not rx_msp:
-            return ["receiver 'msp' needs feature RX_MSP (CLI: feature RX_MSP)"]
-        if self.cfg.receiver == "msp_override":
-            out = []
-            if rx_msp:
-                out.append("receiver 'msp_override' needs a real receiver, but RX_MSP is on")
-            if info["override_box_index"] is None:
-                out.append("receiver 'msp_override' needs the MSP OVERRIDE mode")
-            return out
-        return []
-
-    def _arm_range_problems(self, ranges: Sequence[msp.ModeRange]) -> list[str]:
-        aux = self.cfg.arm_channel - 4
-        arm = [
-            r
-            for r in ranges
-            if r.permanent_id == BoxId.ARM and r.aux_index == aux and r.start_step < r.end_step
-        ]
-        if not arm:
-            return [f"no ARM mode range on AUX{aux + 1} (CLI: aux 0 0 {aux} 1700 2100 0 0)"]
-        arms = any(r.start_us <= self.cfg.arm_us <= r.end_us for r in arm)
-        disarms = not any(r.start_us <= self.cfg.disarm_us <= r.end_us for r in arm)
-        if not (arms and disarms):
-            return [
-                f"ARM range on AUX{aux + 1} must contain arm_us {self.cfg.arm_us} "
-                f"and not disarm_us {self.cfg.disarm_us}"
-            ]
-        return []
-
-    def _rate_problems(self, tuning: msp.RcTuning) -> list[str]:
-        if self.expected_rates is None:
-            return []
-        diffs = [
-            f"{k}: FC {v} != config {getattr(self.expected_rates, k)}"
-            for k, v in tuning.rate_profile_fields().items()
-            if v != getattr(self.expected_rates, k)
-        ]
-        return ["rate profile differs from config: " + "; ".join(diffs)] if diffs else []
-
     # ------------------------------------------------------------------ commands
+
+    @property
+    def channels(self) -> tuple[int, ...] | None:
+        """The latest channels (µs, clamped) the link sends, None before the first
+        :meth:`set_rc`."""
+        return self._channels
 
     def set_rc(self, channels_us: Sequence[int]) -> None:
         """Latest RC channels (µs, FC channel order), clamped. Channels that changed go out
@@ -579,3 +532,9 @@ class BetaflightLink:
         out = dict(self._counts)
         out.update({f"msp_{k}": v for k, v in self._parser.stats.items()})
         return out
+
+
+def build(cfg: Config, plant: object = None) -> BetaflightLink:
+    """The ``msp`` kind of ``drivers.fc``: the link refuses to start when the FC's rate profile
+    differs from the config's (the inverse rate curves would command the wrong rates)."""
+    return BetaflightLink(cfg.drivers.fc, cfg.rates)

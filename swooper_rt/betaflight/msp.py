@@ -574,6 +574,12 @@ RATES_TYPES: tuple[str, ...] = ("BETAFLIGHT", "RACEFLIGHT", "KISS", "ACTUAL", "Q
 """Betaflight ``ratesType_e`` order (fc/controlrate_profile.h)."""
 
 
+RATE_PROFILE_KEYS = (
+    "rates_type", "rc_rate", "expo", "super_rate", "rate_limit", "thr_mid", "thr_expo"
+)  # fmt: skip
+"""The rate profile's values every API version reports (thr_hover from 1.47 on)."""
+
+
 @dataclass(frozen=True, slots=True)
 class RcTuning:
     """MSP_RC_TUNING reply; per-axis tuples in roll, pitch, yaw order.
@@ -594,16 +600,9 @@ class RcTuning:
     thr_hover: int | None = None
 
     def rate_profile_fields(self) -> dict[str, object]:
-        """The values as keyword arguments of ``config.RateProfileConfig`` (rates part only)."""
-        fields: dict[str, object] = {
-            "rates_type": self.rates_type,
-            "rc_rate": self.rc_rate,
-            "expo": self.expo,
-            "super_rate": self.super_rate,
-            "rate_limit": self.rate_limit,
-            "thr_mid": self.thr_mid,
-            "thr_expo": self.thr_expo,
-        }
+        """The values as keyword arguments of ``config.RateProfileConfig`` (rates part only:
+        :data:`RATE_PROFILE_KEYS`, and ``thr_hover`` where the FC reports it)."""
+        fields: dict[str, object] = {k: getattr(self, k) for k in RATE_PROFILE_KEYS}
         if self.thr_hover is not None:
             fields["thr_hover"] = self.thr_hover
         return fields

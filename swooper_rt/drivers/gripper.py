@@ -33,7 +33,7 @@ from collections import Counter
 from collections.abc import Mapping
 from typing import Any
 
-from swooper_rt.config import GripperDriverConfig
+from swooper_rt.config import Config, GripperDriverConfig
 from swooper_rt.drivers.base import DriverError
 
 FAILSAFE_WIDTHS: Mapping[str, float] = {"open": 1.0, "closed": -1.0}
@@ -235,3 +235,9 @@ class ServoGripper:
     def _close_factory(self) -> None:
         if self._own_factory and self._factory is not None:
             self._factory.close()
+
+
+def build(cfg: Config, plant: object = None) -> ServoGripper:
+    """The ``gpiozero`` kind of ``drivers.gripper`` (``pin_factory`` picks the GPIO backend;
+    ``mock`` for a HIL run whose harness reads the pulse width, ``pulse_s``)."""
+    return ServoGripper(cfg.drivers.gripper)

@@ -40,7 +40,7 @@ import zmq
 import zmq.asyncio
 
 from swooper_rt.clock import Clock
-from swooper_rt.config import MocapDriverConfig
+from swooper_rt.config import Config, MocapDriverConfig
 from swooper_rt.drivers.base import DriverError
 from swooper_rt.samples import Inbox, PoseSample
 
@@ -321,3 +321,8 @@ class ZmqMocap:
             self._counts["seq_restarts"] += 1
         elif ahead > 1:
             self._counts["seq_gaps"] += ahead - 1
+
+
+def build(cfg: Config, plant: object = None) -> ZmqMocap:
+    """The ``zmq`` kind of ``drivers.mocap`` (no plant: the poses come off the network)."""
+    return ZmqMocap(cfg.drivers.mocap)

@@ -1,9 +1,10 @@
 """One whole mission of the unchanged daemon against the pybullet twin (``swooper-rt --hil``).
 
-Lockstep (default): the :class:`~swooper_rt.clock.SimClock` advances the twin's
-physics in its advance hook; every driver task and the control tick wait on
-it, so a run is deterministic for a seed and faster than real time.
-Realtime (``--realtime``): the wall clock, with a task stepping the physics.
+The runtime is :func:`~swooper_rt.app.build_runtime` on the twin (the ``plant`` driver
+kinds). Lockstep (default): the :class:`~swooper_rt.clock.SimClock` advances the twin's
+physics as time advances; every driver task and the control tick wait on it, so a run is
+deterministic for a seed and faster than real time. Realtime (``--realtime``): the wall
+clock, with a task stepping the physics.
 
 The mission runs with the autopilot (arm, take off, hover, grasp, lift, carry,
 land) and ends when the drone is disarmed again, crashes, or the mission time
@@ -18,31 +19,31 @@ import dataclasses
 import sys
 import time
 from collections.abc import Callable, Sequence
-from typing import Any
+from pathlib import Path
 
-from swooper_rt.app import Runtime, assemble, choose_pilot
+from swooper_rt.app import Runtime, build_runtime, choose_pilot, with_controller
 from swooper_rt.clock import SimClock, WallClock, run_realtime
-from swooper_rt.config import Config
-from swooper_rt.hil.drivers import TwinFlightController, TwinGripper, TwinMocap
+from swooper_rt.config import Config, ConfigError
+from swooper_rt.drivers.registry import PARTS
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.twin import Twin
 from swooper_rt.loop import Sink
 
 
-def hil_config(cfg: Config, controller: str | None) -> Config:
-    """The config with twin drivers (whatever the file said) and the chosen controller."""
-    d = cfg.drivers
-    drivers = dataclasses.replace(
-        d,
-        mocap=dataclasses.replace(d.mocap, kind="twin"),
-        fc=dataclasses.replace(d.fc, kind="twin"),
-        gripper=dataclasses.replace(d.gripper, kind="twin", pin_factory="mock"),
-    )
-    control = cfg.control
-    if controller:
-        control = dataclasses.replace(control, controller=controller)  # type: ignore[arg-type]
-    return dataclasses.replace(cfg, drivers=drivers, control=control)
+def check_plant_kinds(cfg: Config) -> None:
+    """ConfigError naming the key unless every driver kind reads the twin (``plant``): the
+    in-process HIL flies what the config says, and a hardware kind here would look for the
+    drone's serial port and mocap relay."""
+    for part in PARTS:
+        kind = getattr(cfg.drivers, part).kind
+        if kind != "plant":
+            where = Path(cfg.source).name if cfg.source else "config"
+            raise ConfigError(
+                where,
+                f"drivers.{part}.kind",
+                f"--hil flies the twin: needs 'plant' (as config/hil.yaml has it), not {kind!r}",
+            )
 
 
 def build_hil_runtime(
@@ -56,41 +57,15 @@ def build_hil_runtime(
     sinks: Sequence[Sink] = (),
     auto: bool = True,
 ) -> tuple[Runtime, Twin]:
-    cfg = hil_config(cfg, controller)
+    """The runtime on the twin of ``scenario`` (lockstep, or realtime on the wall clock)."""
+    cfg = with_controller(cfg, controller)
+    check_plant_kinds(cfg)
     twin = Twin(cfg, scenario, seed, gui=gui)
     clock = WallClock() if realtime else SimClock()
     choice = choose_pilot(cfg, cfg.control.controller, policy_file)
-    rt = assemble(
-        cfg,
-        TwinMocap(twin, cfg),
-        TwinFlightController(twin, cfg),
-        TwinGripper(twin, cfg),
-        clock,
-        choice,
-        auto=auto,
-        sinks=sinks,
-        measure_overruns=realtime,
-    )
+    rt = build_runtime(cfg, clock, twin, pilot=choice, auto=auto, sinks=sinks)
     rt.core.set_terminal(scenario.terminal_point(cfg.mission))
-    if isinstance(clock, SimClock):
-        clock.add_advance_hook(lambda a, b: twin.step_to(b))
-    else:
-        rt.extra_tasks.append(_realtime_physics(twin, clock, cfg.hil.physics_hz))
     return rt, twin
-
-
-def _realtime_physics(twin: Twin, clock: WallClock, hz: float) -> Callable[[], Any]:
-    """Steps the twin to the wall clock (the twin was rebased to the clock at start)."""
-
-    async def run() -> None:
-        t0 = twin.start_time
-        k = 0
-        while True:
-            k += 1
-            await clock.sleep_until(t0 + k / hz)
-            twin.step_to(clock.now())
-
-    return run
 
 
 def run_mission(
@@ -122,8 +97,6 @@ def run_mission(
         setup(rt, twin)
 
     async def main() -> None:
-        if realtime:
-            twin.rebase(rt.clock.now())
         await rt.start()
         if ground:
             from swooper_rt.ground.wiring import attach_ground_link
@@ -135,14 +108,7 @@ def run_mission(
                 file=sys.stderr,
                 flush=True,
             )
-        clock = rt.clock
-        runner = asyncio.create_task(clock.run()) if isinstance(clock, SimClock) else None
-        try:
-            await rt.run(stop_when=watch)
-        finally:
-            if runner is not None and isinstance(clock, SimClock):
-                clock.stop()
-                await runner
+        await rt.run(stop_when=watch)
 
     try:
         run_realtime(main()) if realtime else asyncio.run(main())

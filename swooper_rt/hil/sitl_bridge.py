@@ -34,7 +34,7 @@ import time
 from collections.abc import Awaitable, Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-from swooper_rt.app import Runtime, assemble, choose_pilot
+from swooper_rt.app import Runtime, build_runtime, choose_pilot, with_controller
 from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.link import BetaflightLink
 from swooper_rt.betaflight.msp import Cmd
@@ -47,9 +47,7 @@ from swooper_rt.betaflight.sitl import (
 )
 from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import Config
-from swooper_rt.drivers.mocap import ZmqMocap
 from swooper_rt.hil.airframe import load_airframe
-from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.sitl_physics import (
@@ -58,7 +56,7 @@ from swooper_rt.hil.sitl_physics import (
     sim_state,
     start_physics_process,
 )
-from swooper_rt.hil.wire import PinForwardingGripper, TwinProxy, WireEndpoints, wire_config
+from swooper_rt.hil.wire import ServoPulseForward, TwinProxy, WireEndpoints, wire_config
 from swooper_rt.loop import Sink
 
 __all__ = [
@@ -188,7 +186,7 @@ class SitlSession:
 
     def __enter__(self) -> SitlSession:
         try:
-            twin_cfg = hil_config(self.cfg, None)
+            twin_cfg = self.cfg
             timeout_s = self.cfg.hil.wire_ready_timeout_s
             self.process.start(timeout_s=timeout_s)
             self.rate_fields = provision_sitl(self.process.url)
@@ -206,28 +204,16 @@ class SitlSession:
         proxy = self.twin
         assert proxy is not None
         cfg = sitl_config(self.cfg, self.process.url, self.mocap_endpoint, self.rate_fields)
-        if controller:
-            cfg = dataclasses.replace(
-                cfg, control=dataclasses.replace(cfg.control, controller=controller)
-            )
+        cfg = with_controller(cfg, controller)
         choice = choose_pilot(cfg, cfg.control.controller, policy_file)
-        gripper = PinForwardingGripper(
-            cfg.drivers.gripper, lambda p: proxy.conn.send(("gripper", p))
-        )
-        rt = assemble(
-            cfg,
-            ZmqMocap(cfg.drivers.mocap),
-            BetaflightLink(cfg.drivers.fc, cfg.rates),
-            gripper,
-            WallClock(),
-            choice,
-            auto=auto,
-        )
+        rt = build_runtime(cfg, WallClock(), pilot=choice, auto=auto)
         rt.core.set_terminal(self.scenario.terminal_point(cfg.mission))
+        servo = ServoPulseForward(rt.gripper, proxy.conn)
 
         async def pump() -> None:
             while not proxy.done:
                 proxy.pump()
+                servo.forward()
                 await asyncio.sleep(0.01)
             # the physics process ended (or died): nothing flies any more, and this task
             # ending ends Runtime.run

@@ -7,8 +7,9 @@ hil.physics_hz``) up to a simulated time. Inputs are RC frames
 (:meth:`push_rc`, µs in FC channel order) and the gripper target
 (:meth:`set_gripper_target`, normalised width). Outputs are the truth
 (:meth:`truth`), sensor samples (:meth:`mocap_sample`, :meth:`imu_sample`)
-and the contact events (:attr:`events`). The twin-backed drivers in
-:mod:`swooper_rt.hil.drivers` sit on top of these.
+and the contact events (:attr:`events`). It is a
+:class:`~swooper_rt.drivers.plant.Plant`: the ``plant`` drivers
+(:mod:`swooper_rt.drivers.plant`) sit on top of these.
 
 Per physics step the twin queries pybullet only for the drone's and the
 object's state; contact points are read only while the drone is near the
@@ -34,7 +35,12 @@ from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.sensors import ImuModel, MocapModel
 from swooper_rt.hil.simfc import SimFc, betaflight_rc_decoding
 from swooper_rt.hil.world import World
+from swooper_rt.rotations import quat_to_euler_zyx
+from swooper_rt.samples import FcStatus
 
+TWIN_API_VERSION = "1.47"
+TWIN_FIRMWARE = "4.6.0"
+"""What the twin's simulated FC says it is (the SITL the project is measured against)."""
 HISTORY_S = 1.0
 """How far back :meth:`Twin.pose_at` can look (s)."""
 NEAR_MARGIN_M = 0.15
@@ -346,6 +352,33 @@ class Twin:
     def battery_voltage(self) -> float:
         """Pack voltage (V): 4.1 V per cell, falling with the thrust gain."""
         return self.airframe.battery_cells * 4.1 * math.sqrt(self.fc.battery_gain)
+
+    def fc_status(self, t: float) -> FcStatus:
+        """The simulated FC's state as its MSP link would report it at ``t``."""
+        return FcStatus(
+            t=t,
+            armed=self.fc.armed,
+            arming_disable_flags=self.fc.arming_disable_flags,
+            battery_v=self.battery_voltage(),
+            failsafe=False,
+            link_ok=True,
+            attitude=np.array(quat_to_euler_zyx(wxyz(self._orn))),
+        )
+
+    def fc_info(self) -> dict[str, object]:
+        """What the MSP link learns in its handshake with the simulated FC."""
+        return {
+            "api_version": TWIN_API_VERSION,
+            "variant": "BTFL",
+            "version": TWIN_FIRMWARE,
+            "target": "SWOOPER_TWIN",
+            "hover_throttle": self.hover_throttle(),
+        }
+
+    @property
+    def rc_rejected(self) -> int:
+        """RC frames the simulated FC refused (a channel outside 885..2115 µs)."""
+        return self.fc.rc_rejected
 
     def truth(self) -> Truth:
         return Truth(

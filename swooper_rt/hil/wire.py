@@ -12,14 +12,14 @@ time on the wall clock and exposes
 - a ZMQ PUB socket on loopback (ephemeral port) publishing the drone and
   object poses in the project's mocap schema at ``hil.mocap_rate_hz``.
 
-The daemon side assembles :class:`~swooper_rt.betaflight.link.BetaflightLink`
-on the pty path, :class:`~swooper_rt.drivers.mocap.ZmqMocap` on the endpoint
-and :class:`~swooper_rt.drivers.gripper.ServoGripper` on a gpiozero
-``MockFactory`` pin with :func:`swooper_rt.app.assemble` on the
-:class:`~swooper_rt.clock.WallClock`. The gripper's side channel: the pin's
-pulse width (duty / frequency) is forwarded over the control pipe and
-the twin turns it back into a servo target with the calibrated end pulses,
-so the servo driver's pulse mapping and slew limit are in the loop.
+The daemon side is :func:`swooper_rt.app.build_runtime` of the drone's driver kinds
+(:func:`wire_config`): :class:`~swooper_rt.betaflight.link.BetaflightLink` on the pty path,
+:class:`~swooper_rt.drivers.mocap.ZmqMocap` on the endpoint and
+:class:`~swooper_rt.drivers.gripper.ServoGripper` on gpiozero's mock pins, on the
+:class:`~swooper_rt.clock.WallClock`. The gripper's side channel: the servo's pulse width is
+forwarded over the control pipe (:class:`ServoPulseForward`) and the twin turns it back into
+a servo target with the calibrated end pulses, so the servo driver's pulse mapping and slew
+limit are in the loop.
 
 The same pipe streams the twin's ground truth (30 Hz) and its events to the
 daemon for scoring only; nothing in the daemon's control path reads it.
@@ -40,29 +40,26 @@ import subprocess
 import sys
 import time
 import tty
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from swooper_rt.app import assemble, choose_pilot
-from swooper_rt.betaflight.link import BetaflightLink
+from swooper_rt.app import build_runtime, choose_pilot, with_controller
 from swooper_rt.clock import WallClock, run_realtime
 from swooper_rt.config import (
     Config,
-    GripperDriverConfig,
     default_config_path,
     find_config,
     load_config,
 )
 from swooper_rt.drivers.gripper import ServoGripper, width_for_pulse
-from swooper_rt.drivers.mocap import ZmqMocap, encode_pose
+from swooper_rt.drivers.mocap import encode_pose
 from swooper_rt.hil.airframe import Airframe, load_airframe
 from swooper_rt.hil.events import Event
 from swooper_rt.hil.fc_server import MspFcServer, SerialTask
-from swooper_rt.hil.runner import hil_config
 from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
 from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.twin import Truth, Twin
@@ -324,48 +321,26 @@ class TwinProxy:
                     return
 
 
-class PinForwardingGripper:
-    """:class:`ServoGripper` on a gpiozero mock pin whose pulse width goes to the twin.
+class ServoPulseForward:
+    """The daemon's servo line as the twin's servo sees it: the ``gpiozero`` gripper (on a
+    mock pin: no GPIO here) asks for a pulse width, which goes to the twin process when it
+    changes (:meth:`forward`, called by the HIL harness's pump every 10 ms; the servo takes
+    100 ms to close). The daemon's drivers stay exactly the drone's."""
 
-    ``send(pulse_s)`` is called whenever the pin's pulse width changes.
-    """
-
-    def __init__(self, cfg: GripperDriverConfig, send: Callable[[float], None]) -> None:
-        from gpiozero.pins.mock import MockFactory, MockPWMPin
-
-        self._factory = MockFactory(pin_class=MockPWMPin)
-        self.servo = ServoGripper(cfg, pin_factory=self._factory)
-        self._pin = self._factory.pin(cfg.pin)
-        self._send = send
+    def __init__(self, gripper: object, conn: multiprocessing.connection.Connection) -> None:
+        if not isinstance(gripper, ServoGripper):
+            raise TypeError(f"the wire HIL needs drivers.gripper.kind 'gpiozero', got {gripper}")
+        self._servo = gripper
+        self._conn = conn
         self._last: float | None = None
-        self._forward()
+        self.forward()
 
-    def pulse_s(self) -> float:
-        """The pin's pulse width (s): duty cycle over PWM frequency."""
-        f = self._pin.frequency
-        return float(self._pin.state) / f if f else 0.0
-
-    def _forward(self) -> None:
-        pulse = self.pulse_s()
+    def forward(self) -> None:
+        pulse = self._servo.pulse_s
         if pulse > 0.0 and pulse != self._last:
             self._last = pulse
-            self._send(pulse)
-
-    def command(self, width: float, t: float) -> None:
-        self.servo.command(width, t)
-        self._forward()
-
-    @property
-    def width(self) -> float:
-        return self.servo.width
-
-    def failsafe(self) -> None:
-        self.servo.failsafe()
-        self._forward()
-
-    def close(self) -> None:
-        self.servo.close()
-        self._factory.close()
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self._conn.send(("gripper", pulse))
 
 
 def start_twin_process(
@@ -429,24 +404,15 @@ def run_wire_mission(
     """Fly one realtime mission with the daemon's real drivers against the twin process;
     ``sinks``: telemetry (rerun, flight recorder) fed every tick."""
     wall0 = time.perf_counter()
-    twin_cfg = hil_config(cfg, controller)
+    twin_cfg = with_controller(cfg, controller)
     proc, conn, endpoints = start_twin_process(twin_cfg, scenario, seed)
     proxy = TwinProxy(conn, load_airframe(twin_cfg.resolve(twin_cfg.hil.airframe)))
     try:
         wcfg = wire_config(cfg, endpoints, controller)
         choice = choose_pilot(wcfg, wcfg.control.controller, policy_file)
-        gripper = PinForwardingGripper(wcfg.drivers.gripper, lambda p: conn.send(("gripper", p)))
-        rt = assemble(
-            wcfg,
-            ZmqMocap(wcfg.drivers.mocap),
-            BetaflightLink(wcfg.drivers.fc, wcfg.rates),
-            gripper,
-            WallClock(),
-            choice,
-            auto=True,
-            sinks=sinks,
-        )
+        rt = build_runtime(wcfg, WallClock(), pilot=choice, auto=True, sinks=sinks)
         rt.core.set_terminal(scenario.terminal_point(wcfg.mission))
+        servo = ServoPulseForward(rt.gripper, conn)
         watch = MissionWatch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]
         t_start = 0.0
 
@@ -456,6 +422,7 @@ def run_wire_mission(
         async def pump() -> None:
             while True:
                 proxy.pump()
+                servo.forward()
                 await asyncio.sleep(0.01)
 
         async def main() -> None:

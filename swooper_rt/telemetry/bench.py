@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from swooper_rt.app import assemble, choose_pilot
+from swooper_rt.app import build_runtime, choose_pilot
 from swooper_rt.clock import SimClock
 from swooper_rt.config import default_config_path, load_config
 from swooper_rt.control.phases import Phase
-from swooper_rt.drivers.fake import FakeFlightController, FakeGripper, FakeMocap, PointMassPlant
+from swooper_rt.hil.pointmass import PointMassPlant
 from swooper_rt.telemetry.recorder import FlightRecorder
 from swooper_rt.telemetry.rerun_sink import RerunSink, measure_call_overhead, open_stream
 
@@ -28,22 +28,17 @@ from swooper_rt.telemetry.rerun_sink import RerunSink, measure_call_overhead, op
 def fake_mission_results(until: float = 20.0) -> tuple[list, object]:
     cfg = load_config(default_config_path(True))
     cfg = dataclasses.replace(cfg, ote=dataclasses.replace(cfg.ote, hover_throttle=0.3))
-    plant = PointMassPlant(hover_throttle=0.3)
+    plant = PointMassPlant(cfg, hover_throttle=0.3)
     plant.object_position = np.array([0.9, 0.05, 0.65])
-    clock = SimClock()
-    clock.add_advance_hook(lambda a, b: plant.step_to(b))
     results: list = []
-    rt = assemble(
-        cfg, FakeMocap(plant, cfg), FakeFlightController(plant, cfg), FakeGripper(plant), clock,
-        choose_pilot(cfg, "classical"), auto=True, sinks=[results.append], measure_overruns=False,
+    rt = build_runtime(
+        cfg, SimClock(), plant, pilot=choose_pilot(cfg, "classical"), auto=True,
+        sinks=[results.append],
     )  # fmt: skip
 
     async def main() -> None:
         await rt.start()
-        runner = asyncio.create_task(clock.run())
         await rt.run(stop_when=lambda r: r.t >= until or (r.phase == Phase.DISARMED and r.t > 1))
-        clock.stop()
-        await runner
 
     asyncio.run(main())
     return results, cfg
