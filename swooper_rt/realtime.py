@@ -18,6 +18,12 @@ wall clock (the daemon, ``swooper-rt --hil --realtime``), and a report of what i
   SCHED_FIFO), CPU affinity, and the cpufreq governors (``ondemand``/``powersave`` run a
   1 %-load process at the lowest clock; the Pi's is set in docs/operations.md).
 
+- **Process priority of a HIL harness** (:func:`raise_priority`, :func:`raise_process_priority`,
+  :func:`raised_priority`): the simulated parts of a wall-clock HIL run (the Betaflight
+  SITL, its physics process, the wire twin's process) on SCHED_FIFO where permitted (else
+  nice -10), and the daemon's event loop at nice -10 while it flies them, so a host loaded
+  by other work does not starve the simulation into faults the drone would never see.
+
 Nothing here raises: a request the host refuses is reported with the reason and the run
 goes on (a laptop user without access to the latency device still flies a HIL mission).
 """
@@ -32,12 +38,58 @@ import logging
 import os
 import resource
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 log = logging.getLogger("swooper_rt.realtime")
+
+RT_PRIORITY = 10
+"""SCHED_FIFO priority for a HIL harness's simulated parts (low among RT priorities)."""
+NICE_FALLBACK = -10
+
+
+def raise_priority(tid: int = 0) -> str:
+    """Put thread ``tid`` (0 = the caller) on SCHED_FIFO, else nice -10; what was granted:
+    ``"fifo"``, ``"nice"`` or ``"none"``."""
+    with contextlib.suppress(AttributeError, OSError):
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+        return "fifo"
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, tid, NICE_FALLBACK)
+        return "nice"
+    return "none"
+
+
+def raise_process_priority(pid: int) -> str:
+    """:func:`raise_priority` for every thread of process ``pid`` (Linux ``/proc``); the
+    weakest grant among them, ``"none"`` where threads cannot be listed."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return "none"
+    order = ("none", "nice", "fifo")
+    granted = [raise_priority(t) for t in tids]
+    return min(granted, key=order.index) if granted else "none"
+
+
+@contextlib.contextmanager
+def raised_priority(raise_it: bool = True) -> Iterator[None]:
+    """Run the calling thread (a daemon's event loop) at nice -10 where permitted, then
+    restore its nice value. With the simulated parts on SCHED_FIFO, a daemon at normal
+    priority on a saturated host missed its 0.1 s IMU deadline (IMU stale -> HOLD): 2 of 3
+    wire missions under four busy loops on two cores, 0 of 3 at nice -10."""
+    before = os.getpriority(os.PRIO_PROCESS, 0)
+    if raise_it:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, min(before, NICE_FALLBACK))
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, before)
+
 
 CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 CPU_SYSFS = Path("/sys/devices/system/cpu")

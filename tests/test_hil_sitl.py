@@ -27,7 +27,6 @@ from swooper_rt.betaflight.sitl import (
     STATE_PORT,
     HostLock,
     find_sitl_binary,
-    raise_process_priority,
     state_timestamp,
 )
 from swooper_rt.config import load_config
@@ -37,6 +36,7 @@ from swooper_rt.hil.airframe import load_airframe
 from swooper_rt.hil.scenario import find_scenario, load_scenario
 from swooper_rt.hil.sitl_bridge import SITL_PIDS, ExternalMotorFc, fly_sitl, pid_payload
 from swooper_rt.hil.sitl_physics import SitlPhysics
+from swooper_rt.realtime import raise_process_priority
 from tests.conftest import CONFIG_DIR
 
 pytestmark = [pytest.mark.hil, pytest.mark.sitl]

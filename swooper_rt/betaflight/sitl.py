@@ -43,6 +43,7 @@ import serial
 from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.msp import Cmd, ModeRange
 from swooper_rt.frames import GRAVITY
+from swooper_rt.realtime import raise_process_priority
 
 SITL_BINARY = "betaflight_4.6.0_SITL"
 MSP_TCP_PORT = 5761
@@ -213,33 +214,6 @@ BOOT_STALL_REPLIES = 10
 :data:`BOOT_PID_LOOP_TIMEOUT_S` all show no PID loop: on a loaded host replies come slowly, and
 a firmware starved of the CPU is not a stalled one."""
 BOOT_PID_LOOP_MAX_S = 10.0
-RT_PRIORITY = 10
-"""SCHED_FIFO priority for the SITL's threads and the physics loop (low among RT priorities)."""
-NICE_FALLBACK = -10
-
-
-def raise_priority(tid: int = 0) -> str:
-    """Put thread ``tid`` (0 = the caller) on SCHED_FIFO, else nice -10; what was granted:
-    ``"fifo"``, ``"nice"`` or ``"none"``."""
-    with contextlib.suppress(AttributeError, OSError):
-        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
-        return "fifo"
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, tid, NICE_FALLBACK)
-        return "nice"
-    return "none"
-
-
-def raise_process_priority(pid: int) -> str:
-    """:func:`raise_priority` for every thread of process ``pid`` (Linux ``/proc``); the
-    weakest grant among them, ``"none"`` where threads cannot be listed."""
-    try:
-        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
-    except OSError:
-        return "none"
-    order = ("none", "nice", "fifo")
-    granted = [raise_priority(t) for t in tids]
-    return min(granted, key=order.index) if granted else "none"
 
 
 class HostLock:

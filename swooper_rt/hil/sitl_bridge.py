@@ -24,14 +24,12 @@ because arming into them would latch Betaflight's ARM_SWITCH flag.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import logging
 import math
-import os
 import subprocess
 import time
-from collections.abc import Awaitable, Callable, Iterator, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from typing import Any, TypeVar
 
 from swooper_rt.app import Runtime, build_runtime, choose_pilot, with_controller
@@ -39,7 +37,6 @@ from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.link import BetaflightLink
 from swooper_rt.betaflight.msp import Cmd
 from swooper_rt.betaflight.sitl import (
-    NICE_FALLBACK,
     MspClient,
     SitlError,
     SitlProcess,
@@ -58,6 +55,7 @@ from swooper_rt.hil.sitl_physics import (
 )
 from swooper_rt.hil.wire import ServoPulseForward, TwinProxy, WireEndpoints, wire_config
 from swooper_rt.loop import Sink
+from swooper_rt.realtime import raised_priority
 
 __all__ = [
     "ExternalMotorFc",
@@ -247,22 +245,6 @@ class SitlSession:
         self.close()
 
 
-@contextlib.contextmanager
-def daemon_priority(raise_it: bool) -> Iterator[None]:
-    """Run the calling thread (the daemon's event loop) at nice -10 where permitted, then
-    restore its nice value. With the SITL and the physics on SCHED_FIFO, a daemon at normal
-    priority on a saturated host missed its 0.1 s IMU deadline (IMU stale -> HOLD)."""
-    before = os.getpriority(os.PRIO_PROCESS, 0)
-    if raise_it:
-        with contextlib.suppress(OSError):
-            os.setpriority(os.PRIO_PROCESS, 0, min(before, NICE_FALLBACK))
-    try:
-        yield
-    finally:
-        with contextlib.suppress(OSError):
-            os.setpriority(os.PRIO_PROCESS, 0, before)
-
-
 class FcNotReady(TimeoutError):
     """The firmware kept an arming-disable flag past the arming gate's timeout."""
 
@@ -324,7 +306,7 @@ def fly_sitl(
         arming-disable flags."""
         with (
             SitlSession(cfg, scenario, seed, realtime_priority) as session,
-            daemon_priority(realtime_priority),
+            raised_priority(realtime_priority),
         ):
             rt = session.build(controller, policy_file, auto=False)
             if on_build is not None:

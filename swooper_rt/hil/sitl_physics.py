@@ -55,7 +55,6 @@ from swooper_rt.betaflight.sitl import (
     SitlError,
     motors_in_betaflight_order,
     pack_state,
-    raise_priority,
     state_timestamp,
 )
 from swooper_rt.config import Config
@@ -65,6 +64,7 @@ from swooper_rt.hil.scenario import Scenario
 from swooper_rt.hil.simfc import MIN_BATTERY_GAIN
 from swooper_rt.hil.twin import Twin
 from swooper_rt.hil.wire import MocapPublisher
+from swooper_rt.realtime import raise_priority
 
 PHYSICS_HZ = 1000.0
 """Physics and state-packet rate (Hz); pybullet DIRECT steps this scene in ~40 µs."""

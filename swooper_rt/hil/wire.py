@@ -64,6 +64,7 @@ from swooper_rt.hil.scenario import Scenario, find_scenario, load_scenario
 from swooper_rt.hil.scoring import MissionResult, MissionWatch, score
 from swooper_rt.hil.twin import Truth, Twin
 from swooper_rt.loop import Sink
+from swooper_rt.realtime import raise_process_priority, raised_priority
 
 TRUTH_RATE_HZ = 30.0
 SHUTDOWN_TIMEOUT_S = 10.0
@@ -359,6 +360,7 @@ def start_twin_process(
         stdin=subprocess.DEVNULL,
     )
     theirs.close()
+    raise_process_priority(proc.pid)  # the simulation keeps its time on a loaded host
     conn = multiprocessing.connection.Connection(ours.detach())
     try:
         conn.send(("init", cfg, scenario, seed))
@@ -439,7 +441,8 @@ def run_wire_mission(
                 with contextlib.suppress(asyncio.CancelledError):
                     await pumping
 
-        run_realtime(main())
+        with raised_priority():
+            run_realtime(main())
         proxy.finish(SHUTDOWN_TIMEOUT_S)
         result = score(rt, proxy, watch, seed, time.perf_counter() - wall0, scenario)  # type: ignore[arg-type]
         last = rt.loop.last
