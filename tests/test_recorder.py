@@ -25,9 +25,10 @@ from tests.conftest import CONFIG_DIR, ROOT
 from tests.test_loop_integration import fake_config
 
 
-def fly(cfg, sinks, until: float = 25.0):
-    """A lockstep point-mass mission; returns the TickResults the loop produced."""
-    plant = PointMassPlant(cfg, hover_throttle=0.3)
+def fly(cfg, sinks, until: float = 25.0, dropouts=()):
+    """A lockstep point-mass mission (mocap silent over ``dropouts``, (start, end) s);
+    returns the TickResults the loop produced."""
+    plant = PointMassPlant(cfg, hover_throttle=0.3, dropouts=dropouts)
     plant.object_position = np.array([0.9, 0.05, 0.65])
     results: list = []
     rt = build_runtime(

@@ -266,7 +266,7 @@ def test_call_overhead_is_measured_and_drops_are_counted(tmp_path):
 
 def test_a_flight_too_short_to_frame_still_stores_a_blueprint(tmp_path):
     cfg = fake_config(CONFIG_DIR)
-    first = fly(cfg, [], until=0.1)[:1]  # before the first pose: no home to frame
+    first = fly(cfg, [], until=0.1, dropouts=[(0.0, 1.0)])[:1]  # no pose yet: no home to frame
     from swooper_rt.telemetry.rerun_sink import open_stream
 
     rrd = tmp_path / "short.rrd"
