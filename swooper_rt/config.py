@@ -271,6 +271,10 @@ class SafetyConfig:
     """Mocap silent this long in flight -> blind level descent."""
     blind_descent_mps: float = rng(0.3, 0.05, 2.0)
     blind_descent_max_s: float = rng(15.0, 0.5, 120.0)
+    blind_clearance_m: float = rng(0.75, 0.0, 5.0)
+    """The blind descent sinks no nearer than this, horizontally, to where the object stood
+    (m): the table is under it. Half the table's diagonal (0.28 for 0.4 m), the drone's half
+    span with props (0.17) and the dead-reckoning drift of a descent (0.3)."""
     overrun_burst: int = rng(5, 1, 1000)
     """Overruns within one second that count as a fault."""
     stop_land_timeout_s: float = rng(30.0, 1.0, 600.0)

@@ -63,6 +63,20 @@ def test_campaign_expansion_and_errors(tmp_path: Path) -> None:
         load_campaign(tmp_path / "c.yaml")
 
 
+def test_a_fault_to_ride_out_accepts_the_missions_own_miss_but_not_an_escalation() -> None:
+    ride = FaultSpec("mocap_dropout", duration_s=0.1, expected=["finished"], rides_out=True)
+    assert ride.as_expected("policy", "finished", "HOLD")
+    assert ride.as_expected("policy", "landed", "NOMINAL")  # missed the grasp, landed
+    assert not ride.as_expected("policy", "landed", "HOLD")  # the fault was not ridden out
+    assert not ride.as_expected("policy", "crashed", "NOMINAL")
+    strict = FaultSpec("imu_stall", expected=["landed"])
+    assert strict.as_expected("classical", "landed", "LAND")
+    assert not strict.as_expected("classical", "finished", "NOMINAL")
+    split = FaultSpec("nan_observation", expected=["landed"], expected_classical=["finished"])
+    assert split.as_expected("classical", "finished", "NOMINAL")
+    assert not split.as_expected("policy", "finished", "NOMINAL")
+
+
 def test_shipped_campaign_covers_every_fault_kind() -> None:
     c = load_campaign(
         Path(__file__).resolve().parent.parent / "config/scenarios/faults/campaign.yaml"
@@ -136,6 +150,39 @@ def test_blind_descent_brakes_before_it_sinks() -> None:
     slow = next(k for k, tr in enumerate(blind) if float(np.hypot(*tr.velocity[:2])) < 0.2)
     assert blind[0].position[2] - blind[slow].position[2] < 0.08
     assert blind[-1].position[2] < blind[slow].position[2] - 0.3, "then it descends"
+
+
+@pytest.mark.hil
+def test_blind_descent_next_to_the_table_comes_down_clear_of_it() -> None:
+    """Mocap lost as the swoop reaches the object: the descent brakes, moves out to
+    ``safety.blind_clearance_m`` from where the object stood and comes down there, on the
+    floor, not on the table (the table of table1_a: 0.4 m square under the object)."""
+    from swooper_rt.hil.runner import run_mission
+    from swooper_rt.hil.scenario import find_scenario, load_scenario
+
+    cfg = load_config(default_config_path(True))
+    sc = load_scenario(find_scenario("table1_a"))
+    inj = FaultInjector(FaultSpec("mocap_dropout", phase="GRASP", delay_s=0.0))
+    rows: list = []
+    twins: list = []
+
+    def setup(rt: Any, twin: Any) -> None:
+        inj(rt, twin)
+        twins.append((rt, twin))
+        rt.loop.sinks.append(lambda r: rows.append((r.pilot, twin.truth())))
+
+    res = run_mission(cfg, sc, 2, "classical", setup=setup)
+    assert inj.started and not res.crashed
+    blind = [truth for pilot, truth in rows if pilot == "blind"]
+    assert len(blind) > 30
+    rt, twin = twins[0]
+    table = np.array(twin.layout.object_position[:2])
+    spot = np.array(rt.core.blind.spot)
+    assert np.linalg.norm(spot - table) >= cfg.safety.blind_clearance_m - 0.01  # mocap noise
+    end = blind[-1].position
+    assert end[2] < 0.3, "on the floor"
+    half = np.array(twin.layout.table_size_xy) / 2
+    assert np.any(np.abs(end[:2] - table) > half), "beside the table, not on it"
 
 
 @pytest.mark.hil

@@ -29,7 +29,7 @@ import numpy as np
 
 from swooper_rt.betaflight.rc import RcEncoder
 from swooper_rt.config import Config, GeofenceConfig
-from swooper_rt.control.blind import BlindDescent
+from swooper_rt.control.blind import BlindDescent, BlindScene
 from swooper_rt.control.commands import Command, CommandReply, OperatorCommand
 from swooper_rt.control.contract import (
     ACT_DIM,
@@ -385,7 +385,7 @@ class FlightCore:
         est = self.estimator.estimate(t)
         obj = self.estimator.object_estimate(t)
         flying = self.mission.phase in FLYING_PHASES
-        self.inertial.track(imu, est, not flying, self.mission.home[2])
+        self.inertial.track(imu, est, not flying)
         # assess
         safety = self._assess(t, est, flying, overrun, events)
         # mission
@@ -482,7 +482,7 @@ class FlightCore:
             self.blind.reset()
             return self._idle(out, obs, out.gripper)
         if level == Level.BLIND_DESCENT:
-            flight = self._blind_descent(t, out, obs, events)
+            flight = self._blind_descent(t, obj, out, obs, events)
             if self.supervisor.level == Level.DISARM:  # touched down: motors off now
                 return self._idle(out, obs, flight.command.gripper)
             return flight
@@ -554,10 +554,21 @@ class FlightCore:
                       setpoint.yaw)  # fmt: skip
 
     def _blind_descent(
-        self, t: float, out: MissionOutput, obs_f: list[float], events: list[str]
+        self,
+        t: float,
+        obj: ObjectEstimate,
+        out: MissionOutput,
+        obs_f: list[float],
+        events: list[str],
     ) -> Flight:
-        """The blind descent's flight; when it is over, the mission and the ladder disarm."""
-        step = self.blind.step(t, self.inertial, self.last_command.gripper)
+        """The blind descent's flight; when it is over, the mission and the ladder disarm.
+        The table stands under the object's place when the grasp run began (the object
+        may be in the gripper now), else under its last tracked pose; the object itself may
+        have fallen from its last tracked pose."""
+        last = obj.position_f if math.isfinite(obj.age) else None
+        table = self.mission.targets.table or last
+        scene = BlindScene(self.mission.home, table, last, self.supervisor.cfg.geofence)
+        step = self.blind.step(t, self.inertial, self.last_command.gripper, scene)
         if step.over is not None:
             why = f"blind descent over ({step.over})"
             self.mission.kill(t, why)

@@ -78,6 +78,8 @@ class Targets:
 
     grasp_point: Vec3 | None = None
     grasp_yaw: float = 0.0
+    table: Vec3 | None = None
+    """Where the object stood when the grasp run began: the table is under it."""
     object_position: Vec3 | None = None
     object_yaw: float = 0.0
     terminal: Vec3 | None = None
@@ -355,7 +357,7 @@ class Mission:
             self._events.append(f"grasp refused: {why}")
             return
         g = self.targets
-        g.object_position = pos
+        g.table = g.object_position = pos
         g.object_yaw = yaw
         g.grasp_yaw = choose_grasp_yaw(yaw, est.euler_f[2])
         g.grasp_point = _plus(pos, self._grasp_offset)

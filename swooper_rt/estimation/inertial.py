@@ -1,11 +1,23 @@
-"""An attitude and velocity that survive a mocap loss, from the IMU alone (pure).
+"""An attitude, velocity and position that survive a mocap loss, from the IMU alone (pure).
 
-While mocap is fresh the tracker follows the estimate, and learns the accelerometer's
-vertical bias as the long-run mean of world-z specific force minus g (true vertical
-acceleration averages ~0 in tracked flight; at rest on the ground the specific force is
-exactly g, so it calibrates fast there). Without mocap it propagates the last fresh
-attitude with every accepted gyro sample and the velocity with the accelerometer.
-World frame z up, body FLU, SI.
+The tracker integrates every accepted IMU sample (gyro and accelerometer, with their
+biases removed) into an attitude, a velocity and a position; while mocap is fresh it is
+pulled toward the fused estimate, softly, like a complementary filter, and learns the
+sensor biases from what the pull has to correct. When mocap is lost it goes on
+integrating: what it holds then is what the blind descent flies on.
+
+Why soft, and why biases (measured in the fault campaign, docs/reliability.md): taking the
+estimate's attitude as it was at the last fresh tick kept whatever error that attitude
+had at that moment for the rest of the descent. In a swoop or a turn the mocap attitude
+lags the body by the part of the transport latency the config does not know (a few ms at
+~1 rad/s: 10-25 mrad); every milliradian of tilt error is 0.01 m/s^2 of gravity in the
+horizontal, which the inertial velocity cannot see, and the drone drifted at up to
+1-2 m/s into the table or out of the geofence. The soft pull averages that lag over about
+a second. The gyro bias (0.005 rad/s here) tilts the attitude further after the loss, the
+accelerometer's bias shifts the velocity: both are calibrated at rest on the ground
+(running means: the body is still, its attitude is mocap's) and refined in tracked flight.
+
+World frame z up, body FLU, SI; quaternions ``(w, x, y, z)`` body -> world.
 """
 
 from __future__ import annotations
@@ -13,87 +25,183 @@ from __future__ import annotations
 import math
 from typing import Final
 
-import numpy as np
-
+from swooper_rt.estimates import Quat, Vec3
+from swooper_rt.estimation.estimator import rotate_by_body_rates
 from swooper_rt.frames import GRAVITY
-from swooper_rt.rotations import (
-    quat_integrate_body_rates,
-    quat_to_rotmat,
-    rotmat_entries,
-)
+from swooper_rt.rotations import rotmat_entries
 from swooper_rt.samples import ImuSample, StateEstimate
-from swooper_rt.vecmath import vec3
 
-BIAS_ALPHA_REST: Final = 0.02
-"""Per-IMU-sample weight of the accelerometer-bias average at rest on the ground."""
-BIAS_ALPHA: Final = 0.002
-"""Per-IMU-sample weight of the accelerometer-bias average (~5 s at 100-150 Hz)."""
 FRESH_S: Final = 0.05
-"""Mocap younger than this resets the inertial attitude/velocity to the estimate (s)."""
-IMPACT_MPS2: Final = 6.0
-"""Upward world acceleration beyond this while propagating is taken as an impact (m/s^2)."""
-STILL_MPS: Final = 0.05
-"""Speed below which the drone counts as still for the bias calibration (m/s)."""
-AIRBORNE_M: Final = 0.2
-"""Height above home from which tracked flight refines the bias (m)."""
+"""Mocap no older than this (s) pulls the tracker toward the estimate."""
+STILL_MPS: Final = 0.2
+"""Estimated speed below which the drone on the ground may be at rest (m/s)."""
+STILL_RADPS: Final = 0.1
+"""Gyro reading below which a sample on the ground counts as at rest (rad/s)."""
+STILL_MPS2: Final = 0.5
+"""Largest difference of the specific force's magnitude from g at rest (m/s^2)."""
 MAX_STEP_S: Final = 0.05
-"""Longest propagation step between two IMU samples (s)."""
+"""Longest integration step between two IMU samples (s)."""
+IMPACT_MPS2: Final = 6.0
+"""Upward world acceleration beyond this is an impact (m/s^2): a touchdown, or a hit."""
+ATTITUDE_GAIN: Final = 1.0
+"""1/s: pull of the attitude toward the estimate's."""
+GYRO_BIAS_GAIN: Final = 0.05
+"""1/s^2: gyro-bias learning from the attitude pull in flight."""
+VELOCITY_GAIN: Final = 2.0
+"""1/s: pull of the velocity toward the estimate's."""
+ACCEL_BIAS_GAIN: Final = 0.3
+"""1/s^2: accelerometer-bias learning from the velocity pull in flight."""
+POSITION_GAIN: Final = 2.0
+"""1/s: pull of the position toward the estimate's."""
+REST_MIN_WEIGHT: Final = 0.005
+"""Per-sample weight of the at-rest running means once they hold 200 samples."""
 
 
 class InertialTracker:
     """See module docstring. :meth:`track` once a tick with the tick's accepted IMU
-    samples; read :attr:`quaternion` (body -> world) and :attr:`velocity` (m/s, world)."""
+    samples; read :attr:`quaternion`, :attr:`velocity` (m/s, world) and :attr:`position`
+    (m, world)."""
 
     def __init__(self) -> None:
-        self.quaternion: tuple[float, ...] | np.ndarray = (1.0, 0.0, 0.0, 0.0)
-        self.velocity: tuple[float, ...] | np.ndarray = (0.0, 0.0, 0.0)
-        self.bias_z = 0.0
-        """Vertical accelerometer bias (m/s^2, world z): specific force minus g at rest."""
+        self.quaternion: Quat = (1.0, 0.0, 0.0, 0.0)
+        self.velocity: Vec3 = (0.0, 0.0, 0.0)
+        self.position: Vec3 = (0.0, 0.0, 0.0)
+        self.gyro_bias: Vec3 = (0.0, 0.0, 0.0)
+        """rad/s, body FLU: what the gyro reads with the body still."""
+        self.accel_bias: Vec3 = (0.0, 0.0, 0.0)
+        """m/s^2, body FLU: the accelerometer's reading minus the true specific force."""
         self.impact = False
-        """An upward acceleration spike (a touchdown) among the last propagated samples."""
-        self._t = 0.0
+        """An upward acceleration spike among the last tick's samples."""
+        self.initialised = False
+        self._t = -math.inf
+        self._t_pull: float | None = None
+        self._rest_samples = 0
 
-    def track(
-        self, imu: list[ImuSample], est: StateEstimate, grounded: bool, home_z: float
-    ) -> None:
-        """Follow ``est`` while mocap is fresh, else propagate with ``imu``. ``grounded``:
-        the mission is on the ground (IDLE, ARMED, DISARMED); ``home_z`` (m) its home."""
-        if est.valid and est.mocap_age <= FRESH_S:
-            self._follow(imu, est, grounded, home_z)
-        else:
-            self._propagate(imu)
-
-    def _follow(
-        self, imu: list[ImuSample], est: StateEstimate, grounded: bool, home_z: float
-    ) -> None:
-        self.quaternion = est.quaternion_f
-        self.velocity = est.velocity_f
-        self._t = est.t
-        vx, vy, vz = est.velocity_f
-        still = math.sqrt(vx * vx + vy * vy + vz * vz) < STILL_MPS
-        alpha = BIAS_ALPHA_REST if grounded and still else BIAS_ALPHA
-        airborne = est.position_f[2] - home_z > AIRBORNE_M
-        if imu and ((grounded and still) or airborne):
-            w, x, y, z = est.quaternion_f
-            r20, r21, r22 = rotmat_entries(w, x, y, z)[6:]  # world z row of R
-            bias = self.bias_z
-            for s in imu:
-                fx, fy, fz = vec3(s.accel)
-                a_z = r20 * fx + r21 * fy + r22 * fz - GRAVITY
-                if abs(a_z) < 5.0:
-                    bias += (a_z - bias) * alpha
-            self.bias_z = bias
-
-    def _propagate(self, imu: list[ImuSample]) -> None:
+    def track(self, imu: list[ImuSample], est: StateEstimate, grounded: bool) -> None:
+        """Integrate ``imu`` (accepted samples, in time order), then pull toward ``est`` if
+        mocap is fresh. ``grounded``: the mission is on the ground (IDLE, ARMED, DISARMED)."""
+        fresh = est.valid and est.mocap_age <= FRESH_S
+        if not self.initialised:
+            if not fresh:
+                return
+            self._reset_to(est)
         self.impact = False
         for s in imu:
-            if s.t <= self._t:
-                continue
-            dt = min(s.t - self._t, MAX_STEP_S)
-            self._t = s.t
-            self.quaternion = quat_integrate_body_rates(self.quaternion, s.gyro, dt)
-            a = quat_to_rotmat(self.quaternion) @ s.accel
-            a[2] -= GRAVITY + self.bias_z
-            self.velocity = self.velocity + a * dt
-            if a[2] > IMPACT_MPS2:
-                self.impact = True
+            self._integrate(s)
+        if not fresh:
+            self._t_pull = None
+            return
+        vx, vy, vz = est.velocity_f
+        if grounded and math.sqrt(vx * vx + vy * vy + vz * vz) < STILL_MPS:
+            self._calibrate_at_rest(imu, est)
+        else:
+            self._pull(est)
+
+    def height_above(self, z: float) -> float:
+        """Dead-reckoned height (m) above the height ``z`` (m, world)."""
+        return self.position[2] - z
+
+    # ------------------------------------------------------------------ internals
+
+    def _reset_to(self, est: StateEstimate) -> None:
+        self.quaternion = est.quaternion_f
+        self.velocity = est.velocity_f
+        self.position = est.position_f
+        self._t = est.t
+        self.initialised = True
+
+    def _integrate(self, s: ImuSample) -> None:
+        t = s.t
+        if t <= self._t:
+            return
+        dt = min(t - self._t, MAX_STEP_S)
+        self._t = t
+        gx, gy, gz = s.gyro
+        bx, by, bz = self.gyro_bias
+        q = rotate_by_body_rates(self.quaternion, (gx - bx, gy - by, gz - bz), dt)
+        self.quaternion = q
+        fx, fy, fz = s.accel
+        ax, ay, az = self.accel_bias
+        fx, fy, fz = fx - ax, fy - ay, fz - az
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(*q)
+        wx = r00 * fx + r01 * fy + r02 * fz
+        wy = r10 * fx + r11 * fy + r12 * fz
+        wz = r20 * fx + r21 * fy + r22 * fz - GRAVITY
+        vx, vy, vz = self.velocity
+        px, py, pz = self.position
+        self.velocity = (vx + wx * dt, vy + wy * dt, vz + wz * dt)
+        self.position = (px + vx * dt, py + vy * dt, pz + vz * dt)
+        if wz > IMPACT_MPS2:
+            self.impact = True
+
+    def _calibrate_at_rest(self, imu: list[ImuSample], est: StateEstimate) -> None:
+        """Still on the ground: the body rates are zero and the specific force is gravity
+        seen in the body, so the readings' running means are the biases."""
+        self._reset_to(est)
+        self._t_pull = None
+        # gravity's specific force in the body: R^T (0, 0, g), the world z row of R times g
+        r20, r21, r22 = rotmat_entries(*est.quaternion_f)[6:]
+        g0, g1, g2 = r20 * GRAVITY, r21 * GRAVITY, r22 * GRAVITY
+        bgx, bgy, bgz = self.gyro_bias
+        bax, bay, baz = self.accel_bias
+        for s in imu:
+            wx, wy, wz = s.gyro
+            fx, fy, fz = s.accel
+            turning = wx * wx + wy * wy + wz * wz > STILL_RADPS * STILL_RADPS
+            if turning or abs(math.sqrt(fx * fx + fy * fy + fz * fz) - GRAVITY) > STILL_MPS2:
+                continue  # moved, bumped or carried: not a reading at rest
+            self._rest_samples += 1
+            k = max(1.0 / self._rest_samples, REST_MIN_WEIGHT)
+            bgx, bgy, bgz = bgx + k * (wx - bgx), bgy + k * (wy - bgy), bgz + k * (wz - bgz)
+            bax += k * (fx - g0 - bax)
+            bay += k * (fy - g1 - bay)
+            baz += k * (fz - g2 - baz)
+        self.gyro_bias = (bgx, bgy, bgz)
+        self.accel_bias = (bax, bay, baz)
+
+    def _pull(self, est: StateEstimate) -> None:
+        """Tracked flight: move toward the estimate by the gains times the time since the
+        last pull, and learn the biases from what was corrected."""
+        last, self._t_pull = self._t_pull, est.t
+        if last is None:
+            return
+        dt = min(max(est.t - last, 0.0), MAX_STEP_S * 2)
+        # attitude: the small rotation (body frame) from ours to the estimate's
+        ex, ey, ez = _rotation_between(self.quaternion, est.quaternion_f)
+        k = ATTITUDE_GAIN * dt
+        self.quaternion = rotate_by_body_rates(self.quaternion, (ex, ey, ez), k)
+        kb = GYRO_BIAS_GAIN * dt
+        bx, by, bz = self.gyro_bias
+        self.gyro_bias = (bx - kb * ex, by - kb * ey, bz - kb * ez)
+        # velocity and position, world frame; the accelerometer bias in the body
+        vx, vy, vz = self.velocity
+        mx, my, mz = est.velocity_f
+        dx, dy, dz = mx - vx, my - vy, mz - vz
+        kv = VELOCITY_GAIN * dt
+        self.velocity = (vx + kv * dx, vy + kv * dy, vz + kv * dz)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(*self.quaternion)
+        ka = ACCEL_BIAS_GAIN * dt
+        ax, ay, az = self.accel_bias
+        self.accel_bias = (
+            ax - ka * (r00 * dx + r10 * dy + r20 * dz),
+            ay - ka * (r01 * dx + r11 * dy + r21 * dz),
+            az - ka * (r02 * dx + r12 * dy + r22 * dz),
+        )
+        px, py, pz = self.position
+        ox, oy, oz = est.position_f
+        kp = POSITION_GAIN * dt
+        self.position = (px + kp * (ox - px), py + kp * (oy - py), pz + kp * (oz - pz))
+
+
+def _rotation_between(q: Quat, target: Quat) -> Vec3:
+    """The rotation vector (rad, in ``q``'s body frame) that turns ``q`` into ``target``,
+    for small angles: twice the vector part of ``q^-1 target`` (sign chosen for w >= 0)."""
+    aw, ax, ay, az = q
+    bw, bx, by, bz = target
+    # conj(a) * b
+    w = aw * bw + ax * bx + ay * by + az * bz
+    x = aw * bx - ax * bw - ay * bz + az * by
+    y = aw * by + ax * bz - ay * bw - az * bx
+    z = aw * bz - ax * by + ay * bx - az * bw
+    s = 2.0 if w >= 0.0 else -2.0
+    return (s * x, s * y, s * z)

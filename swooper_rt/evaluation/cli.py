@@ -171,7 +171,7 @@ def eval_main(args: argparse.Namespace) -> int:
 
         print(fault_table(records) if args.faults else scenario_table(summary))
     if args.faults:
-        ok = all(r.get("as_expected") for r in records) and not any(
+        ok = all(r.get("as_expected") is not False for r in records) and not any(
             r["uncontrolled_crash"] for r in records
         )
         return 0 if ok else 1

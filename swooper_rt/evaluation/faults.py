@@ -88,6 +88,10 @@ class FaultSpec:
     """Acceptable end states."""
     expected_classical: list[str] | None = None
     """Acceptable end states with the classical pilot, when they differ (null: ``expected``)."""
+    rides_out: bool = False
+    """The ladder is to ride this fault out: the mission then ends as it would have without
+    it, so a missed grasp and the autopilot's landing (``landed`` with the ladder at NOMINAL
+    throughout) is as expected too; a pilot's miss is not a failure to handle the fault."""
 
     @property
     def label(self) -> str:
@@ -100,6 +104,13 @@ class FaultSpec:
         if controller == "classical" and self.expected_classical is not None:
             return list(self.expected_classical)
         return list(self.expected)
+
+    def as_expected(self, controller: str, state: str, max_level: str) -> bool:
+        """Whether a trial in which the fault happened ended acceptably: in an expected end
+        state, or, for a fault to ride out, landed after a miss without any escalation."""
+        if state in self.expected_for(controller):
+            return True
+        return self.rides_out and state == "landed" and max_level == "NOMINAL"
 
 
 @dataclass(frozen=True)

@@ -83,20 +83,20 @@ def aggregate_row(summary: dict[str, Any]) -> list[Any]:
 
 
 def fault_table(records: Sequence[dict[str, Any]]) -> str:
-    """Per fault: expected end states, what happened, and uncontrolled crashes."""
+    """Per fault: expected end states, what happened, and uncontrolled crashes; "as expected"
+    counts the trials the fault happened in (``injected``)."""
     rows = []
     for (fault, controller), rs in group_by(records, "fault", "controller").items():
         a = aggregate(rs)
         states = ", ".join(f"{k} {v}" for k, v in sorted(a["end_states"].items()))
-        started = sum(1 for r in rs if r.get("fault_started"))
         rows.append(
             [
                 fault,
                 controller,
-                "/".join(rs[0]["expected"]),
+                "/".join(rs[0]["expected"]) + (" (rides out)" if rs[0].get("rides_out") else ""),
                 len(rs),
-                started,
-                f"{a['as_expected']}/{len(rs)}",
+                a["injected"],
+                f"{a['as_expected']}/{a['injected']}",
                 states,
                 a["uncontrolled_crashes"],
             ]

@@ -163,7 +163,13 @@ def run_trial(trial: Trial) -> dict[str, Any]:
         rec["fault_kind"] = trial.fault.kind
         rec["fault_started"] = injector.started
         rec["expected"] = expected
-        rec["as_expected"] = injector.started and state in expected
+        rec["rides_out"] = trial.fault.rides_out
+        # a trial whose fault never happened (its phase never came) is not judged: None
+        rec["as_expected"] = (
+            trial.fault.as_expected(trial.controller, state, str(result["max_safety_level"]))
+            if injector.started
+            else None
+        )
         rec["fault_log"] = injector.log
     if not result["success"] or trial.fault is not None:
         rec["events"] = result["events"]
@@ -268,6 +274,7 @@ def aggregate(records: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "mean_mission_time_s": _mean(r["mission_time_s"] for r in records),
     }
     if any("fault" in r for r in records):
+        out["injected"] = sum(1 for r in records if r.get("fault_started"))
         out["as_expected"] = sum(1 for r in records if r.get("as_expected"))
         states: dict[str, int] = {}
         for r in records:

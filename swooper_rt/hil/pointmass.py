@@ -118,6 +118,8 @@ class PointMassPlant:
         self.attached = False
         self.grasp_offset = np.array([0.0, 0.0, 0.16])
         self.specific_force = np.array([0.0, 0.0, GRAVITY])
+        self._imu_v = np.zeros(3)
+        self._imu_t = 0.0
         self.mocap = ExactMocap(mocap_rate_hz, tuple(dropouts))
         self._decoder = RcDecoder(cfg.rates, cfg.drivers.fc)
         self.rc_frames = 0
@@ -127,6 +129,7 @@ class PointMassPlant:
 
     def rebase(self, start_time: float) -> None:
         self.t = start_time
+        self._imu_t = start_time
         self.mocap.start_time = start_time
 
     def step_to(self, t: float) -> None:
@@ -143,7 +146,15 @@ class PointMassPlant:
         return t_k, pos, quat
 
     def imu_sample(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.omega.copy(), self.specific_force.copy()
+        """Body rates and the mean specific force (m/s^2, body FLU) since the previous
+        sample, as a decimating accelerometer reports it: the ground's stop of a touchdown
+        shows, however short."""
+        dt = self.t - self._imu_t
+        if dt <= 0.0:
+            return self.omega.copy(), self.specific_force.copy()
+        felt = (self.v - self._imu_v) / dt
+        self._imu_v, self._imu_t = self.v.copy(), self.t
+        return self.omega.copy(), self.r.T @ (felt + np.array([0.0, 0.0, GRAVITY]))
 
     def fc_status(self, t: float) -> FcStatus:
         return FcStatus(t, self.armed)

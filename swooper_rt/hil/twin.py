@@ -183,6 +183,7 @@ class Twin:
         self._history: deque[tuple] = deque(maxlen=int(HISTORY_S * hil.physics_hz) + 2)
         self._read_state()
         self._v_prev = self._vel
+        self._imu_v, self._imu_t = self._vel, self.physics_time
         self._record()
 
     def rebase(self, start_time: float) -> None:
@@ -215,6 +216,7 @@ class Twin:
         self.world.set_drone_pose((float(position[0]), float(position[1]), float(position[2])), q)
         self._read_state()
         self._v_prev = self._vel
+        self._imu_v, self._imu_t = self._vel, self.physics_time
 
     def opening_m(self, width: float) -> float:
         """Finger opening (m) for a normalised width."""
@@ -401,8 +403,18 @@ class Twin:
         return np.array(to_body(self._r, (a[0], a[1], a[2] + GRAVITY)))
 
     def imu_sample(self) -> tuple[np.ndarray, np.ndarray]:
-        """(gyro rad/s, specific force m/s^2), body FLU, with the IMU's bias and noise."""
-        return self.imu.measure(np.array(self._gyro), self.specific_force())
+        """(gyro rad/s, specific force m/s^2), body FLU, with the IMU's bias and noise. The
+        specific force is the mean since the previous sample, as a flight controller's
+        filtered and decimated accelerometer reports it (Betaflight low-passes it and MSP
+        polls it): a touchdown's stop, one physics step long, shows in the next sample."""
+        dt = self.physics_time - self._imu_t
+        if dt < 0.5 * self.dt:
+            force = self.specific_force()
+        else:
+            a = [(v1 - v0) / dt for v1, v0 in zip(self._vel, self._imu_v, strict=True)]
+            force = np.array(to_body(self._r, (a[0], a[1], a[2] + GRAVITY)))
+        self._imu_v, self._imu_t = self._vel, self.physics_time
+        return self.imu.measure(np.array(self._gyro), force)
 
     def pose_at(self, body: str, t: float) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """True pose (position m, quaternion w, x, y, z) of ``drone`` or ``object`` at ``t``,

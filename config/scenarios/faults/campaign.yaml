@@ -7,22 +7,36 @@ scenario: table1_a
 trials: 20
 faults:
   # mocap dropouts (whole mocap system): 0.1 s is below mocap_timeout_s + mocap_lost_s, so the
-  # mission goes on; 0.5 s and permanent exceed safety.mocap_lost_s (0.3 s): blind descent,
-  # which hands over to a controlled landing when mocap comes back (0.5 s). A fault after the
-  # object was carried (TERMINAL, LAND) still counts as finished when the drone comes down safely.
+  # mission goes on (rides out: a missed grasp and the autopilot's landing, the ladder at
+  # NOMINAL throughout, is the mission's own outcome); 0.5 s and permanent exceed
+  # safety.mocap_lost_s (0.3 s): blind descent, which hands over to a controlled landing when
+  # mocap comes back (0.5 s). A fault after the object was carried (TERMINAL, LAND) still counts
+  # as finished when the drone comes down safely; a loss 0.2 s into TAKEOFF may find the drone
+  # still on the ground, and staying there (grounded) is the safe end.
   - kind: mocap_dropout
     durations_s: [0.1]
     phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
     delay_s: 0.2
     expected: [finished]
+    rides_out: true
   - kind: mocap_dropout
     durations_s: [0.5]
-    phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
+    phases: [TAKEOFF]
+    delay_s: 0.2
+    expected: [landed, descended, finished, grounded]
+  - kind: mocap_dropout
+    durations_s: [0.5]
+    phases: [HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
     delay_s: 0.2
     expected: [landed, descended, finished]
   - kind: mocap_dropout
     durations_s: [null]
-    phases: [TAKEOFF, HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
+    phases: [TAKEOFF]
+    delay_s: 0.2
+    expected: [descended, finished, grounded]
+  - kind: mocap_dropout
+    durations_s: [null]
+    phases: [HOVER, APPROACH, GRASP, LIFT, TERMINAL, LAND]
     delay_s: 0.2
     expected: [descended, finished]
   - name: imu_stall_0.5s_APPROACH
@@ -45,7 +59,7 @@ faults:
     kind: fc_link_loss
     phase: LIFT
     delay_s: 0.2
-    expected: [landed]
+    expected: [landed, finished]   # a LAND after the object reached the terminal point finishes
   - name: nan_action_APPROACH
     kind: nan_action
     phase: APPROACH
@@ -57,6 +71,7 @@ faults:
     delay_s: 0.3
     expected: [landed]
     expected_classical: [finished]   # the classical pilot does not read the observation
+    rides_out: true
   - name: geofence_breach_HOVER
     kind: geofence_shrink
     phase: HOVER
@@ -66,7 +81,7 @@ faults:
     kind: geofence_shrink
     phase: LIFT
     delay_s: 0.3
-    expected: [landed]
+    expected: [landed, finished]
   - name: kill_HOVER
     kind: kill
     phase: HOVER
@@ -97,6 +112,7 @@ faults:
     delay_s: 0.5
     duration_s: 0.2
     expected: [finished]
+    rides_out: true
   - name: overrun_burst_2s_APPROACH
     kind: overrun_burst
     phase: APPROACH
