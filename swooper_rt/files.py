@@ -124,9 +124,10 @@ def load_npz(
     """The arrays of an ``.npz`` archive, every member checked before it is inflated."""
     data = read_bytes(path, max_file_bytes, what)
     where = f"{what} {path}"
+    # a damaged header may name a zip version or method zipfile does not implement
     try:
         zf = zipfile.ZipFile(io.BytesIO(data))
-    except (zipfile.BadZipFile, ValueError, EOFError) as exc:
+    except (zipfile.BadZipFile, ValueError, EOFError, NotImplementedError) as exc:
         raise FileRefused(f"{where}: not an .npz archive ({exc})") from None
     out: dict[str, np.ndarray] = {}
     with zf:
@@ -152,7 +153,7 @@ def load_npz(
                 raise FileRefused(f"{member}: appears twice")
             try:
                 out[key] = _member_array(zf, info, member)
-            except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as exc:
+            except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError) as exc:
                 raise FileRefused(f"{member}: damaged ({exc})") from None
     return out
 

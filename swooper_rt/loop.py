@@ -18,6 +18,7 @@ inside a tick, that is a late RC frame.
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import logging
 import time
@@ -203,7 +204,7 @@ class ControlLoop:
         if self._overrun_pending:
             self.stats.overruns += 1
         if result is not None:
-            result.period_s, result.compute_s = period, compute
+            result = dataclasses.replace(result, period_s=period, compute_s=compute)
             self.last = result
             for ev in result.events:
                 log.info("t=%.3f %s", t, ev)

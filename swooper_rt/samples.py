@@ -1,10 +1,8 @@
 """Plain data passed between drivers, estimation and control.
 
-The samples that come off the wire (poses, IMU, FC status) are defined here. A malformed
-pose or IMU sample must still be constructible, then counted and dropped by the
-estimator: their fields are typed ``Any`` and the comments give what a driver delivers.
-Treat a sample as read-only. The estimates and the command the tick derives are in
-:mod:`swooper_rt.estimates` and are re-exported here.
+The samples that come off the wire (poses, IMU, FC status) are defined here; the estimates
+and the command the tick derives are in :mod:`swooper_rt.estimates` and are re-exported
+here. All are immutable.
 
 Everything here is SI and in the project's frames (see docs/architecture.md):
 world = mocap frame, right-handed, z up; body = FLU (x forward, y left, z up).
@@ -16,12 +14,9 @@ world frame. Timestamps ``t`` are seconds on the runtime's clock
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
 
 # what the tick derives, and the drivers' inbox: re-exported, the one import place stays here
-from swooper_rt.estimates import CtbrCommand, ObjectEstimate, StateEstimate
+from swooper_rt.estimates import CtbrCommand, ObjectEstimate, Quat, StateEstimate, Vec3
 from swooper_rt.inbox import Inbox
 
 __all__ = [
@@ -30,43 +25,41 @@ __all__ = [
 ]  # fmt: skip
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class PoseSample:
     """One motion-capture pose of a rigid body.
 
-    ``t`` is the runtime clock at which the pose was valid (receive time minus
-    the configured transport latency); ``t_source`` is the mocap system's own
-    timestamp (used for ordering, duplicate detection and rate monitoring).
-    The drivers deliver vectors as tuples of floats, decoded straight from the wire
-    (no array: the tick reads floats); the estimator gates whatever a field holds
-    (an array or any sequence passes the same checks).
+    ``t`` is the runtime clock at which the pose was valid (receive time minus the configured
+    transport latency, s); ``t_source`` is the mocap system's own timestamp (s; ordering,
+    duplicates, rate); ``position`` m, world; ``quaternion`` body -> world. The drivers decode
+    vectors straight from the wire into tuples of floats; the estimator gates whatever a
+    field holds, so a malformed sample is counted and dropped, never trusted.
     """
 
-    body: Any  # str: the rigid body's name
-    t: Any  # float, s
-    t_source: Any  # float, s
-    position: Any  # tuple[float, float, float], m, world
-    quaternion: Any  # tuple[float, float, float, float], w, x, y, z, body -> world
-    quality: Any = 1.0  # float in [0, 1]
-    seq: Any = 0  # int
+    body: str
+    t: float
+    t_source: float
+    position: Vec3
+    quaternion: Quat
+    quality: float = 1.0
+    """In [0, 1], the mocap system's own figure."""
+    seq: int = 0
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class ImuSample:
-    """Flight-controller IMU sample in body FLU.
+    """Flight-controller IMU sample at ``t`` (s), body FLU: ``gyro`` rad/s, ``accel`` specific
+    force m/s^2 (+g on z when level and still)."""
 
-    ``gyro`` in rad/s, ``accel`` is specific force in m/s^2 (reads +g on z when
-    level and still); tuples of floats, as :class:`PoseSample`'s vectors.
-    """
-
-    t: Any  # float, s
-    gyro: Any  # tuple[float, float, float], rad/s, body FLU
-    accel: Any  # tuple[float, float, float], m/s^2, body FLU, specific force
+    t: float
+    gyro: Vec3
+    accel: Vec3
 
 
-@dataclass(slots=True)
+@dataclass(frozen=True, slots=True)
 class FcStatus:
-    """Flight-controller state reported by the link driver."""
+    """Flight-controller state reported by the link driver at ``t`` (s); ``attitude`` the
+    FC's own estimate, roll, pitch, yaw rad (ZYX)."""
 
     t: float
     armed: bool
@@ -74,4 +67,4 @@ class FcStatus:
     battery_v: float | None = None
     failsafe: bool = False
     link_ok: bool = True
-    attitude: np.ndarray | None = None  # (3,) roll, pitch, yaw rad (ZYX), FC's own estimate
+    attitude: Vec3 | None = None

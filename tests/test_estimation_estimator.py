@@ -84,7 +84,7 @@ def test_static_gates_reject_and_count(position, quaternion, reason) -> None:
 
 def test_nearly_unit_quaternion_is_normalised_and_sign_canonical() -> None:
     est = hovering(10)
-    q = -1.005 * euler_zyx_to_quat(0.1, 0.2, 0.3)
+    q = -1.005 * np.array(euler_zyx_to_quat(0.1, 0.2, 0.3))
     assert est.add_mocap(pose(10 * DT, [0, 0, 1], q))
     s = est.estimate(10 * DT)
     assert abs(np.linalg.norm(s.quaternion) - 1) < 1e-12 and s.quaternion[0] > 0
@@ -105,7 +105,7 @@ def test_single_spike_is_rejected_as_jump_and_tracking_continues() -> None:
     assert not est.add_mocap(pose(50 * DT, [0.5, 0, 1]))
     assert rejected(est) == {"position_jump": 1}
     assert est.add_mocap(pose(51 * DT, [0.0, 0, 1]))
-    assert np.linalg.norm(est.estimate(51 * DT).position - [0, 0, 1]) < 1e-3
+    assert np.linalg.norm(np.subtract(est.estimate(51 * DT).position, [0, 0, 1])) < 1e-3
 
 
 def test_implied_speed_gate_catches_sub_jump_teleport() -> None:

@@ -13,7 +13,7 @@ from swooper_rt.control.fallback import (
     FallbackController,
     Setpoint,
     attitude_error,
-    desired_rotation,
+    desired_axes,
     limit_tilt,
 )
 from swooper_rt.frames import GRAVITY
@@ -22,22 +22,25 @@ from swooper_rt.samples import StateEstimate
 
 
 def est(pos=(0, 0, 1), vel=(0, 0, 0), euler=(0, 0, 0)) -> StateEstimate:
+    def f(v):
+        return tuple(float(x) for x in v)
+
     return StateEstimate(
-        0, np.array(pos, float), np.array(vel, float), euler_zyx_to_quat(*euler),
-        np.array(euler, float), np.zeros(3), np.zeros(3), 0, 0, 150, True,
+        0.0, f(pos), f(vel), f(euler_zyx_to_quat(*euler)), f(euler), (0.0, 0.0, 0.0),
+        (0.0, 0.0, 0.0), 0.0, 0.0, 150.0, True,
     )  # fmt: skip
 
 
 def test_hover_at_setpoint_gives_g_and_zero_rates() -> None:
     c = FallbackController(FallbackConfig())
-    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    cmd = c.compute(est(), Setpoint((0.0, 0.0, 1.0), 0.0), 0.0, 1.0)
     assert cmd.thrust == pytest.approx(GRAVITY)
     np.testing.assert_allclose(cmd.rates, 0.0, atol=1e-12)
 
 
 def test_below_setpoint_more_thrust_and_forward_error_pitches_nose_down() -> None:
     c = FallbackController(FallbackConfig())
-    cmd = c.compute(est(pos=(0, 0, 0.8)), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    cmd = c.compute(est(pos=(0, 0, 0.8)), Setpoint((0.0, 0.0, 1.0), 0.0), 0.0, 1.0)
     assert cmd.thrust > GRAVITY
     cmd = c.compute(est(), Setpoint(np.array([1.0, 0, 1.0]), 0.0), 0.1, 1.0)
     # to accelerate +x (forward) in FLU the body pitches nose down: positive rate about +y
@@ -54,30 +57,33 @@ def test_yaw_error_turns_the_short_way() -> None:
 
 
 def test_limits() -> None:
-    acc = limit_tilt(np.array([100.0, 0.0, GRAVITY]), math.radians(30))
+    acc = limit_tilt(100.0, 0.0, GRAVITY, math.tan(math.radians(30)))
     assert math.degrees(math.atan2(acc[0], acc[2])) == pytest.approx(30.0)
+    assert acc[2] == GRAVITY
     cfg = FallbackConfig()
     c = FallbackController(cfg)
-    cmd = c.compute(est(euler=(1.0, 0, 0)), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    cmd = c.compute(est(euler=(1.0, 0, 0)), Setpoint((0.0, 0.0, 1.0), 0.0), 0.0, 1.0)
     assert np.all(np.abs(cmd.rates) <= np.asarray(cfg.max_rate) + 1e-12)
 
 
 def test_attitude_error_zero_at_target_and_desired_rotation_is_orthonormal() -> None:
     z = np.array([0.3, -0.2, 0.93])
     z /= np.linalg.norm(z)
-    r = desired_rotation(z, 0.7)
+    xx, xy, xz, yx, yy, yz = desired_axes(*z.tolist(), 0.7)
+    r = np.array([[xx, yx, z[0]], [xy, yy, z[1]], [xz, yz, z[2]]])
     np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
-    np.testing.assert_allclose(r[:, 2], z, atol=1e-12)
-    np.testing.assert_allclose(attitude_error(r, r), 0.0, atol=1e-12)
+    assert abs(yx * math.cos(0.7) + yy * math.sin(0.7)) < 1e-12  # y across the heading
+    rows = r.ravel().tolist()
+    np.testing.assert_allclose(attitude_error(rows, rows), 0.0, atol=1e-12)
     q = euler_zyx_to_quat(0.1, 0, 0)
-    e = attitude_error(quat_to_rotmat(q), np.eye(3))
+    e = attitude_error(quat_to_rotmat(q).ravel().tolist(), np.eye(3).ravel().tolist())
     assert e[0] == pytest.approx(math.sin(0.1), rel=1e-6)
 
 
 def test_bumpless_reset_matches_last_thrust() -> None:
     c = FallbackController(FallbackConfig())
     c.reset(last_thrust=GRAVITY + 2.0, est=est())
-    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    cmd = c.compute(est(), Setpoint((0.0, 0.0, 1.0), 0.0), 0.0, 1.0)
     assert cmd.thrust == pytest.approx(GRAVITY + 2.0)
 
 
@@ -113,24 +119,34 @@ def test_steady_reset_keeps_the_hover_bias() -> None:
     assert c.integral_z == pytest.approx(10.5 * math.cos(0.1) - GRAVITY)
     c.reset_steady(10.5, est())
     assert c.integral_z == pytest.approx(10.5 - GRAVITY)
-    cmd = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 0.0, 1.0)
+    cmd = c.compute(est(), Setpoint((0.0, 0.0, 1.0), 0.0), 0.0, 1.0)
     assert cmd.thrust == pytest.approx(10.5)
-    later = c.compute(est(), Setpoint(np.array([0, 0, 1.0]), 0.0), 1.0, 1.0)
+    later = c.compute(est(), Setpoint((0.0, 0.0, 1.0), 0.0), 1.0, 1.0)
     assert later.thrust == pytest.approx(cmd.thrust)  # held, not faded out
 
 
 def reference_compute(cfg: FallbackConfig, e: StateEstimate, sp: Setpoint, integral_z: float):
-    """The controller's equations on NumPy arrays, from the module's helper functions."""
-    acc = np.asarray(cfg.kp_pos) * (sp.position - e.position)
-    acc = acc + np.asarray(cfg.kd_vel) * (sp.velocity - e.velocity) + sp.acceleration
+    """The controller's equations written out on NumPy arrays (geometric control on SO(3):
+    the desired attitude from the thrust direction and yaw, e_R = 0.5 vee(R_d^T R - R^T R_d))."""
+    a = lambda v: np.asarray(v, dtype=float)  # noqa: E731
+    acc = a(cfg.kp_pos) * (a(sp.position) - a(e.position))
+    acc = acc + a(cfg.kd_vel) * (a(sp.velocity) - a(e.velocity)) + a(sp.acceleration)
     n = float(np.linalg.norm(acc))
     if n > cfg.max_accel_mps2:
         acc = acc * (cfg.max_accel_mps2 / n)
     acc[2] += GRAVITY + integral_z
-    acc = limit_tilt(acc, math.radians(cfg.max_tilt_deg))
-    r = quat_to_rotmat(e.quaternion)
+    acc[2] = max(acc[2], 0.1 * GRAVITY)
+    h, max_h = float(np.hypot(acc[0], acc[1])), acc[2] * math.tan(math.radians(cfg.max_tilt_deg))
+    if h > max_h:
+        acc[:2] *= max_h / h
+    r = quat_to_rotmat(a(e.quaternion))
     thrust = min(max(float(acc @ r[:, 2]), 0.0), cfg.max_thrust_mps2)
-    e_r = attitude_error(r, desired_rotation(acc / np.linalg.norm(acc), sp.yaw))
+    z = acc / np.linalg.norm(acc)
+    y = np.cross(z, [math.cos(sp.yaw), math.sin(sp.yaw), 0.0])
+    y /= np.linalg.norm(y)
+    rd = np.column_stack([np.cross(y, z), y, z])
+    m = rd.T @ r - r.T @ rd
+    e_r = 0.5 * np.array([m[2, 1], m[0, 2], m[1, 0]])
     gains = np.array([cfg.kp_att, cfg.kp_att, cfg.kp_yaw])
     rates = np.clip(-gains * e_r, -np.asarray(cfg.max_rate), np.asarray(cfg.max_rate))
     return thrust, rates

@@ -289,7 +289,7 @@ def test_random_imu_never_raises_counts_once_and_rejections_change_nothing(sampl
         if not accepted:
             assert same(snapshot(est, T_PROBE), before), f"rejected {s} changed the estimate"
         else:
-            assert math.isfinite(est.estimate(T_PROBE).omega.sum())
+            assert math.isfinite(sum(est.estimate(T_PROBE).omega))
 
 
 @FUZZ

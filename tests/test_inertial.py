@@ -44,7 +44,7 @@ def calibrated(rng, q=(1.0, 0.0, 0.0, 0.0), seconds=1.0) -> tuple[InertialTracke
 
 def test_biases_are_learned_at_rest_on_the_ground_at_any_attitude() -> None:
     rng = np.random.default_rng(1)
-    q = tuple(euler_zyx_to_quat(0.05, -0.04, 1.2).tolist())  # a slightly tilted floor
+    q = euler_zyx_to_quat(0.05, -0.04, 1.2)  # a slightly tilted floor
     ins, _ = calibrated(rng, q, seconds=3.0)  # 360 samples: the means within 4 sigma
     np.testing.assert_allclose(ins.gyro_bias, GYRO_BIAS, atol=0.002)
     np.testing.assert_allclose(ins.accel_bias, ACCEL_BIAS, atol=0.01)
@@ -90,7 +90,7 @@ def test_tracked_flight_pulls_softly_toward_the_estimate() -> None:
     rng = np.random.default_rng(4)
     ins, t = calibrated(rng)
     ins.track([], estimate(t), grounded=False)
-    tilted = tuple(euler_zyx_to_quat(0.02, 0.0, 0.0).tolist())
+    tilted = tuple(euler_zyx_to_quat(0.02, 0.0, 0.0))
     imu = [biased_sample(rng, t + k / 120.0, (1.0, 0.0, 0.0, 0.0)) for k in range(4)]
     ins.track(imu, estimate(t + 1 / 30, q=tilted), grounded=False)
     w, x, _, _ = ins.quaternion

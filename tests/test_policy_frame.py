@@ -56,10 +56,12 @@ def test_desired_frame_policy_sees_errors_turned_by_the_desired_yaw(tmp_path: Pa
     assert len(flown) > 10
     for r in flown:
         turn = turned(r.desired_yaw)
-        e = r.estimate.position - r.desired_position
+        e = np.subtract(r.estimate.position, r.desired_position)
         np.testing.assert_allclose(r.observation[0:3], turn @ e, atol=1e-9)
-        np.testing.assert_allclose(r.observation[6:9], turn @ r.estimate.velocity, atol=1e-9)
+        np.testing.assert_allclose(
+            r.observation[6:9], turn @ np.array(r.estimate.velocity), atol=1e-9
+        )
     # the desired yaw (the object's, 40 deg off) is not the hand-over heading: frames differ
     hand_over = turned(float(flown[0].estimate.euler[2]))
-    e0 = flown[0].estimate.position - flown[0].desired_position
+    e0 = np.subtract(flown[0].estimate.position, flown[0].desired_position)
     assert np.linalg.norm(flown[0].observation[0:2] - (hand_over @ e0)[0:2]) > 0.05

@@ -119,7 +119,7 @@ def test_rotvec_conversions_match_scipy_from_tiny_to_pi() -> None:
         q = rot.quat_from_rotvec(rv)
         assert same_attitude(q, from_scipy(Rotation.from_rotvec(rv)), 1e-12)
         assert np.allclose(rot.quat_to_rotvec(q), Rotation.from_rotvec(rv).as_rotvec(), atol=1e-9)
-        assert np.allclose(rot.quat_to_rotvec(-q), rv, atol=1e-9)
+        assert np.allclose(rot.quat_to_rotvec(np.negative(q)), rv, atol=1e-9)
 
 
 def test_integrate_body_rates_applies_increment_in_body_frame(random_rotations: Rotation) -> None:
@@ -142,7 +142,7 @@ def test_body_rates_from_quats_inverts_integration_and_takes_short_way(
         q0 = from_scipy(r)
         q1 = rot.quat_integrate_body_rates(q0, omega, dt)
         assert np.allclose(rot.body_rates_from_quats(q0, q1, dt), omega, atol=1e-8)
-        assert np.allclose(rot.body_rates_from_quats(q0, -q1, dt), omega, atol=1e-8)
+        assert np.allclose(rot.body_rates_from_quats(q0, np.negative(q1), dt), omega, atol=1e-8)
     with pytest.raises(ValueError):
         rot.body_rates_from_quats(q0, q1, 0.0)
 

@@ -82,7 +82,7 @@ def _signal_at(phase: Phase, sig: signal.Signals, times: int = 1):
     def setup(rt, twin) -> None:
         def sink(r: TickResult) -> None:
             if sent:
-                sent[1:] = [r.estimate.position_f]
+                sent[1:] = [r.estimate.position]
             if r.phase == phase and not sent:
                 sent.append(r.t)
                 for _ in range(times):

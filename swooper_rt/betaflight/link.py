@@ -37,7 +37,6 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-import numpy as np
 import serial
 import serial_asyncio_fast
 
@@ -80,13 +79,11 @@ def acc_to_m_s2(raw: Sequence[int], lsb_per_g: float) -> tuple[float, float, flo
     return (x * k, y * k, z * k)
 
 
-def attitude_to_rad(a: msp.Attitude) -> np.ndarray:
+def attitude_to_rad(a: msp.Attitude) -> tuple[float, float, float]:
     """MSP_ATTITUDE -> project (roll, pitch, yaw) in rad, ZYX, yaw wrapped to [-pi, pi)."""
     yaw = -math.radians(a.yaw_deg)
     yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
-    return np.array(
-        [math.radians(a.roll_decideg / 10.0), -math.radians(a.pitch_decideg / 10.0), yaw]
-    )
+    return (math.radians(a.roll_decideg / 10.0), -math.radians(a.pitch_decideg / 10.0), yaw)
 
 
 def decode_multiple(payload: bytes, cmds: Sequence[int]) -> dict[int, bytes]:
@@ -148,7 +145,7 @@ class BetaflightLink:
         self.failsafe_box_index: int | None = None
         self.override_box_index: int | None = None
         self.last_status: msp.Status | None = None
-        self.last_attitude: np.ndarray | None = None
+        self.last_attitude: tuple[float, float, float] | None = None
         self.last_battery_v: float | None = None
         self.last_imu: ImuSample | None = None
         self._counts: dict[str, int] = {

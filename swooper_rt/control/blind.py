@@ -32,7 +32,7 @@ from enum import Enum
 from typing import Final
 
 from swooper_rt.config import GeofenceConfig, SafetyConfig
-from swooper_rt.control.fallback import attitude_error_entries, desired_axes, limit_tilt_xyz
+from swooper_rt.control.fallback import attitude_error, desired_axes, limit_tilt
 from swooper_rt.estimates import Vec3
 from swooper_rt.estimation.inertial import InertialTracker
 from swooper_rt.frames import GRAVITY
@@ -199,7 +199,7 @@ class BlindDescent:
         the vertical-speed error (m/s), on the inertial attitude."""
         self._iz = clamp(self._iz + VERTICAL_I_GAIN * vz_err * self.dt, -4.0, 4.0)
         az = clamp(GRAVITY + VERTICAL_P_GAIN * vz_err + self._iz, 0.4 * GRAVITY, 1.2 * GRAVITY)
-        ax, ay, az = limit_tilt_xyz(ax, ay, az, math.tan(math.radians(MAX_TILT_DEG)))
+        ax, ay, az = limit_tilt(ax, ay, az, math.tan(math.radians(MAX_TILT_DEG)))
         w, x, y, z = ins.quaternion
         r = rotmat_entries(w, x, y, z)
         thrust = ax * r[2] + ay * r[5] + az * r[8]
@@ -207,7 +207,7 @@ class BlindDescent:
         yaw = math.atan2(r[3], r[0])
         xx, xy, xz, yx, yy, yz = desired_axes(ax * inv, ay * inv, az * inv, yaw)
         zx, zy, zz = ax * inv, ay * inv, az * inv
-        e = attitude_error_entries(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
+        e = attitude_error(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
         rates = tuple(
             clamp(-ATTITUDE_GAIN * v, -MAX_RATE_RADPS, MAX_RATE_RADPS) if math.isfinite(v) else 0.0
             for v in e

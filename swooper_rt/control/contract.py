@@ -25,7 +25,7 @@ import numpy as np
 from swooper_rt.frames import GRAVITY
 from swooper_rt.rotations import wrap_angle
 from swooper_rt.samples import CtbrCommand, StateEstimate
-from swooper_rt.vecmath import clamp, vec3
+from swooper_rt.vecmath import clamp
 
 OBS_LAYOUT: Final[tuple[str, ...]] = (
     "pos_err_x", "pos_err_y", "pos_err_z",
@@ -72,7 +72,7 @@ class ActionScaling:
         (rad/s), the gripper to [-1, 1]. A command another controller applies in the
         policy's place is limited so, so that ``a_{t-1}`` is the action actually applied."""
         t0, ts = self.thrust_offset, self.thrust_scale
-        r0, r1, r2 = cmd.rates_f
+        r0, r1, r2 = cmd.rates
         s0, s1, s2 = self.rate_scale
         return CtbrCommand(
             clamp(cmd.thrust, t0 - ts, t0 + ts),
@@ -92,80 +92,44 @@ class ActionScaling:
         return s
 
 
-def clip_action(a: np.ndarray) -> np.ndarray:
-    """The action clipped to [-1, 1]; non-finite entries are left for the caller to reject
-    (NaN stays NaN, as with ``np.clip``)."""
-    return np.minimum(np.maximum(a, -1.0), 1.0)
+def clip_action(values: Sequence[float]) -> list[float]:
+    """The action clipped to [-1, 1] (floats); NaN stays NaN, for the caller to reject."""
+    return [clamp(x, -1.0, 1.0) for x in values]
 
 
-def decode_action(a: np.ndarray | Sequence[float], scaling: ActionScaling) -> CtbrCommand:
-    """Normalised action (already clipped; an array or a sequence) -> SI collective thrust,
-    body rates, gripper width."""
-    v = a.tolist() if type(a) is np.ndarray else a
-    a0, a1, a2, a3, a4 = float(v[0]), float(v[1]), float(v[2]), float(v[3]), float(v[4])
+def decode_action(a: Sequence[float], scaling: ActionScaling) -> CtbrCommand:
+    """Normalised action (already clipped) -> SI collective thrust, body rates, gripper."""
+    a0, a1, a2, a3, a4 = (float(x) for x in a)
     rs = scaling.rate_scale
     return CtbrCommand(
         thrust=scaling.thrust_offset + scaling.thrust_scale * a0,
         rates=(rs[0] * a1, rs[1] * a2, rs[2] * a3),
-        gripper=float(a4),
+        gripper=a4,
     )
 
 
-def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> np.ndarray:
+def encode_action(cmd: CtbrCommand, scaling: ActionScaling) -> list[float]:
     """SI command -> normalised action, clipped to [-1, 1] (inverse of :func:`decode_action`)."""
-    return np.array(encode_action_values(cmd, scaling))
-
-
-def encode_action_values(cmd: CtbrCommand, scaling: ActionScaling) -> list[float]:
-    """:func:`encode_action` as a list of floats."""
-    r0, r1, r2 = cmd.rates_f
+    r0, r1, r2 = cmd.rates
     rs = scaling.rate_scale
     thrust = (cmd.thrust - scaling.thrust_offset) / scaling.thrust_scale
-    return clip_action_values((thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper)))
-
-
-def clip_action_values(values: Sequence[float]) -> list[float]:
-    """:func:`clip_action` of finite floats, as a list."""
-    return [clamp(x, -1.0, 1.0) for x in values]
+    return clip_action((thrust, r0 / rs[0], r1 / rs[1], r2 / rs[2], float(cmd.gripper)))
 
 
 def build_observation(
     est: StateEstimate,
-    p_desired: Sequence[float] | np.ndarray,
+    p_desired: Sequence[float],
     yaw_desired: float,
-    prev_action: Sequence[float] | np.ndarray,
+    prev_action: Sequence[float],
 ) -> np.ndarray:
-    """The 17-value policy observation (layout :data:`OBS_LAYOUT`), an array: see
-    :func:`observation_values`."""
-    return np.array(observation_values(est, p_desired, yaw_desired, prev_action))
-
-
-def observation_values(
-    est: StateEstimate,
-    p_desired: Sequence[float] | np.ndarray,
-    yaw_desired: float,
-    prev_action: Sequence[float] | np.ndarray,
-) -> list[float]:
-    """The 17-value policy observation (layout :data:`OBS_LAYOUT`) as floats.
-
-    ``p - p_d`` (m) and ``v`` (m/s) are given in the desired-yaw frame (:data:`OBS_FRAME`):
-    the world frame turned about z by ``yaw_desired`` (rad). Roll, pitch, the yaw error and
-    the body rates do not depend on it."""
-    c, s = math.cos(yaw_desired), math.sin(yaw_desired)
-    px, py, pz = est.position_f
-    dx, dy, dz = vec3(p_desired)
-    ex, ey, ez = px - dx, py - dy, pz - dz
-    vx, vy, vz = est.velocity_f
-    roll, pitch, yaw = est.euler_f
-    wx, wy, wz = est.omega_f
-    a0, a1, a2, a3, a4 = prev_action.tolist() if type(prev_action) is np.ndarray else prev_action
-    return [
-        c * ex + s * ey, -s * ex + c * ey, ez,
-        roll, pitch, wrap_angle(yaw - yaw_desired),
-        c * vx + s * vy, -s * vx + c * vy, vz,
-        wx, wy, wz,
-        a0, a1, a2, a3, a4,
-    ]  # fmt: skip
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`) of one drone: the row of
+    :func:`build_observation_batch` for it (one builder for the runtime and the training
+    environment)."""
+    return build_observation_batch(
+        np.array((est.position,)), np.array((est.euler,)), np.array((est.velocity,)),
+        np.array((est.omega,)), np.array((p_desired,), dtype=float),
+        np.array((yaw_desired,)), np.array((prev_action,), dtype=float),
+    )[0]  # fmt: skip
 
 
 def choose_grasp_yaw(object_yaw: float, current_yaw: float) -> float:
@@ -190,12 +154,14 @@ def build_observation_batch(
     yaw_desired: np.ndarray,
     prev_action: np.ndarray,
 ) -> np.ndarray:
-    """:func:`build_observation` for N drones at once: (N, 17).
+    """The 17-value policy observation (layout :data:`OBS_LAYOUT`) of N drones: (N, 17).
 
     ``position``, ``velocity`` and ``p_desired`` (N, 3) world m and m/s,
     ``euler`` (N, 3) ZYX roll, pitch, yaw rad, ``omega`` (N, 3) body FLU rad/s,
-    ``yaw_desired`` (N,) rad (also the frame of ``p - p_d`` and ``v``), ``prev_action``
-    (N, 5) the applied actions.
+    ``yaw_desired`` (N,) rad, ``prev_action`` (N, 5) the applied actions.
+    ``p - p_d`` and ``v`` are given in the desired-yaw frame (:data:`OBS_FRAME`): the world
+    frame turned about z by ``yaw_desired``. Roll, pitch, the yaw error and the body rates
+    do not depend on it.
     """
     n = position.shape[0]
     obs = np.empty((n, OBS_DIM))

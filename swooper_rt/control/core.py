@@ -21,8 +21,10 @@ drivers and the telemetry.
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Final
 
 import numpy as np
@@ -35,10 +37,10 @@ from swooper_rt.control.contract import (
     ACT_DIM,
     GRAVITY,
     ActionScaling,
-    clip_action_values,
+    build_observation,
+    clip_action,
     decode_action,
-    encode_action_values,
-    observation_values,
+    encode_action,
 )
 from swooper_rt.control.fallback import FallbackController, Setpoint
 from swooper_rt.control.mission import Mission, MissionOutput
@@ -46,7 +48,7 @@ from swooper_rt.control.ote import ThrottleEstimator
 from swooper_rt.control.phases import FLYING_PHASES, Phase
 from swooper_rt.control.pilots import Pilot, PilotInput, PilotKind
 from swooper_rt.control.safety import Fault, Level, SafetyState, Supervisor, arming_check
-from swooper_rt.estimates import Vec3, frozen_array
+from swooper_rt.estimates import Vec3
 from swooper_rt.estimation.estimator import Estimator
 from swooper_rt.estimation.inertial import InertialTracker
 from swooper_rt.geometry import Airspace
@@ -66,20 +68,18 @@ AIRBORNE_M: Final = 0.1
 FREE_FLIGHT_THRUST: Final = 0.6 * GRAVITY
 """Commanded thrust above which the thrust model holds (m/s^2): not resting on a surface."""
 
-Floats = list[float] | tuple[float, ...]
 
-
-def _array_of(v: np.ndarray | Floats) -> np.ndarray:
-    """``v`` as an array: itself if it is one, else a read-only array of its floats."""
-    return v if type(v) is np.ndarray else frozen_array(tuple(v))
-
-
+@dataclass(frozen=True, slots=True)
 class TickResult:
     """Everything one tick decided, for the drivers, telemetry and the flight recorder.
 
-    ``observation``, ``action`` and ``desired_position`` are arrays; the tick hands them over
-    as floats where it computed floats, and each array is built on first read (read-only),
-    after the RC frame has gone out: in the sinks, not in the tick."""
+    ``channels`` (µs, FC order) and ``gripper`` (commanded width) go to the drivers;
+    ``observation`` is what a pilot saw (or would have), ``raw_action`` the pilot's output
+    (NaN when no pilot flew), ``action`` the normalised action applied (``a_t``),
+    ``command`` the same in SI; the desired position (m, world) and yaw (rad) flown toward;
+    the mission's grasp point and terminal (m, world); OTE's gain (m/s^2 at full output),
+    hover throttle and validity; the safety reasons and the events of the tick; the tick's
+    samples. ``period_s`` and ``compute_s`` are the loop's (NaN until it fills them)."""
 
     t: float
     channels: list[int]
@@ -88,123 +88,35 @@ class TickResult:
     level: Level
     pilot: PilotKind
     estimate: StateEstimate
+    observation: np.ndarray
     raw_action: np.ndarray
+    action: list[float]
     command: CtbrCommand
     throttle: float
     ote_gain: float
+    desired_position: Vec3
     desired_yaw: float
-    reasons: list[str]
-    events: list[str]
-    armed: bool
-    mocap: list[PoseSample]
-    imu: list[ImuSample]
-    object: ObjectEstimate | None
-    gripper_width: float  # measured width the tick saw (-1 closed, +1 open)
-    battery_v: float | None
-    grasp_point: tuple[float, ...] | None  # mission target, m, world
-    terminal: tuple[float, ...] | None  # mission target, m, world
-    ote_hover_throttle: float
-    ote_valid: bool
-    period_s: float  # filled by the loop: since the previous tick start
-    compute_s: float  # filled by the loop: this tick's wall compute time
-    _observation: np.ndarray | Floats
-    _action: np.ndarray | Floats  # clipped action actually applied (normalised)
-    _desired_position: np.ndarray | Floats
-
-    def __init__(
-        self,
-        t: float,
-        channels: list[int],
-        gripper: float,
-        phase: Phase,
-        level: Level,
-        pilot: PilotKind,
-        estimate: StateEstimate,
-        observation: np.ndarray | Floats,
-        raw_action: np.ndarray,
-        action: np.ndarray | Floats,
-        command: CtbrCommand,
-        throttle: float,
-        ote_gain: float,
-        desired_position: np.ndarray | Floats,
-        desired_yaw: float,
-        reasons: list[str] | None = None,
-        events: list[str] | None = None,
-        armed: bool = False,
-        mocap: list[PoseSample] | None = None,
-        imu: list[ImuSample] | None = None,
-        object: ObjectEstimate | None = None,
-        gripper_width: float = math.nan,
-        battery_v: float | None = None,
-        grasp_point: tuple[float, ...] | None = None,
-        terminal: tuple[float, ...] | None = None,
-        ote_hover_throttle: float = math.nan,
-        ote_valid: bool = False,
-        period_s: float = math.nan,
-        compute_s: float = math.nan,
-    ) -> None:
-        self.t = t
-        self.channels = channels
-        self.gripper = gripper
-        self.phase = phase
-        self.level = level
-        self.pilot = pilot
-        self.estimate = estimate
-        self._observation = observation
-        self.raw_action = raw_action
-        self._action = action
-        self.command = command
-        self.throttle = throttle
-        self.ote_gain = ote_gain
-        self._desired_position = desired_position
-        self.desired_yaw = desired_yaw
-        self.reasons = [] if reasons is None else reasons
-        self.events = [] if events is None else events
-        self.armed = armed
-        self.mocap = [] if mocap is None else mocap
-        self.imu = [] if imu is None else imu
-        self.object = object
-        self.gripper_width = gripper_width
-        self.battery_v = battery_v
-        self.grasp_point = grasp_point
-        self.terminal = terminal
-        self.ote_hover_throttle = ote_hover_throttle
-        self.ote_valid = ote_valid
-        self.period_s = period_s
-        self.compute_s = compute_s
-
-    @property
-    def observation(self) -> np.ndarray:
-        a = self._observation = _array_of(self._observation)
-        return a
-
-    @property
-    def action(self) -> np.ndarray:
-        a = self._action = _array_of(self._action)
-        return a
-
-    @property
-    def desired_position(self) -> np.ndarray:
-        a = self._desired_position = _array_of(self._desired_position)
-        return a
+    reasons: list[str] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    armed: bool = False
+    mocap: list[PoseSample] = field(default_factory=list)
+    imu: list[ImuSample] = field(default_factory=list)
+    object: ObjectEstimate | None = None
+    gripper_width: float = math.nan
+    """The measured width the tick saw (-1 closed, +1 open)."""
+    battery_v: float | None = None
+    grasp_point: Vec3 | None = None
+    terminal: Vec3 | None = None
+    ote_hover_throttle: float = math.nan
+    ote_valid: bool = False
+    period_s: float = math.nan
+    """Since the previous tick's start (s)."""
+    compute_s: float = math.nan
+    """This tick's compute, step to RC hand-off and gripper (s)."""
 
     def retimed(self, t: float) -> TickResult:
         """The same result at time ``t`` (s), e.g. counted from a mission's start."""
-        r = TickResult(
-            t, self.channels, self.gripper, self.phase, self.level, self.pilot, self.estimate,
-            self._observation, self.raw_action, self._action, self.command, self.throttle,
-            self.ote_gain, self._desired_position, self.desired_yaw, self.reasons, self.events,
-            self.armed, self.mocap, self.imu, self.object, self.gripper_width, self.battery_v,
-            self.grasp_point, self.terminal, self.ote_hover_throttle, self.ote_valid,
-            self.period_s, self.compute_s,
-        )  # fmt: skip
-        return r
-
-    def __repr__(self) -> str:
-        return (
-            f"TickResult(t={self.t!r}, phase={self.phase.name}, level={self.level.name}, "
-            f"pilot={self.pilot!r}, armed={self.armed!r}, channels={self.channels!r})"
-        )
+        return dataclasses.replace(self, t=t)
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,14 +139,13 @@ class CoreStatus:
 @dataclass(frozen=True, slots=True)
 class Flight:
     """What one tick flies: the command (SI), the applied action (normalised floats,
-    ``a_t``), the pilot's raw output (NaN when no pilot flew), the observation (the array a
-    pilot was given, else floats), who flew, and the desired position (m, world) and yaw
-    (rad) flown toward."""
+    ``a_t``), the pilot's raw output (NaN when no pilot flew), the observation, who flew,
+    and the desired position (m, world) and yaw (rad) flown toward."""
 
     command: CtbrCommand
     action: list[float]
     raw: np.ndarray
-    observation: np.ndarray | Floats
+    observation: np.ndarray
     pilot: PilotKind
     position: Vec3
     yaw: float
@@ -243,8 +154,9 @@ class Flight:
 NO_RATES = (0.0, 0.0, 0.0)
 """Body rates (rad/s) of a command that holds the drone still or idles the motors."""
 
-_NO_RAW: Final = frozen_array((math.nan,) * ACT_DIM)
-"""The raw action of a tick the fallback flew (no pilot output): read-only, shared."""
+_NO_RAW: Final = np.full(ACT_DIM, math.nan)
+"""The raw action of a tick no pilot flew: read-only, shared."""
+_NO_RAW.setflags(write=False)
 GRASP_PILOTS: Final = frozenset({PilotKind.POLICY, PilotKind.CLASSICAL})
 
 
@@ -276,9 +188,7 @@ class FlightCore:
         self.blind = BlindDescent(cfg.safety, cfg.control.rate_hz)
         self.ote = ThrottleEstimator(cfg.ote)
         self.encoder = RcEncoder(cfg.rates, cfg.drivers.fc)
-        self.prev_action: list[float] = encode_action_values(
-            CtbrCommand(0.0, NO_RATES, 1.0), scaling
-        )
+        self.prev_action: list[float] = encode_action(CtbrCommand(0.0, NO_RATES, 1.0), scaling)
         """The action applied last tick (normalised floats): ``a_{t-1}`` of the observation."""
         self.last_command = CtbrCommand(0.0, NO_RATES, 1.0)
         self.fc_status: FcStatus | None = None
@@ -333,7 +243,7 @@ class FlightCore:
             dict(self.supervisor.counts),
         )
 
-    def set_terminal(self, terminal: Floats | np.ndarray) -> None:
+    def set_terminal(self, terminal: Sequence[float]) -> None:
         """Override the mission's terminal point (m, world), e.g. a scenario's."""
         self.mission.set_terminal(terminal)
 
@@ -343,8 +253,6 @@ class FlightCore:
 
     def set_geofence(self, geofence: GeofenceConfig) -> None:
         """Change the geofence the supervisor checks from the next tick on (m, world)."""
-        import dataclasses
-
         self.supervisor.cfg = dataclasses.replace(self.supervisor.cfg, geofence=geofence)
 
     def safe_channels(self, t: float) -> list[int]:
@@ -411,7 +319,7 @@ class FlightCore:
     ) -> tuple[float, list[int]]:
         """Thrust -> throttle by OTE (which learns from this tick's IMU samples in free
         flight), body rates -> sticks: the mixer throttle and the RC channels (µs)."""
-        airborne = est.position_f[2] - self.mission.home[2] > AIRBORNE_M
+        airborne = est.position[2] - self.mission.home[2] > AIRBORNE_M
         # the thrust model holds only in free flight: not resting on the ground or a table
         in_flight = armed and phase in FLYING_PHASES and airborne
         in_flight = in_flight and cmd.thrust > FREE_FLIGHT_THRUST
@@ -419,7 +327,7 @@ class FlightCore:
             self.ote.update(s.t, float(s.accel[2]), in_flight)
         throttle = self.ote.throttle_for(cmd.thrust) if armed else 0.0
         self.ote.record_command(t, throttle)
-        channels = self.encoder.encode(throttle, cmd.rates_f, armed)
+        channels = self.encoder.encode(throttle, cmd.rates, armed)
         self._last_armed, self._last_channels = armed, channels
         return throttle, channels
 
@@ -491,14 +399,14 @@ class FlightCore:
             flight = self._pilot_flight(t, est, obj, out, obs, events)
             if flight is not None:
                 return flight
-            hold = Setpoint(est.position_f, est.euler_f[2])  # the abort's hover where it is
+            hold = Setpoint(est.position, est.euler[2])  # the abort's hover where it is
             return self._fallback_flight(t, est, hold, out.gripper, obs, events)
         setpoint = Setpoint(out.position, out.yaw, out.velocity)
         return self._fallback_flight(t, est, setpoint, out.gripper, obs, events)
 
-    def _observation(self, est: StateEstimate, out: MissionOutput) -> list[float]:
+    def _observation(self, est: StateEstimate, out: MissionOutput) -> np.ndarray:
         """The policy's observation this tick (recorded every tick, read by a policy)."""
-        return observation_values(est, out.position, out.yaw, self.prev_action)
+        return build_observation(est, out.position, out.yaw, self.prev_action)
 
     def _pilot_flight(
         self,
@@ -506,7 +414,7 @@ class FlightCore:
         est: StateEstimate,
         obj: ObjectEstimate,
         out: MissionOutput,
-        obs_f: list[float],
+        obs: np.ndarray,
         events: list[str],
     ) -> Flight | None:
         """The grasp pilot's flight; None when its action is not 5 finite numbers: then the
@@ -517,14 +425,13 @@ class FlightCore:
             pilot.reset(t, est, self.last_command.thrust)
             self._flown = pilot.name
             events.append(f"{pilot.name} takes over in {out.phase.value}")
-        obs = np.array(obs_f)
         raw = pilot.act(PilotInput(t, est, obj, out, obs, self.prev_action))
         if type(raw) is not np.ndarray:
             raw = np.asarray(raw)
         if raw.shape == (ACT_DIM,):
             values = raw.tolist()
             if all(math.isfinite(x) for x in values):
-                action = clip_action_values(values)
+                action = clip_action(values)
                 cmd = decode_action(action, self.scaling)
                 return Flight(cmd, action, raw, obs, pilot.name, out.position, out.yaw)
         self.nonfinite_actions += 1
@@ -539,7 +446,7 @@ class FlightCore:
         est: StateEstimate,
         setpoint: Setpoint,
         gripper: float,
-        obs_f: list[float],
+        obs: np.ndarray,
         events: list[str],
     ) -> Flight:
         """The fallback controller toward ``setpoint``; it starts without a thrust step when
@@ -549,8 +456,8 @@ class FlightCore:
             events.append("fallback takes over")
         self._flown = PilotKind.FALLBACK
         cmd = self.scaling.limit(self.fallback.compute(est, setpoint, t, gripper))
-        action = encode_action_values(cmd, self.scaling)
-        return Flight(cmd, action, _NO_RAW, obs_f, PilotKind.FALLBACK, setpoint.position_f,
+        action = encode_action(cmd, self.scaling)
+        return Flight(cmd, action, _NO_RAW, obs, PilotKind.FALLBACK, setpoint.position,
                       setpoint.yaw)  # fmt: skip
 
     def _blind_descent(
@@ -558,14 +465,14 @@ class FlightCore:
         t: float,
         obj: ObjectEstimate,
         out: MissionOutput,
-        obs_f: list[float],
+        obs: np.ndarray,
         events: list[str],
     ) -> Flight:
         """The blind descent's flight; when it is over, the mission and the ladder disarm.
         The table stands under the object's place when the grasp run began (the object
         may be in the gripper now), else under its last tracked pose; the object itself may
         have fallen from its last tracked pose."""
-        last = obj.position_f if math.isfinite(obj.age) else None
+        last = obj.position if math.isfinite(obj.age) else None
         table = self.mission.targets.table or last
         scene = BlindScene(self.mission.home, table, last, self.supervisor.cfg.geofence)
         step = self.blind.step(t, self.inertial, self.last_command.gripper, scene)
@@ -575,16 +482,16 @@ class FlightCore:
             events += self.supervisor.report(Fault.DESCENT_OVER, t, why)
             events.append(why)
         self._flown = PilotKind.BLIND
-        action = encode_action_values(step.command, self.scaling)
-        return Flight(step.command, action, _NO_RAW, obs_f, PilotKind.BLIND, out.position,
+        action = encode_action(step.command, self.scaling)
+        return Flight(step.command, action, _NO_RAW, obs, PilotKind.BLIND, out.position,
                       out.yaw)  # fmt: skip
 
-    def _idle(self, out: MissionOutput, obs_f: list[float], gripper: float) -> Flight:
+    def _idle(self, out: MissionOutput, obs: np.ndarray, gripper: float) -> Flight:
         """Motors at idle, zero rates: on the ground or disarmed."""
         self._flown = PilotKind.OFF
         cmd = CtbrCommand(0.0, NO_RATES, gripper)
-        action = encode_action_values(cmd, self.scaling)
-        return Flight(cmd, action, _NO_RAW, obs_f, PilotKind.OFF, out.position, out.yaw)
+        action = encode_action(cmd, self.scaling)
+        return Flight(cmd, action, _NO_RAW, obs, PilotKind.OFF, out.position, out.yaw)
 
     def _fc_armed(self, t: float) -> bool | None:
         """The FC's armed flag from a status sent after the mission asked to arm, else None."""

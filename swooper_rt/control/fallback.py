@@ -11,78 +11,44 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Final
 
-import numpy as np
-
 from swooper_rt.config import FallbackConfig
-from swooper_rt.estimates import Vec3, _FloatVectors
+from swooper_rt.estimates import Vec3
 from swooper_rt.frames import GRAVITY
 from swooper_rt.rotations import rotmat_entries
 from swooper_rt.samples import CtbrCommand, StateEstimate
-from swooper_rt.vecmath import clamp, vec3
+from swooper_rt.vecmath import clamp
 
 BUMPLESS_FADE_S: Final = 0.2
 """Time constant (s) over which a hand-over's thrust difference fades out."""
 
-E_Z: Final = np.array([0.0, 0.0, 1.0])
+STILL: Final[Vec3] = (0.0, 0.0, 0.0)
+"""A zero vector: no feed-forward."""
 
 
-ZERO3_F: Vec3 = (0.0, 0.0, 0.0)
-"""The zero 3-vector as floats: the default feed-forward."""
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """Desired position (m, world), yaw (rad), feed-forward velocity (m/s) and acceleration
+    (m/s^2), world."""
 
-
-class Setpoint(_FloatVectors):
-    """Desired position (m, world), yaw (rad) and optional feed-forward velocity (m/s) and
-    acceleration (m/s^2), world. Vectors as floats in the ``*_f`` attributes (what
-    :meth:`FallbackController.compute` reads), as read-only arrays in the properties of the
-    same name without ``_f``; the constructor takes any 3-sequence or array."""
-
-    position_f: Vec3
+    position: Vec3
     yaw: float
-    velocity_f: Vec3
-    acceleration_f: Vec3
-
-    def __init__(
-        self,
-        position: Sequence[float] | np.ndarray,
-        yaw: float,
-        velocity: Sequence[float] | np.ndarray | None = None,
-        acceleration: Sequence[float] | np.ndarray | None = None,
-    ) -> None:
-        self.position_f = vec3(position)
-        self.yaw = yaw
-        self.velocity_f = ZERO3_F if velocity is None else vec3(velocity)
-        self.acceleration_f = ZERO3_F if acceleration is None else vec3(acceleration)
-        self._arrays = [None, None, None]
-
-    @property
-    def position(self) -> np.ndarray:
-        return self._array(0, self.position_f)
-
-    @property
-    def velocity(self) -> np.ndarray:
-        return self._array(1, self.velocity_f)
-
-    @property
-    def acceleration(self) -> np.ndarray:
-        return self._array(2, self.acceleration_f)
+    velocity: Vec3 = STILL
+    acceleration: Vec3 = STILL
 
 
-def limit_tilt_xyz(ax: float, ay: float, az: float, tan_max_tilt: float) -> tuple[float, ...]:
-    """:func:`limit_tilt` on floats, with the tangent of the tilt limit precomputed."""
+def limit_tilt(ax: float, ay: float, az: float, tan_max_tilt: float) -> Vec3:
+    """The desired acceleration ``(ax, ay, az)`` (m/s^2, world, gravity compensation
+    included) with its direction limited to the tilt whose tangent is ``tan_max_tilt``,
+    keeping the vertical component (at least 0.1 g)."""
     az = max(az, 0.1 * GRAVITY)
     max_h = az * tan_max_tilt
     n = math.hypot(ax, ay)
     if n > max_h:
         ax, ay = ax * (max_h / n), ay * (max_h / n)
     return ax, ay, az
-
-
-def limit_tilt(acc: np.ndarray, max_tilt: float) -> np.ndarray:
-    """Desired acceleration (incl. gravity compensation) with its direction limited to
-    ``max_tilt`` rad from world z, keeping the vertical component."""
-    return np.array(limit_tilt_xyz(float(acc[0]), float(acc[1]), float(acc[2]), math.tan(max_tilt)))
 
 
 def desired_axes(
@@ -102,16 +68,10 @@ def desired_axes(
     return yy * zz - yz * zy, yz * zx - yx * zz, yx * zy - yy * zx, yx, yy, yz
 
 
-def desired_rotation(thrust_dir: np.ndarray, yaw: float) -> np.ndarray:
-    """Rotation matrix whose z axis is ``thrust_dir`` (unit) and whose heading is ``yaw``."""
-    zx, zy, zz = float(thrust_dir[0]), float(thrust_dir[1]), float(thrust_dir[2])
-    xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, yaw)
-    return np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
-
-
-def attitude_error_entries(r: Sequence[float], d: Sequence[float]) -> tuple[float, float, float]:
-    """:func:`attitude_error` of two rotations given row-major (9 floats each):
-    ``(R_d^T R)[i, j]`` is column i of R_d dotted with column j of R."""
+def attitude_error(r: Sequence[float], d: Sequence[float]) -> Vec3:
+    """Geometric attitude error ``e_R = 0.5 vee(R_d^T R - R^T R_d)`` (rad, body frame) of the
+    rotation ``r`` against the desired ``d``, both row-major (9 floats): ``(R_d^T R)[i, j]`` is
+    column i of R_d dotted with column j of R."""
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
     d00, d01, d02, d10, d11, d12, d20, d21, d22 = d
     return (
@@ -121,14 +81,9 @@ def attitude_error_entries(r: Sequence[float], d: Sequence[float]) -> tuple[floa
     )
 
 
-def attitude_error(r: np.ndarray, r_des: np.ndarray) -> np.ndarray:
-    """Geometric attitude error e_R = 0.5 vee(R_d^T R - R^T R_d), body frame (rad)."""
-    return np.array(attitude_error_entries(r.ravel().tolist(), r_des.ravel().tolist()))
-
-
 def _vertical(thrust: float, est: StateEstimate) -> float:
     """World-vertical component (m/s^2) of a collective thrust applied at attitude ``est``."""
-    w, x, y, z = est.quaternion_f
+    w, x, y, z = est.quaternion
     return thrust * rotmat_entries(w, x, y, z)[8]
 
 
@@ -137,12 +92,9 @@ class FallbackController:
 
     def __init__(self, cfg: FallbackConfig) -> None:
         self.cfg = cfg
-        self._kp_f = [float(v) for v in cfg.kp_pos]
-        self._kd_f = [float(v) for v in cfg.kd_vel]
-        self._max_rate_f = [float(v) for v in cfg.max_rate]
-        self._max_tilt = math.radians(cfg.max_tilt_deg)
-        self._gains_f = [float(cfg.kp_att), float(cfg.kp_att), float(cfg.kp_yaw)]
-        self._tan_max_tilt = math.tan(self._max_tilt)
+        self._gains = (cfg.kp_att, cfg.kp_att, cfg.kp_yaw)
+        """Body rate per radian of attitude error, roll, pitch, yaw (1/s)."""
+        self._tan_max_tilt = math.tan(math.radians(cfg.max_tilt_deg))
         self.integral_z = 0.0
         self._t_last: float | None = None
         self._bumpless_vertical: float | None = None
@@ -172,22 +124,20 @@ class FallbackController:
         self.integral_z = clamp(_vertical(last_thrust, est) - GRAVITY, -3.0, 3.0)
 
     def compute(self, est: StateEstimate, sp: Setpoint, t: float, gripper: float) -> CtbrCommand:
-        """CTBR command flying toward ``sp`` at time ``t`` (s), on Python floats (this runs
-        every tick) through the float forms of :func:`limit_tilt`, :func:`desired_rotation`
-        and :func:`attitude_error`."""
+        """CTBR command flying toward ``sp`` at time ``t`` (s)."""
         cfg = self.cfg
         dt = 0.0 if self._t_last is None else max(0.0, min(t - self._t_last, 0.1))
         self._t_last = t
-        px, py, pz = est.position_f
-        vx, vy, vz = est.velocity_f
-        sx, sy, sz = sp.position_f
-        svx, svy, svz = sp.velocity_f
-        sax, say, saz = sp.acceleration_f
+        px, py, pz = est.position
+        vx, vy, vz = est.velocity
+        sx, sy, sz = sp.position
+        svx, svy, svz = sp.velocity
+        sax, say, saz = sp.acceleration
         ez = sz - pz
         if dt > 0:
             iz = self.integral_z + cfg.ki_pos_z * ez * dt
             self.integral_z = -3.0 if iz < -3.0 else 3.0 if iz > 3.0 else iz
-        kp, kd = self._kp_f, self._kd_f
+        kp, kd = cfg.kp_pos, cfg.kd_vel
         ax = kp[0] * (sx - px) + kd[0] * (svx - vx) + sax
         ay = kp[1] * (sy - py) + kd[1] * (svy - vy) + say
         az = kp[2] * ez + kd[2] * (svz - vz) + saz
@@ -205,15 +155,15 @@ class FallbackController:
                 self._fade = 0.0
             else:
                 az += self._fade * k
-        ax, ay, az = limit_tilt_xyz(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
-        w, x, y, z = est.quaternion_f
+        ax, ay, az = limit_tilt(ax, ay, az + GRAVITY + self.integral_z, self._tan_max_tilt)
+        w, x, y, z = est.quaternion
         r = rotmat_entries(w, x, y, z)
         thrust = min(max(ax * r[2] + ay * r[5] + az * r[8], 0.0), cfg.max_thrust_mps2)
         inv = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
         zx, zy, zz = ax * inv, ay * inv, az * inv
         xx, xy, xz, yx, yy, yz = desired_axes(zx, zy, zz, sp.yaw)
-        e = attitude_error_entries(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
-        g, m = self._gains_f, self._max_rate_f
+        e = attitude_error(r, (xx, yx, zx, xy, yy, zy, xz, yz, zz))
+        g, m = self._gains, cfg.max_rate
         rates = (
             clamp(-g[0] * e[0], -m[0], m[0]),
             clamp(-g[1] * e[1], -m[1], m[1]),

@@ -22,10 +22,10 @@ SPEED_SMOOTHING_S = 0.3
 
 def object_in_body(est: StateEstimate, obj: ObjectEstimate) -> Vec3:
     """The object's position relative to the drone, in body axes (m): ``R^T (p_o - p)``."""
-    w, x, y, z = est.quaternion_f
+    w, x, y, z = est.quaternion
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
-    ox, oy, oz = obj.position_f
-    px, py, pz = est.position_f
+    ox, oy, oz = obj.position
+    px, py, pz = est.position
     dx, dy, dz = ox - px, oy - py, oz - pz
     return (
         r00 * dx + r10 * dy + r20 * dz,
@@ -75,7 +75,7 @@ class GraspDetector:
                 return t - self._confirm_since >= cfg.grasp_confirm_s
             self._confirm_since = None
             return False
-        at_point = dist3(est.position_f, grasp_point) < cfg.d_dist_m * 2
+        at_point = dist3(est.position, grasp_point) < cfg.d_dist_m * 2
         if at_point and closed:
             if self._close_since is None:
                 self._close_since = t
@@ -103,11 +103,11 @@ class HoverEnvelope:
         """Whether the drone at ``t`` has been inside the envelope around ``hold`` (m,
         world) for ``hover_settle_s``."""
         cfg = self.cfg
-        err = dist3(est.position_f, hold)
+        err = dist3(est.position, hold)
         dt = 0.0 if self._speed_t is None else min(max(t - self._speed_t, 0.0), 0.5)
         self._speed_t = t
         alpha = 1.0 - math.exp(-dt / SPEED_SMOOTHING_S) if dt > 0 else 1.0
-        self._speed_ema += alpha * (norm3(est.velocity_f) - self._speed_ema)
+        self._speed_ema += alpha * (norm3(est.velocity) - self._speed_ema)
         inside = (
             err < cfg.activation_max_pos_err_m and self._speed_ema < cfg.activation_max_speed_mps
         )

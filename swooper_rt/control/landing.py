@@ -60,16 +60,16 @@ class Landing:
 
     def progress(self, t: float, est: StateEstimate) -> bool:
         """Advance (climb done, descent begun) at ``t``; True at touchdown."""
-        pz = est.position_f[2]
+        pz = est.position[2]
         if self.descent_t0 is None:
             if self.climb_xy is not None and pz >= self.target[2] - 0.1:
                 self.climb_xy = None  # high enough: now travel
-            if dist2(est.position_f, self.target) < ARRIVED_M:
+            if dist2(est.position, self.target) < ARRIVED_M:
                 self.descent_t0 = t
             return False
         on_ground = pz <= self.home[2] + self.cfg.land_touchdown_height_m
         blocked = self.height(t) < pz - 0.15  # commanded well below, not moving: resting
-        if (on_ground or blocked) and abs(est.velocity_f[2]) < 0.1:
+        if (on_ground or blocked) and abs(est.velocity[2]) < 0.1:
             if self._still_since is None:
                 self._still_since = t
             return on_ground or t - self._still_since >= REST_CONFIRM_S
@@ -92,7 +92,7 @@ class Landing:
         """A setpoint at most ``CARROT_M`` ahead of the drone toward ``(gx, gy)`` with a
         feed-forward of ``travel_speed_mps``, as ``(x, y, vx, vy)`` (m, m/s, world): return
         flights stay slow and predictable."""
-        px, py, _ = est.position_f
+        px, py, _ = est.position
         dx, dy = gx - px, gy - py
         n = float(np.hypot(dx, dy))
         if n <= CARROT_M:

@@ -181,8 +181,8 @@ class Mission:
     def abort(self, t: float, est: StateEstimate, reason: str) -> None:
         """Enter ABORT (safety HOLD, a bad pilot action): hover where we are, then land."""
         if self.phase in FLYING_PHASES and self.phase not in (Phase.ABORT, Phase.LAND):
-            self.hold_position = est.position_f
-            self.hold_yaw = est.euler_f[2]
+            self.hold_position = est.position
+            self.hold_yaw = est.euler[2]
             self._enter(Phase.ABORT, t, reason)
 
     def land_now(self, t: float, est: StateEstimate, reason: str) -> None:
@@ -260,7 +260,7 @@ class Mission:
         if p == Phase.TERMINAL:
             # release the object at the terminal point, half-way through the hold
             gripper = 1.0 if t - self.t_phase > 0.5 * cfg.terminal_hold_s else -1.0
-        elif p == Phase.LAND and est.position_f[2] - self.home[2] < RELEASE_BEFORE_TOUCHDOWN_M:
+        elif p == Phase.LAND and est.position[2] - self.home[2] < RELEASE_BEFORE_TOUCHDOWN_M:
             gripper = 1.0  # a held object hangs below the skids: let it go before touchdown
         yaw = self.hold_yaw
         velocity = STILL
@@ -284,7 +284,7 @@ class Mission:
             else:
                 position, yaw = g.grasp_point, g.grasp_yaw
         else:  # IDLE, ARMED, DISARMED
-            position, yaw, gripper = est.position_f, est.euler_f[2], 1.0
+            position, yaw, gripper = est.position, est.euler[2], 1.0
         return MissionOutput(
             p, position, yaw, velocity, use_pilot, armed, gripper,
             g.object_position, g.object_yaw, g.terminal,
@@ -319,20 +319,20 @@ class Mission:
             self.command(OperatorCommand(Command.GRASP))
 
     def _arm(self, t: float, est: StateEstimate) -> None:
-        self.home = est.position_f
-        self.hold_yaw = est.euler_f[2]
+        self.home = est.position
+        self.hold_yaw = est.euler[2]
         self.grasped = self.lift_done = False
         self.t_grasp = None
         self.t_armed = t
         self._enter(Phase.ARMED, t, "operator arm")
 
     def _start_takeoff(self, t: float, est: StateEstimate) -> None:
-        self.home = est.position_f
-        x, y, _ = est.position_f
+        self.home = est.position
+        x, y, _ = est.position
         self.hold_position = (
             x, y, max(self.cfg.ground_height_m + self.cfg.hover_height_m, self.home[2] + 0.2)
         )  # fmt: skip
-        self.hold_yaw = est.euler_f[2]
+        self.hold_yaw = est.euler[2]
         self._envelope.restart()
         self._enter(Phase.TAKEOFF, t, "take off")
 
@@ -347,7 +347,7 @@ class Mission:
             pos, yaw = vec3(target[:3]), float(target[3])
             self.targets.override = True
         elif obj.valid:
-            pos, yaw = obj.position_f, obj.yaw
+            pos, yaw = obj.position, obj.yaw
             self.targets.override = False
         else:
             self._events.append("grasp refused: object not tracked")
@@ -359,7 +359,7 @@ class Mission:
         g = self.targets
         g.table = g.object_position = pos
         g.object_yaw = yaw
-        g.grasp_yaw = choose_grasp_yaw(yaw, est.euler_f[2])
+        g.grasp_yaw = choose_grasp_yaw(yaw, est.euler[2])
         g.grasp_point = _plus(pos, self._grasp_offset)
         if self._terminal_override is not None:
             g.terminal = self._terminal_override
@@ -373,8 +373,8 @@ class Mission:
     ) -> None:
         """Land: first fly level to ``xy`` (m, world; default: straight down), then descend."""
         target = None if xy is None else (float(xy[0]), float(xy[1]))
-        self._landing = Landing(self.cfg, est.position_f, self.home, target)
-        self.hold_yaw = est.euler_f[2]
+        self._landing = Landing(self.cfg, est.position, self.home, target)
+        self.hold_yaw = est.euler[2]
         self._enter(Phase.LAND, t, reason)
 
     def _transitions(
@@ -382,7 +382,7 @@ class Mission:
     ) -> None:
         p, cfg = self.phase, self.cfg
         if p == Phase.TAKEOFF:
-            if abs(est.position_f[2] - self.hold_position[2]) < 0.1:
+            if abs(est.position[2] - self.hold_position[2]) < 0.1:
                 self._enter(Phase.HOVER, t, "reached hover height")
         elif p in (Phase.APPROACH, Phase.GRASP):
             self._grasp_run(t, est, obj, gripper_width)
@@ -409,11 +409,11 @@ class Mission:
         p, cfg, g = self.phase, self.cfg, self.targets
         assert g.grasp_point is not None
         if obj.valid and not g.override:
-            why = self.grasp_problem(obj.position_f)
+            why = self.grasp_problem(obj.position)
             if why and not self.grasped:
                 self.abort(t, est, f"object moved out of reach: {why}")
                 return
-            g.object_position = obj.position_f
+            g.object_position = obj.position
             g.grasp_point = _plus(g.object_position, self._grasp_offset)
             if math.degrees(obj.tilt) > cfg.object_tilt_abort_deg and not self.grasped:
                 self.abort(t, est, "object knocked over")
@@ -421,8 +421,8 @@ class Mission:
         if t - self.t_phase > cfg.approach_timeout_s and p == Phase.APPROACH:
             self.abort(t, est, "approach timeout")
             return
-        dist = dist3(est.position_f, g.grasp_point)
-        yaw_err = abs(wrap_angle(est.euler_f[2] - g.grasp_yaw))
+        dist = dist3(est.position, g.grasp_point)
+        yaw_err = abs(wrap_angle(est.euler[2] - g.grasp_yaw))
         if p == Phase.APPROACH and dist < cfg.d_dist_m and yaw_err < math.radians(cfg.d_yaw_deg):
             self._enter(Phase.GRASP, t, f"approach done ({dist:.3f} m)")
         if self._grasp.held(t, est, obj, gripper_width, g.grasp_point):
@@ -436,9 +436,9 @@ class Mission:
         """LIFT: carry to the terminal point; a tracked object left behind aborts."""
         cfg, g = self.cfg, self.targets
         assert g.terminal is not None
-        dist = dist3(est.position_f, g.terminal)
-        yaw_err = abs(wrap_angle(est.euler_f[2] - math.radians(cfg.terminal_yaw_deg)))
-        obj_ok = (not obj.valid) or dist3(obj.position_f, est.position_f) < cfg.d_obj_m
+        dist = dist3(est.position, g.terminal)
+        yaw_err = abs(wrap_angle(est.euler[2] - math.radians(cfg.terminal_yaw_deg)))
+        obj_ok = (not obj.valid) or dist3(obj.position, est.position) < cfg.d_obj_m
         if not obj_ok and cfg.grasp_detection == "tracked":
             if self._lost_since is None:
                 self._lost_since = t

@@ -37,33 +37,18 @@ class PilotKind(StrEnum):
     OFF = "off"
 
 
-@dataclass(slots=True, init=False)
+@dataclass(frozen=True, slots=True)
 class PilotInput:
-    """What a pilot sees in one tick: ``prev_action`` is the action applied last tick
-    (normalised; floats or an array)."""
+    """What a pilot sees in one tick (s; the estimate, the object, the mission's output);
+    ``observation`` the policy's 17 values, ``prev_action`` the normalised action applied
+    last tick."""
 
     t: float
     est: StateEstimate
     obj: ObjectEstimate
     mission: MissionOutput
     observation: np.ndarray
-    prev_action: Sequence[float] | np.ndarray
-
-    def __init__(
-        self,
-        t: float,
-        est: StateEstimate,
-        obj: ObjectEstimate,
-        mission: MissionOutput,
-        observation: np.ndarray,
-        prev_action: Sequence[float] | np.ndarray,
-    ) -> None:
-        self.t = t
-        self.est = est
-        self.obj = obj
-        self.mission = mission
-        self.observation = observation
-        self.prev_action = prev_action
+    prev_action: Sequence[float]
 
 
 class Pilot(Protocol):
@@ -73,8 +58,8 @@ class Pilot(Protocol):
         """Called when the pilot takes over (bumpless hand-over)."""
         ...
 
-    def act(self, inp: PilotInput) -> np.ndarray:
-        """Raw (unclipped) normalised action."""
+    def act(self, inp: PilotInput) -> Sequence[float] | np.ndarray:
+        """Raw (unclipped) normalised action, 5 values."""
         ...
 
 
@@ -203,11 +188,11 @@ class ClassicalPilot:
         gx, gy, gz = grasp
         dx, dy = math.cos(yaw), math.sin(yaw)
         pre = (gx - self.lead * dx, gy - self.lead * dy, gz)
-        d_pre = float(np.linalg.norm(np.array(pre) - est.position))
+        d_pre = float(np.linalg.norm(np.array(pre) - np.array(est.position)))
         t_pre = max(1.0, 1.875 * d_pre / self.pre_speed)  # min-jerk peak speed = 1.875 d/T
         # accelerate from rest at the pre-grasp point to swoop speed over the lead distance
         t_acc = 2.0 * self.lead / self.speed
-        return ApproachPlan(t, est.position_f, pre, grasp, (dx, dy, 0.0), t_pre, t_acc)
+        return ApproachPlan(t, est.position, pre, grasp, (dx, dy, 0.0), t_pre, t_acc)
 
     def _approach_setpoint(
         self, t: float, plan: ApproachPlan, yaw: float, est: StateEstimate
@@ -235,8 +220,8 @@ class ClassicalPilot:
             return sp, False
         t_swoop = plan.t_swoop
         if t_swoop is None:
-            err = dist3(est.position_f, plan.pre)
-            slow = norm3(est.velocity_f) < 0.15
+            err = dist3(est.position, plan.pre)
+            slow = norm3(est.velocity) < 0.15
             if (err < self.settle_m and slow) or tau - plan.t_pre > self.settle_max_s:
                 t_swoop = plan.t_swoop = t
             else:
@@ -266,10 +251,10 @@ class ClassicalPilot:
         if self._closing:
             return -1.0
         gx, gy, gz = grasp
-        x, y, z = est.position_f
+        x, y, z = est.position
         to_go = (gx - x, gy - y, gz - z)
         dist = norm3(to_go)
-        closing_speed = float(est.velocity @ np.array(to_go)) / max(dist, 1e-6)
+        closing_speed = float(np.array(est.velocity) @ np.array(to_go)) / max(dist, 1e-6)
         if planned < 0 and (
             dist < 0.03 or (closing_speed > 0.1 and dist / closing_speed <= self.close_lead)
         ):
@@ -282,7 +267,7 @@ class ClassicalPilot:
         had then fading out (time constant 0.3 s) on top of the trajectory's own."""
         lp = self._lift_plan
         if lp is None:
-            lp = self._lift_plan = LiftPlan(t, est.position_f, est.velocity_f)
+            lp = self._lift_plan = LiftPlan(t, est.position, est.velocity)
         gx, gy, gz = goal
         x0, y0, z0 = lp.start
         sx, sy, sz = gx - x0, gy - y0, gz - z0
@@ -302,7 +287,7 @@ class ClassicalPilot:
             (sx * dds / dur2, sy * dds / dur2, sz * dds / dur2),
         )
 
-    def act(self, inp: PilotInput) -> np.ndarray:
+    def act(self, inp: PilotInput) -> list[float]:
         m, est, t = inp.mission, inp.est, inp.t
         goal = m.position
         if m.phase in (Phase.APPROACH, Phase.GRASP):

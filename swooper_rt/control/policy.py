@@ -112,11 +112,14 @@ def policy_digest(arrays: Mapping[str, np.ndarray], manifest: Mapping[str, Any])
 
 @dataclass
 class MlpPolicy:
-    """Deterministic MLP forward pass, allocation-free after construction.
+    """Deterministic MLP forward pass.
 
     ``weights[i]`` is ``(out, in)``; hidden layers use tanh, the output is
     linear. With ``obs_mean``/``obs_var`` the observation is normalised as SB3's
     VecNormalize does: ``clip((obs - mean) / sqrt(var + eps), -clip, clip)``.
+
+    :meth:`forward` works in buffers made once: each layer's input ends in a constant 1 and
+    its matrix holds the bias as a last row, so a layer is one product (and the tanh).
     """
 
     weights: list[np.ndarray]
@@ -125,22 +128,24 @@ class MlpPolicy:
     obs_var: np.ndarray | None = None
     obs_clip: float = 10.0
     obs_epsilon: float = 1e-8
-    _wt: list[np.ndarray] = field(init=False, repr=False)
-    _bufs: list[np.ndarray] = field(init=False, repr=False)
+    _layers: list[np.ndarray] = field(init=False, repr=False)
+    _inputs: list[np.ndarray] = field(init=False, repr=False)
+    _values: list[np.ndarray] = field(init=False, repr=False)
     _inv_std: np.ndarray | None = field(init=False, repr=False)
-    _xbuf: np.ndarray = field(init=False, repr=False)
-    _lo: np.ndarray = field(init=False, repr=False)
-    _hi: np.ndarray = field(init=False, repr=False)
+    _bounds: tuple[np.ndarray, np.ndarray] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        self._wt = [np.ascontiguousarray(w.T, dtype=np.float64) for w in self.weights]
         self.biases = [np.asarray(b, dtype=np.float64) for b in self.biases]
-        self._bufs = [np.empty(w.shape[0]) for w in self.weights]
-        self._xbuf = np.empty(self.weights[0].shape[1])
-        # the clip bounds as arrays: np.clip's checks, or a scalar bound, cost more per
-        # call than the clip itself
-        self._lo = np.full(self._xbuf.shape, -self.obs_clip)
-        self._hi = np.full(self._xbuf.shape, self.obs_clip)
+        # (in + 1, out): the weights transposed over the bias
+        self._layers = [
+            np.ascontiguousarray(np.vstack([np.asarray(w, dtype=np.float64).T, b]))
+            for w, b in zip(self.weights, self.biases, strict=True)
+        ]
+        # each layer's input, a trailing 1 for the bias; _values are views of all but it
+        self._inputs = [np.ones(m.shape[0]) for m in self._layers]
+        self._values = [x[:-1] for x in self._inputs]
+        n = self._values[0].shape
+        self._bounds = (np.full(n, -self.obs_clip), np.full(n, self.obs_clip))
         if self.obs_mean is not None and self.obs_var is not None:
             self._inv_std = 1.0 / np.sqrt(np.asarray(self.obs_var, dtype=float) + self.obs_epsilon)
         else:
@@ -148,30 +153,29 @@ class MlpPolicy:
 
     def forward(self, obs: np.ndarray) -> np.ndarray:
         """Raw network output (before clipping) for one observation; a fresh array."""
-        x = self._xbuf
+        x = self._values[0]
         if self._inv_std is not None:
             np.subtract(obs, self.obs_mean, out=x)
             np.multiply(x, self._inv_std, out=x)
-            np.minimum(np.maximum(x, self._lo, out=x), self._hi, out=x)
+            lo, hi = self._bounds  # np.clip costs as much as the rest of the normalisation
+            np.minimum(np.maximum(x, lo, out=x), hi, out=x)
         else:
-            x[:] = obs
-        last = len(self._wt) - 1
-        for i, (wt, b, buf) in enumerate(zip(self._wt, self.biases, self._bufs, strict=True)):
-            np.dot(x, wt, out=buf)
-            buf += b
-            if i < last:
-                np.tanh(buf, out=buf)
-            x = buf
-        return x.copy()
+            np.copyto(x, obs)
+        inputs, values, layers = self._inputs, self._values, self._layers
+        for i in range(len(layers) - 1):
+            h = values[i + 1]
+            np.dot(inputs[i], layers[i], out=h)
+            np.tanh(h, out=h)
+        return np.dot(inputs[-1], layers[-1])
 
     def forward_batch(self, obs: np.ndarray) -> np.ndarray:
         """Raw outputs for a batch ``(n, obs_dim)`` (training, evaluation, self-test)."""
         x = np.asarray(obs, dtype=np.float64)
         if self._inv_std is not None:
             x = np.clip((x - self.obs_mean) * self._inv_std, -self.obs_clip, self.obs_clip)
-        last = len(self._wt) - 1
-        for i, (wt, b) in enumerate(zip(self._wt, self.biases, strict=True)):
-            x = x @ wt + b
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            x = x @ np.asarray(w, dtype=np.float64).T + b
             if i < last:
                 x = np.tanh(x)
         return x

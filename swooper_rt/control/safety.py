@@ -113,13 +113,13 @@ def arming_check(
         why.append("IMU not fresh")
     if not policy_ok:
         why.append("policy self-test not passed")
-    if est.valid and not inside_geofence(est.position_f, cfg):
+    if est.valid and not inside_geofence(est.position, cfg):
         why.append("outside geofence")
     if est.valid:
-        tilt = tilt_deg(est.euler_f)
+        tilt = tilt_deg(est.euler)
         if tilt > cfg.arm_max_tilt_deg:
             why.append(f"not level ({tilt:.1f} deg)")
-        if norm3(est.velocity_f) > cfg.arm_max_speed_mps:
+        if norm3(est.velocity) > cfg.arm_max_speed_mps:
             why.append("not still")
     if fc is not None:
         if not fc.link_ok:
@@ -217,14 +217,14 @@ class Supervisor:
             self._fault(state, Fault.IMU_STALE, t, f"IMU stale ({est.imu_age:.2f} s)")
         if fc is not None and not fc.link_ok:
             self._fault(state, Fault.FC_LINK_DOWN, t, Fault.FC_LINK_DOWN.value)
-        px, py, pz = est.position_f
-        vx, vy, vz = est.velocity_f
+        px, py, pz = est.position
+        vx, vy, vz = est.velocity
         if not math.isfinite(px + py + pz + vx + vy + vz):
             self._fault(state, Fault.NONFINITE_ESTIMATE, t, Fault.NONFINITE_ESTIMATE.value)
         elif age <= cfg.mocap_lost_s:
-            if not inside_geofence(est.position_f, cfg):
+            if not inside_geofence(est.position, cfg):
                 self._fault(state, Fault.GEOFENCE_BREACH, t, Fault.GEOFENCE_BREACH.value)
-            tilt = tilt_deg(est.euler_f)
+            tilt = tilt_deg(est.euler)
             if tilt > cfg.max_tilt_deg:
                 self._fault(state, Fault.TILT, t, f"tilt {tilt:.0f} deg")
             speed = math.sqrt(vx * vx + vy * vy + vz * vz)

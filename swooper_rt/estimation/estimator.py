@@ -11,9 +11,8 @@ an argument: ``t`` of a sample is the runtime clock at which it was valid,
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Final
-
-import numpy as np
 
 from swooper_rt.config import EstimationConfig
 from swooper_rt.estimation import gates
@@ -22,17 +21,33 @@ from swooper_rt.estimation.ordering import time_key, time_order
 from swooper_rt.frames import GRAVITY
 from swooper_rt.rotations import (
     body_rates_from_quats,
+    quat_integrate_body_rates,
     quat_to_euler_zyx,
     rotmat_entries,
     tilt_angle,
     yaw_of_quat,
 )
-from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, StateEstimate
+from swooper_rt.samples import ImuSample, ObjectEstimate, PoseSample, Quat, StateEstimate, Vec3
 
-IDENTITY_QUAT = (1.0, 0.0, 0.0, 0.0)
-ZERO3 = (0.0, 0.0, 0.0)
+IDENTITY_QUAT: Final[Quat] = (1.0, 0.0, 0.0, 0.0)
+ZERO3: Final[Vec3] = (0.0, 0.0, 0.0)
 OBJECT_POSE_REASONS: Final = gates.POSE_REASONS[:6]
 """The object is only checked for form, finiteness, quaternion and order: it may be moved."""
+
+
+@dataclass(frozen=True, slots=True)
+class AcceptedPose:
+    """A body's last accepted pose: valid at ``t`` (s, runtime clock), sent at ``t_source``
+    (s, the mocap system's clock), ``position`` m, world, ``quaternion`` canonical."""
+
+    t: float
+    t_source: float
+    position: Vec3
+    quaternion: Quat
+
+
+NO_POSE: Final = AcceptedPose(-math.inf, -math.inf, ZERO3, IDENTITY_QUAT)
+NO_IMU: Final = ImuSample(-math.inf, ZERO3, ZERO3)
 
 
 def stats_keys() -> list[str]:
@@ -60,31 +75,9 @@ class Estimator:
         self.cfg = cfg
         self.drone_body = drone_body
         self.object_body = object_body
-        # the per-sample limits, read once (the config is frozen)
-        self._timeout = cfg.mocap_timeout_s
-        self._imu_timeout = cfg.imu_timeout_s
-        self._imu_aided = cfg.imu_aided
-        self._max_jump = cfg.max_position_jump_m
-        self._max_speed = cfg.max_speed_mps
-        self._noise = cfg.position_noise_m
-        self._max_gyro = cfg.max_gyro_radps
-        self._max_accel = cfg.max_accel_mps2
-        self._quat_tol = cfg.quaternion_norm_tolerance
-        self._rate_min = cfg.mocap_rate_min_hz
-        self._rate_max = cfg.mocap_rate_max_hz
-        self._propagate_attitude = cfg.propagate_attitude_with_gyro
-        self._object_timeout = cfg.object_timeout_s
-        self._late = cfg.late_pose_s
-        self._drift = cfg.clock_offset_drift
         q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
         self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
-        # the per-sample counters as native ints (a dictionary update per sample cost more
-        # than some gates); :attr:`stats` merges them in
-        self._drone_accepted = 0
-        self._late_poses = 0
-        self._object_accepted = 0
-        self._imu_accepted = 0
         self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
         self._drone_run = gates.ConsistencyTracker(
             cfg.reinit_after_rejections,
@@ -95,26 +88,16 @@ class Estimator:
         self._object_run = gates.ConsistencyTracker(
             cfg.reinit_after_rejections, math.inf, math.inf, cfg.position_noise_m
         )
-        # drone mocap: last accepted pose
-        self._m_t = -math.inf
-        self._m_ts = -math.inf
-        self._m_pos: tuple[float, ...] = ZERO3
-        self._m_q: tuple[float, ...] = IDENTITY_QUAT
-        self._m_q_prev: tuple[float, ...] | None = None
-        self._m_dts = 0.0
+        self._drone = NO_POSE
+        self._drone_before: AcceptedPose | None = None
+        """The drone pose accepted before :attr:`_drone` in the same track (attitude rates)."""
+        self._object = NO_POSE
+        self._imu = NO_IMU
+        """The last accepted IMU sample, its vectors as floats."""
         # running minimum of (receive-based time - source time) over accepted drone poses:
         # the fastest path from the mocap to here (s), and the source time it was last moved
         self._offset = math.inf
         self._offset_ts = 0.0
-        # object mocap: last accepted pose
-        self._o_t = -math.inf
-        self._o_ts = -math.inf
-        self._o_pos: tuple[float, ...] = ZERO3
-        self._o_q: tuple[float, ...] = IDENTITY_QUAT
-        # IMU: last accepted sample
-        self._i_t = -math.inf
-        self._gyro: tuple[float, ...] = ZERO3
-        self._accel: tuple[float, ...] = ZERO3
 
     # ------------------------------------------------------------------ inputs
 
@@ -150,17 +133,16 @@ class Estimator:
             return self._reject_imu(gates.MALFORMED)
         if not math.isfinite(gyro[0] + gyro[1] + gyro[2] + accel[0] + accel[1] + accel[2] + t):
             return self._reject_imu(gates.NON_FINITE)
-        if t < self._i_t:
+        if t < self._imu.t:
             return self._reject_imu(gates.OUT_OF_ORDER)
-        reason = gates.range_gate(gyro, self._max_gyro, gates.GYRO_RANGE) or (
-            gates.range_gate(accel, self._max_accel, gates.ACCEL_RANGE)
+        cfg = self.cfg
+        reason = gates.range_gate(gyro, cfg.max_gyro_radps, gates.GYRO_RANGE) or (
+            gates.range_gate(accel, cfg.max_accel_mps2, gates.ACCEL_RANGE)
         )
         if reason is not None:
             return self._reject_imu(reason)
-        self._i_t = t
-        self._gyro = gyro
-        self._accel = accel
-        self._imu_accepted += 1
+        self._imu = ImuSample(t, gyro, accel)  # type: ignore[arg-type]
+        self._counts["imu.accepted"] += 1
         return True
 
     def _reject_imu(self, reason: str) -> bool:
@@ -187,7 +169,7 @@ class Estimator:
         # one sum finds any NaN or inf (or values so huge that they overflow)
         if not math.isfinite(pos[0] + pos[1] + pos[2] + w + x + y + z + t + ts):
             return gates.NON_FINITE, pos, quat, t, ts
-        reason, quat = gates.quaternion_gate(quat, self._quat_tol)
+        reason, quat = gates.quaternion_gate(quat, self.cfg.quaternion_norm_tolerance)
         return reason, pos, quat, t, ts
 
     def _pose_offset(self, t: float, ts: float) -> float:
@@ -195,7 +177,7 @@ class Estimator:
         ``clock_offset_drift`` per second of source time, and falls at once."""
         offset = self._offset
         if offset != math.inf:
-            offset += self._drift * max(ts - self._offset_ts, 0.0)
+            offset += self.cfg.clock_offset_drift * max(ts - self._offset_ts, 0.0)
         d = t - ts
         return d if d < offset else offset
 
@@ -207,31 +189,31 @@ class Estimator:
             return False
         # the time the pose was valid at: by arrival, unless it came late (a backlog)
         offset = self._pose_offset(t_recv, ts)
-        late = t_recv - ts - offset > self._late
+        late = t_recv - ts - offset > self.cfg.late_pose_s
         t = ts + offset if late else t_recv
-        kf = self.kf
+        kf, cfg, last = self.kf, self.cfg, self._drone
         # silence (not a run of rejections) longer than the timeout voids the prediction
         after_gap = not kf.initialised or (
-            self._drone_run.count == 0 and (t - self._m_t) > self._timeout
+            self._drone_run.count == 0 and (t - last.t) > cfg.mocap_timeout_s
         )
         accel: tuple[float, ...] | None = None
-        if ts <= self._m_ts:
-            reason = gates.order_gate(ts, self._m_ts)
+        if ts <= last.t_source:
+            reason = gates.order_gate(ts, last.t_source)
         elif not after_gap:
             accel = self._world_accel(t)
             if accel is None:
                 predicted = kf.predicted_position(t)
             else:
                 predicted = kf.predicted_position_accel(t, accel[0], accel[1], accel[2])
-            if gates.distance(pos, predicted) > self._max_jump:
+            if gates.distance(pos, predicted) > cfg.max_position_jump_m:
                 reason = gates.POSITION_JUMP
             else:
                 speed = gates.implied_speed(
-                    gates.distance(pos, self._m_pos),
-                    ts - self._m_ts,
-                    self._noise,
+                    gates.distance(pos, last.position),
+                    ts - last.t_source,
+                    cfg.position_noise_m,
                 )
-                if speed > self._max_speed:
+                if speed > cfg.max_speed_mps:
                     reason = gates.SPEED
         if reason is not None:
             if not self._drone_run.observe(pos, ts):
@@ -246,29 +228,28 @@ class Estimator:
             late = False
             kf.reset(t, pos)
             self._rate.clear()
-            self._m_q_prev = None
+            self._drone_before = None
         else:
             if accel is None:
                 kf.predict(t)
             else:
                 kf.predict_accel(t, accel[0], accel[1], accel[2])
             kf.update_xyz(pos[0], pos[1], pos[2])
-            self._m_q_prev = self._m_q
-            self._m_dts = ts - self._m_ts
+            self._drone_before = last
         self._drone_run.clear()
         self._rate.push(t_recv, ts)
-        self._m_t, self._m_ts, self._m_pos, self._m_q = t, ts, pos, q
+        self._drone = AcceptedPose(t, ts, pos, q)  # type: ignore[arg-type]
         self._offset, self._offset_ts = offset, ts
-        self._drone_accepted += 1
+        counts["drone.accepted"] += 1
         if late:
-            self._late_poses += 1
+            counts["drone.late"] += 1
         return True
 
     def _add_object(self, sample: PoseSample) -> bool:
         counts = self._counts
         reason, pos, q, t, ts = self._static_pose_gate(sample)
         if reason is None:
-            reason = gates.order_gate(ts, self._o_ts)
+            reason = gates.order_gate(ts, self._object.t_source)
             if reason is not None and self._object_run.observe(pos, ts):
                 counts["object.reinit"] += 1
                 reason = None
@@ -276,17 +257,17 @@ class Estimator:
             counts["object.rejected." + reason] += 1
             return False
         self._object_run.clear()
-        self._o_t, self._o_ts, self._o_pos, self._o_q = t, ts, pos, q
-        self._object_accepted += 1
+        self._object = AcceptedPose(t, ts, pos, q)  # type: ignore[arg-type]
+        counts["object.accepted"] += 1
         return True
 
     def _world_accel(self, t: float) -> tuple[float, ...] | None:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
-        if not self._imu_aided or t - self._i_t > self._imu_timeout:
+        if not self.cfg.imu_aided or t - self._imu.t > self.cfg.imu_timeout_s:
             return None
-        w, x, y, z = self._m_q
+        w, x, y, z = self._drone.quaternion
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
-        f0, f1, f2 = self._accel
+        f0, f1, f2 = self._imu.accel
         return (
             r00 * f0 + r01 * f1 + r02 * f2,
             r10 * f0 + r11 * f1 + r12 * f2,
@@ -298,20 +279,15 @@ class Estimator:
     @property
     def stats(self) -> dict[str, int]:
         """Counters (a copy): accepted and rejected-by-reason per source, re-initialisations."""
-        out = dict(self._counts)
-        out["drone.accepted"] = self._drone_accepted
-        out["drone.late"] = self._late_poses
-        out["object.accepted"] = self._object_accepted
-        out["imu.accepted"] = self._imu_accepted
-        return out
+        return dict(self._counts)
 
     def mocap_age(self, t: float) -> float:
         """Seconds since the last accepted drone pose (inf before the first)."""
-        return t - self._m_t
+        return t - self._drone.t
 
     def imu_age(self, t: float) -> float:
         """Seconds since the last accepted IMU sample (inf before the first)."""
-        return t - self._i_t
+        return t - self._imu.t
 
     def mocap_rate(self, t: float) -> float:
         """Accepted drone-pose rate (Hz) over the configured sliding window."""
@@ -323,7 +299,7 @@ class Estimator:
 
     def rate_in_bounds(self, rate_hz: float) -> bool:
         """True when a drone mocap rate (Hz, e.g. an estimate's) lies within the bounds."""
-        return self._rate_min <= rate_hz <= self._rate_max
+        return self.cfg.mocap_rate_min_hz <= rate_hz <= self.cfg.mocap_rate_max_hz
 
     def estimate(self, t: float) -> StateEstimate:
         """Fused drone state at runtime time ``t`` (s); does not change the filter.
@@ -335,21 +311,22 @@ class Estimator:
         between the last two mocap attitudes. ``valid``: a pose was accepted
         and is no older than ``mocap_timeout_s``.
         """
-        mocap_age = t - self._m_t
-        imu_age = t - self._i_t
-        imu_fresh = imu_age <= self._imu_timeout
-        kf = self.kf
-        horizon = max(-self._timeout, min(self._timeout, t - kf.t))
+        cfg, kf, last, before, imu = self.cfg, self.kf, self._drone, self._drone_before, self._imu
+        timeout = cfg.mocap_timeout_s
+        mocap_age = t - last.t
+        imu_age = t - imu.t
+        imu_fresh = imu_age <= cfg.imu_timeout_s
+        horizon = max(-timeout, min(timeout, t - kf.t))
         px, py, pz, vx, vy, vz = kf.px, kf.py, kf.pz, kf.vx, kf.vy, kf.vz
-        q: tuple[float, ...] | list[float] = self._m_q
-        omega: tuple[float, ...] | list[float] | np.ndarray
+        q = last.quaternion
+        omega: Vec3
         if imu_fresh:
-            dt_att = min(mocap_age, self._timeout)
-            if self._propagate_attitude and kf.initialised and dt_att > 0.0:
-                q = rotate_by_body_rates(q, self._gyro, dt_att)
-            omega = self._gyro
-        elif self._m_q_prev is not None and self._m_dts > 0.0:
-            omega = body_rates_from_quats(np.array(self._m_q_prev), np.array(q), self._m_dts)
+            dt_att = min(mocap_age, timeout)
+            if cfg.propagate_attitude_with_gyro and kf.initialised and dt_att > 0.0:
+                q = quat_integrate_body_rates(q, imu.gyro, dt_att)
+            omega = imu.gyro
+        elif before is not None and last.t_source > before.t_source:
+            omega = body_rates_from_quats(before.quaternion, q, last.t_source - before.t_source)
         else:
             omega = ZERO3
         a = self._world_accel(t) if imu_fresh else None
@@ -369,13 +346,13 @@ class Estimator:
             position=pos,
             velocity=vel,
             quaternion=q,
-            euler=quat_to_euler_zyx(q),  # type: ignore[arg-type]
+            euler=quat_to_euler_zyx(q),
             omega=omega,
-            accel=self._accel,
+            accel=imu.accel,
             mocap_age=mocap_age,
             imu_age=imu_age,
             mocap_rate_hz=self._rate.rate(t),
-            valid=self.kf.initialised and mocap_age <= self._timeout,
+            valid=kf.initialised and mocap_age <= timeout,
         )
 
     def object_estimate(self, t: float) -> ObjectEstimate:
@@ -383,16 +360,16 @@ class Estimator:
 
         ``valid`` when a pose was accepted no more than ``object_timeout_s`` ago.
         """
-        age = t - self._o_t
-        q = self._o_q
+        o = self._object
+        age = t - o.t
         return ObjectEstimate(
             t=t,
-            position=self._o_pos,
-            quaternion=q,
-            yaw=yaw_of_quat(q),
-            tilt=tilt_angle(q),
+            position=o.position,
+            quaternion=o.quaternion,
+            yaw=yaw_of_quat(o.quaternion),
+            tilt=tilt_angle(o.quaternion),
             age=age,
-            valid=age <= self._object_timeout,
+            valid=age <= self.cfg.object_timeout_s,
         )
 
 
@@ -402,21 +379,3 @@ def _as_float(x: object) -> float | None:
         return float(x)  # type: ignore[arg-type]
     except (TypeError, ValueError):
         return None
-
-
-def rotate_by_body_rates(
-    q: tuple[float, ...] | list[float], omega: tuple[float, ...], dt: float
-) -> tuple[float, float, float, float]:
-    """Unit quaternion (w >= 0) after turning ``q`` (body -> world) at body rates ``omega``
-    (rad/s, FLU) for ``dt`` s; plain-float form of ``rotations.quat_integrate_body_rates``.
-    """
-    x, y, z = omega[0] * dt, omega[1] * dt, omega[2] * dt
-    angle = math.sqrt(x * x + y * y + z * z)
-    s = math.sin(0.5 * angle) / angle if angle > 1e-6 else 0.5 - angle * angle / 48.0
-    bw, bx, by, bz = math.cos(0.5 * angle), x * s, y * s, z * s
-    aw, ax, ay, az = q
-    w = aw * bw - ax * bx - ay * by - az * bz
-    xo = aw * bx + ax * bw + ay * bz - az * by
-    yo = aw * by - ax * bz + ay * bw + az * bx
-    zo = aw * bz + ax * by - ay * bx + az * bw
-    return (w, xo, yo, zo) if w >= 0.0 else (-w, -xo, -yo, -zo)

@@ -26,9 +26,8 @@ import math
 from typing import Final
 
 from swooper_rt.estimates import Quat, Vec3
-from swooper_rt.estimation.estimator import rotate_by_body_rates
 from swooper_rt.frames import GRAVITY
-from swooper_rt.rotations import rotmat_entries
+from swooper_rt.rotations import quat_integrate_body_rates, rotmat_entries
 from swooper_rt.samples import ImuSample, StateEstimate
 
 FRESH_S: Final = 0.05
@@ -91,7 +90,7 @@ class InertialTracker:
         if not fresh:
             self._t_pull = None
             return
-        vx, vy, vz = est.velocity_f
+        vx, vy, vz = est.velocity
         if grounded and math.sqrt(vx * vx + vy * vy + vz * vz) < STILL_MPS:
             self._calibrate_at_rest(imu, est)
         else:
@@ -104,9 +103,9 @@ class InertialTracker:
     # ------------------------------------------------------------------ internals
 
     def _reset_to(self, est: StateEstimate) -> None:
-        self.quaternion = est.quaternion_f
-        self.velocity = est.velocity_f
-        self.position = est.position_f
+        self.quaternion = est.quaternion
+        self.velocity = est.velocity
+        self.position = est.position
         self._t = est.t
         self.initialised = True
 
@@ -118,7 +117,7 @@ class InertialTracker:
         self._t = t
         gx, gy, gz = s.gyro
         bx, by, bz = self.gyro_bias
-        q = rotate_by_body_rates(self.quaternion, (gx - bx, gy - by, gz - bz), dt)
+        q = quat_integrate_body_rates(self.quaternion, (gx - bx, gy - by, gz - bz), dt)
         self.quaternion = q
         fx, fy, fz = s.accel
         ax, ay, az = self.accel_bias
@@ -140,7 +139,7 @@ class InertialTracker:
         self._reset_to(est)
         self._t_pull = None
         # gravity's specific force in the body: R^T (0, 0, g), the world z row of R times g
-        r20, r21, r22 = rotmat_entries(*est.quaternion_f)[6:]
+        r20, r21, r22 = rotmat_entries(*est.quaternion)[6:]
         g0, g1, g2 = r20 * GRAVITY, r21 * GRAVITY, r22 * GRAVITY
         bgx, bgy, bgz = self.gyro_bias
         bax, bay, baz = self.accel_bias
@@ -167,15 +166,15 @@ class InertialTracker:
             return
         dt = min(max(est.t - last, 0.0), MAX_STEP_S * 2)
         # attitude: the small rotation (body frame) from ours to the estimate's
-        ex, ey, ez = _rotation_between(self.quaternion, est.quaternion_f)
+        ex, ey, ez = _rotation_between(self.quaternion, est.quaternion)
         k = ATTITUDE_GAIN * dt
-        self.quaternion = rotate_by_body_rates(self.quaternion, (ex, ey, ez), k)
+        self.quaternion = quat_integrate_body_rates(self.quaternion, (ex, ey, ez), k)
         kb = GYRO_BIAS_GAIN * dt
         bx, by, bz = self.gyro_bias
         self.gyro_bias = (bx - kb * ex, by - kb * ey, bz - kb * ez)
         # velocity and position, world frame; the accelerometer bias in the body
         vx, vy, vz = self.velocity
-        mx, my, mz = est.velocity_f
+        mx, my, mz = est.velocity
         dx, dy, dz = mx - vx, my - vy, mz - vz
         kv = VELOCITY_GAIN * dt
         self.velocity = (vx + kv * dx, vy + kv * dy, vz + kv * dz)
@@ -188,7 +187,7 @@ class InertialTracker:
             az - ka * (r02 * dx + r12 * dy + r22 * dz),
         )
         px, py, pz = self.position
-        ox, oy, oz = est.position_f
+        ox, oy, oz = est.position
         kp = POSITION_GAIN * dt
         self.position = (px + kp * (ox - px), py + kp * (oy - py), pz + kp * (oz - pz))
 

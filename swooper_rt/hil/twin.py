@@ -364,7 +364,7 @@ class Twin:
             battery_v=self.battery_voltage(),
             failsafe=False,
             link_ok=True,
-            attitude=np.array(quat_to_euler_zyx(wxyz(self._orn))),
+            attitude=quat_to_euler_zyx(wxyz(self._orn)),
         )
 
     def fc_info(self) -> dict[str, object]:

@@ -59,7 +59,7 @@ from swooper_rt.rotations import euler_zyx_to_quat, wrap_angle
 from swooper_rt.samples import ObjectEstimate, StateEstimate
 from swooper_rt.training.config import TrainingConfig, action_scaling, load_training_config
 from swooper_rt.training.env import SwoopVecEnv
-from swooper_rt.vecmath import vec3
+from swooper_rt.vecmath import quat4, vec3
 
 PHASES = (Phase.APPROACH, Phase.GRASP, Phase.LIFT, Phase.TERMINAL, Phase.ABORT)
 """``BatchMission`` phase codes 0..4 -> the runtime's phases."""
@@ -81,20 +81,18 @@ def estimate_from_observation(
     reads hover (the classical pilot does not use it)."""
     c, s = math.cos(yaw_des), math.sin(yaw_des)
     o = [float(x) for x in obs[:12]]
-    pos = np.array(
-        [p_des[0] + c * o[0] - s * o[1], p_des[1] + s * o[0] + c * o[1], p_des[2] + o[2]]
-    )
-    vel = np.array([c * o[6] - s * o[7], s * o[6] + c * o[7], o[8]])
+    px, py, pz = (float(x) for x in p_des)
+    pos = (px + c * o[0] - s * o[1], py + s * o[0] + c * o[1], pz + o[2])
+    vel = (c * o[6] - s * o[7], s * o[6] + c * o[7], o[8])
     yaw = wrap_angle(o[5] + float(yaw_des))
-    euler = np.array([o[3], o[4], yaw])
     return StateEstimate(
         t=t,
         position=pos,
         velocity=vel,
-        quaternion=euler_zyx_to_quat(o[3], o[4], yaw),
-        euler=euler,
-        omega=np.array(o[9:12]),
-        accel=np.array([0.0, 0.0, GRAVITY]),
+        quaternion=quat4(euler_zyx_to_quat(o[3], o[4], yaw)),
+        euler=(o[3], o[4], yaw),
+        omega=(o[9], o[10], o[11]),
+        accel=(0.0, 0.0, GRAVITY),
         mocap_age=0.0,
         imu_age=0.0,
         mocap_rate_hz=240.0,
@@ -135,7 +133,7 @@ class ExpertFleet:
             obj_pos = env.scene.pos[i].copy()
             oyaw = float(env.scene.yaw[i])
             obj = ObjectEstimate(
-                t, obj_pos, euler_zyx_to_quat(0.0, 0.0, oyaw), oyaw, 0.0, 0.0, True
+                t, vec3(obj_pos), quat4(euler_zyx_to_quat(0.0, 0.0, oyaw)), oyaw, 0.0, 0.0, True
             )
             mo = MissionOutput(
                 phase=PHASES[int(m.phase[i])],
