@@ -20,6 +20,7 @@ KEYS = (
     "tick_us_per_tick_median_p99", "machine_floor_us_p99", "tick_paced_us_p99",
     "machine_gaps_per_s_over_20us", "machine_gaps_per_s_over_50us", "machine_lost_percent",
     "machine_tick_hit_percent", "daemon_jitter_ms_p99", "daemon_compute_us_p99",
+    "wire_daemon_cpu_percent", "wire_compute_us_p99",
 )  # fmt: skip
 
 

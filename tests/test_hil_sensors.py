@@ -19,6 +19,7 @@ from swooper_rt.frames import GRAVITY
 from swooper_rt.hil.scenario import DropoutWindow, Scenario, find_scenario, load_scenario
 from swooper_rt.hil.scripted import ScriptedPilot
 from swooper_rt.hil.twin import Twin
+from swooper_rt.rotations import quat_to_rotmat
 from swooper_rt.samples import Inbox
 
 pytestmark = pytest.mark.hil
@@ -53,11 +54,30 @@ def test_imu_reads_zero_in_free_fall_and_gyro_is_body_frame() -> None:
                        imu_gyro_bias=0.0), scenario(), seed=1)  # fmt: skip
     twin.place_drone((0.0, -2.0, 4.0), yaw=1.0)
     twin.step_to(twin.physics_time + 0.2)
+    twin.imu_sample()  # a sample is the mean since the previous one: read over one step
+    twin.step_to(twin.physics_time + twin.dt)
     gyro, acc = twin.imu_sample()
     # only linear drag acts: |specific force| = c v / m along -v in the body frame
     drag = twin.airframe.drag_n_per_mps[2] * abs(twin.truth().velocity[2]) / twin.airframe.mass_kg
     assert acc == pytest.approx([0.0, 0.0, drag], abs=0.02)
     assert gyro == pytest.approx(np.zeros(3), abs=1e-6)
+    twin.close()
+
+
+def test_an_imu_sample_is_the_mean_since_the_previous_one() -> None:
+    """The velocity change and the rotation between two samples are what the physics did:
+    integrating the samples gives them back (a touchdown's one-step stop included)."""
+    twin = Twin(config(imu_accel_noise=0.0, imu_accel_bias=0.0, imu_gyro_noise=0.0,
+                       imu_gyro_bias=0.0), scenario(), seed=1)  # fmt: skip
+    twin.place_drone((0.0, 0.0, 0.4), yaw=0.3)
+    twin.imu_sample()
+    t0, v0 = twin.physics_time, twin.truth().velocity
+    twin.step_to(t0 + 0.5)  # falls onto the ground and stops there
+    _, acc = twin.imu_sample()
+    dt = twin.physics_time - t0
+    rot = quat_to_rotmat(twin.truth().quaternion)
+    felt = rot @ np.asarray(acc) - [0.0, 0.0, GRAVITY]
+    np.testing.assert_allclose(felt * dt, twin.truth().velocity - v0, atol=1e-6)
     twin.close()
 
 
