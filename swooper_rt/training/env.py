@@ -427,9 +427,8 @@ class SwoopVecEnv(VecEnv):
         self.ep_return += reward
         obs = self._obs(s)
         infos: list[dict[str, Any]] = [{} for _ in range(n)]
-        truncated = timeout & ~(crashed | success)
-        if self.task == "grasp" and self.cfg.grasp.bootstrap_mission_end:
-            truncated = done & ~crashed
+        truncated = episode_truncated(self.task, timeout, crashed, success, ended, done,
+                                      self.cfg.grasp.bootstrap_mission_end)  # fmt: skip
         finished = np.flatnonzero(done)
         sc = self.scene
         for i in finished:
@@ -481,6 +480,31 @@ class SwoopVecEnv(VecEnv):
         ended |= m.phase == ABORT
         ended |= (m.phase >= LIFT) & ~sc.attached
         return r
+
+
+def episode_truncated(
+    task: Task,
+    timeout: np.ndarray,
+    crashed: np.ndarray,
+    success: np.ndarray,
+    ended: np.ndarray,
+    done: np.ndarray,
+    bootstrap_mission_end: bool,
+) -> np.ndarray:
+    """Which finished episodes PPO bootstraps (``TimeLimit.truncated``: the value of the
+    last state is added) instead of treating as terminal; all (N,) bool.
+
+    A fly episode is cut by its time limit unless it crashed: its ``success`` is only the
+    final instant's label. (Made terminal, it forfeited the value of flying on, and PPO
+    learned to end every episode just outside ``d_dist_m`` or ``d_yaw_deg``: the 12 cm
+    position or 17-26 deg yaw offsets of stage 1, docs/training.md.) A grasp episode ends
+    for real when it crashes, completes the mission or the mission aborts; only the time
+    limit is a cut, unless ``bootstrap_mission_end`` bootstraps the mission's ends too."""
+    if task == "fly":
+        return timeout & ~crashed
+    if bootstrap_mission_end:
+        return done & ~crashed
+    return timeout & ~(crashed | success | ended)
 
 
 def _rotate_xy(off: np.ndarray, heading: np.ndarray) -> np.ndarray:
