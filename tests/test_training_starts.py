@@ -204,3 +204,16 @@ def test_mission_end_is_bootstrapped_only_when_asked(bootstrap: bool) -> None:
     assert done.tolist() == [True, False]
     assert infos[0]["abort_reason"] == "approach timeout" and not infos[0]["crash"]
     assert infos[0]["TimeLimit.truncated"] is bootstrap
+
+
+def test_a_fly_episode_ending_on_target_is_cut_by_its_time_limit_not_terminal() -> None:
+    """The final instant's success is a label: PPO must bootstrap the time limit whether the
+    drone ended on its target or not (terminal on success, stage 1 learned to end every
+    episode just outside the tolerance)."""
+    env = fly_env()
+    env.reset()
+    near = np.zeros((3, env.max_steps[0]), dtype=bool)
+    near[0, :] = True  # on target throughout: a success
+    infos = run_episode(env, near)
+    assert infos[0]["is_success"] and infos[0]["TimeLimit.truncated"]
+    assert not infos[1]["is_success"] and infos[1]["TimeLimit.truncated"]
