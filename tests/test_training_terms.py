@@ -140,6 +140,11 @@ def test_gripper_reward_hand_computed() -> None:
     r = gripper_reward(g, prev, done, W)
     # open before approach done: +2; open after: -2; closed after: +2; -0.5 after, moved 1.0
     np.testing.assert_allclose(r, [2.0, -2.0, 2.0, 4 * -0.5 * -0.5 - 5.0 * 1.0])
+    opening_only = dataclasses.replace(W, instruction_penalty_only=True, close_instruction=False)
+    r = gripper_reward(np.array([1.0, -1.0, 1.0, -1.0]), np.array([1.0, -1.0, 1.0, 1.0]),
+                       np.array([False, False, True, True]), opening_only)  # fmt: skip
+    # before the gate: open costs 0, closed -4; after it only the smoothness term is left
+    np.testing.assert_allclose(r, [0.0, -4.0, 0.0, -5.0 * 2.0])
 
 
 def test_yaw_curriculum_widens_only_on_reliable_windows() -> None:

@@ -74,6 +74,11 @@ class RewardConfig:
     it never pays, it only costs a gripper in the wrong state (false: the paper's term,
     which pays up to l6 / 2 per step for an open gripper before the approach gate, so
     hovering short of the object with the gripper open earned reward)."""
+    close_instruction: bool = True
+    """The instruction's second half, "closed once the approach is done" (false: it ends
+    at the approach gate, so after it only the grasp itself pays for closing; the gate is
+    ``mission.d_dist_m`` (10 cm) from the grasp point, where fingers closed at a slow
+    approach meet the object's back instead of its sides)."""
 
 
 @dataclass(frozen=True)

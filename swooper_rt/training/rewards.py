@@ -68,6 +68,8 @@ def gripper_reward(
     instruction = w.l6 * gripper * (0.5 - approach_done.astype(float))
     if w.instruction_penalty_only:
         instruction = instruction - 0.5 * w.l6
+    if not w.close_instruction:
+        instruction = np.where(approach_done, 0.0, instruction)
     return instruction - w.l7 * np.abs(gripper - prev_gripper)
 
 
