@@ -23,14 +23,16 @@ from swooper_rt.training.phases import GRASP, LIFT
 N = 8
 
 
-def grasp_env(l5: float = 10.0, objects: tuple[str, ...] | None = None) -> SwoopVecEnv:
+def grasp_env(
+    l5: float = 10.0, objects: tuple[str, ...] | None = None, hold_w: float = 0.0
+) -> SwoopVecEnv:
     cfg = load_training_config()
     g = dataclasses.replace(cfg.grasp, near_start_frac=0.0, objects=objects or cfg.grasp.objects)
     cfg = dataclasses.replace(
         cfg,
         grasp=g,
         randomization=dataclasses.replace(cfg.randomization, enabled=False),
-        reward=dataclasses.replace(cfg.reward, l5=l5),
+        reward=dataclasses.replace(cfg.reward, l5=l5, hold_w=hold_w),
     )
     return SwoopVecEnv(cfg, "grasp", n_envs=N, seed=3)
 
@@ -94,6 +96,24 @@ def test_grasp_reward_is_paid_when_the_mission_detects_the_grasp() -> None:
         assert detect - attach >= 4  # grasp_confirm_s 0.15 s at 30 Hz
         assert diff[attach] == pytest.approx(0.0, abs=1e-3)
     assert detections >= N // 2
+
+
+def test_holding_pays_hold_w_on_every_tick_the_fingers_hold_the_object() -> None:
+    """Two runs differing only in ``reward.hold_w``: the rewards differ by it exactly on the
+    ticks that end with the object in the fingers (it is the same flight: the reward does
+    not act on the expert)."""
+    foam = ("foam_block",)
+    a, b = fly(grasp_env(objects=foam), 150), fly(grasp_env(objects=foam, hold_w=0.5), 150)
+    held_ticks = 0
+    for i in range(N):
+        for k in range(len(a)):
+            if a[k]["done"][i]:
+                break  # its state after the tick is the next episode's
+            assert b[k]["attached_after"][i] == a[k]["attached_after"][i]
+            want = 0.5 if a[k]["attached_after"][i] else 0.0
+            held_ticks += bool(a[k]["attached_after"][i])
+            assert b[k]["r"][i] - a[k]["r"][i] == pytest.approx(want, abs=1e-4)
+    assert held_ticks > N * 10
 
 
 def _open_once_closed(env: SwoopVecEnv, act: np.ndarray) -> None:

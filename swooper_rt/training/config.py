@@ -59,6 +59,11 @@ class RewardConfig:
     episode than the grasp reward, and stage 2 unlearned its first grasps."""
     table_contact: float = rng(-2.0, -1000.0, 0.0)
     """Penalty per step on the table (``grasp.contact_ends_episode: false`` only)."""
+    hold_w: float = rng(0.0, 0.0, 100.0)
+    """Reward per step while the fingers hold the object (not in the paper; 0: off). The
+    mission's grasp detection wants the gripper closed on the object for
+    ``grasp_confirm_s``; exploration's noise closes the fingers for a step and reopens
+    them, so the detection's reward alone is found too rarely to teach holding."""
     grasp_speed_w: float = rng(0.0, 0.0, 10000.0)
     """Stage 2: reward per m/s of the drone's speed at the grasp event, up to
     ``grasp_speed_cap_mps`` (not in the paper; 0: off). Without it the PPO fine-tune of the

@@ -476,6 +476,7 @@ class SwoopVecEnv(VecEnv):
         r += phase_reward(lift_now, 3, w)
         r += grasp_speed_reward(grasp_now, sc.grasp_speed, w)
         r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
+        r += np.where(sc.attached, w.hold_w, 0.0)
         success |= (m.phase == TERMINAL) & sc.attached
         ended |= m.phase == ABORT
         ended |= (m.phase >= LIFT) & ~sc.attached
