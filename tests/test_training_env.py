@@ -179,3 +179,26 @@ def test_the_terminal_pose_is_given_in_the_hand_over_heading() -> None:
         assert abs(dyaw) < 1e-9
         checked += 1
     assert checked >= 16
+
+
+def test_the_close_instruction_starts_within_close_within_m_of_the_grasp_point() -> None:
+    """With ``reward.close_within_m`` the instruction says "closed" from the first tick the
+    drone is that near the grasp point, and stays so; the approach gate does not move it."""
+    env = grasp_env(objects=("foam_block",))
+    env.cfg = dataclasses.replace(
+        env.cfg, reward=dataclasses.replace(env.cfg.reward, close_within_m=0.03)
+    )
+    obs = env.reset()
+    fleet = ExpertFleet(env, pilot_kwargs={"settle_max_s": 0.3})
+    want = np.zeros(N, dtype=bool)
+    seen_gate_first = 0
+    for _ in range(120):
+        obs, _, done, _ = env.step_actions(fleet.act(obs))
+        if done.any():
+            break
+        near = np.linalg.norm(env.body.p - env.mission.grasp_point, axis=1) < 0.03
+        want |= near & (env.mission.phase <= GRASP)
+        np.testing.assert_array_equal(env.close_gate, want)
+        seen_gate_first += int((env.done_phase[:, 1] & ~want).sum())
+    assert want.sum() >= N // 2
+    assert seen_gate_first > 0  # the 10 cm approach gate came first and did not count

@@ -79,6 +79,12 @@ class RewardConfig:
     it never pays, it only costs a gripper in the wrong state (false: the paper's term,
     which pays up to l6 / 2 per step for an open gripper before the approach gate, so
     hovering short of the object with the gripper open earned reward)."""
+    close_within_m: float | None = None
+    """Where the instruction turns from "open" to "closed": once the drone has come within
+    this distance (m) of the grasp point (None: the paper's, the approach gate
+    ``mission.d_dist_m``, 10 cm). Not in the paper: fingers closed at the 10 cm gate meet
+    the object's back unless the drone is fast enough to cover the 10 cm in the servo's
+    0.1 s (measured: 72-92 % knocks at 0.1-0.3 m/s)."""
     close_instruction: bool = True
     """The instruction's second half, "closed once the approach is done" (false: it ends
     at the approach gate, so after it only the grasp itself pays for closing; the gate is

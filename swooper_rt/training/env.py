@@ -161,6 +161,8 @@ class SwoopVecEnv(VecEnv):
         self.width = np.ones(n)
         self.grip_target = np.ones(n)
         self.done_phase = np.zeros((n, 4), dtype=bool)
+        self.close_gate = np.zeros(n, dtype=bool)
+        """Where the gripper instruction says "closed" (``reward.close_within_m``)."""
         self.history = np.zeros((n, self.substeps, 12))
         self.max_steps = np.zeros(n, dtype=np.int64)
         self.near_steps = np.zeros(n, dtype=np.int64)
@@ -205,6 +207,7 @@ class SwoopVecEnv(VecEnv):
         self.prev_action[idx, 4] = 1.0
         self.width[idx] = self.grip_target[idx] = 1.0
         self.done_phase[idx] = False
+        self.close_gate[idx] = False
         self.max_steps[idx] = round(task.episode_s / self.period)
         heading = np.stack([np.cos(yaw0), np.sin(yaw0)], axis=1)
         if self.task == "fly":
@@ -475,7 +478,12 @@ class SwoopVecEnv(VecEnv):
         r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
         r += phase_reward(lift_now, 3, w)
         r += grasp_speed_reward(grasp_now, sc.grasp_speed, w)
-        r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.done_phase[:, 1], w)
+        if w.close_within_m is None:
+            self.close_gate = self.done_phase[:, 1]
+        else:
+            near = np.linalg.norm(self.body.p - m.grasp_point, axis=1) < w.close_within_m
+            self.close_gate = self.close_gate | (near & (m.phase <= GRASP))
+        r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.close_gate, w)
         r += np.where(sc.attached, w.hold_w, 0.0)
         success |= (m.phase == TERMINAL) & sc.attached
         ended |= m.phase == ABORT
