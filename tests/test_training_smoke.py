@@ -167,6 +167,20 @@ def test_gripper_log_std_resets_the_gripper_exploration_only(tmp_path) -> None:
     np.testing.assert_allclose(got[:4], before[:4], atol=0.05)
 
 
+def test_flight_log_std_resets_the_flight_exploration_only(tmp_path) -> None:
+    from swooper_rt.training.train import run_stage
+
+    cfg = tiny_config(tmp_path)
+    s1 = run_stage(cfg, "1", "fly", dataclasses.replace(TINY, log_std_init=-2.5),
+                   tmp_path / "s1", progress=False)  # fmt: skip
+    p2 = dataclasses.replace(TINY, total_steps=64 * 16, n_epochs=1, flight_log_std=-1.2)
+    model, _, _, _ = run_stage(cfg, "2", "grasp", p2, tmp_path / "s2", (s1[0], s1[1]), 0, False)
+    got = model.policy.log_std.detach().numpy()
+    before = s1[0].policy.log_std.detach().numpy()
+    np.testing.assert_allclose(got[:4], -1.2, atol=0.05)  # one small update after the reset
+    assert abs(got[4] - before[4]) < 0.05
+
+
 def test_learning_rate_falls_linearly_to_its_final_value(tmp_path) -> None:
     from swooper_rt.training.train import learning_rate_schedule, run_stage
 

@@ -209,6 +209,10 @@ class PpoConfig:
     """Log std of the gripper action at the start of the stage (None: the starting policy's,
     or ``log_std_init``). Stage 1 does not reward the gripper, its log std shrinks with the
     others (to -2.5), and stage 2 then kept the gripper half closed from the start."""
+    flight_log_std: float | None = rng(None, -5.0, 2.0)
+    """Log std of the four flight actions at the start of the stage (None: the starting
+    policy's, or ``log_std_init``; a stage that starts from another keeps that stage's
+    learned log std, about -3.7 after stage 1, too little to explore another way to fly)."""
     log_std_final: float | None = rng(None, -5.0, 2.0)
     """Cap on the policy's log std at the end of the stage (None: no cap). The cap falls
     linearly over the stage from ``log_std_init`` (or the starting policy's log std, if

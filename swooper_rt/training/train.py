@@ -299,6 +299,9 @@ def run_stage(
     if ppo_cfg.gripper_log_std is not None:
         with torch.no_grad():
             model.policy.log_std[ACT_DIM - 1] = ppo_cfg.gripper_log_std  # the gripper action
+    if ppo_cfg.flight_log_std is not None:
+        with torch.no_grad():
+            model.policy.log_std[: ACT_DIM - 1] = ppo_cfg.flight_log_std
     total = total_steps if total_steps is not None else ppo_cfg.total_steps
     cb = _callback_class()(
         name, out, total, step_offset, cfg.checkpoint_every_steps, progress,
