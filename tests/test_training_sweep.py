@@ -64,7 +64,11 @@ def test_shipped_fig4_sweep_is_the_papers_three_settings_over_five_seeds() -> No
     assert settings["no_phase"].config == dataclasses.replace(
         shipped, reward=dataclasses.replace(shipped.reward, phase_rewards=False)
     )
-    assert settings["swooper"].config == shipped == settings["tfs"].config
+    assert settings["swooper"].config == shipped
+    # training from scratch widens the object's yaw range with its own curriculum
+    assert settings["tfs"].config == dataclasses.replace(
+        shipped, grasp=dataclasses.replace(shipped.grasp, yaw_curriculum=True)
+    )
 
 
 def test_overrides_dotted_or_nested_set_the_key_and_nothing_else() -> None:

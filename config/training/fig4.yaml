@@ -10,8 +10,9 @@ settings:
     stage: both
     config: swooper.yaml
   - name: tfs        # training from scratch: one stage, combined reward and the curriculum
-    stage: scratch
-    config: swooper.yaml
+    stage: scratch   # (the object's yaw range widened as missions succeed); the same
+    config: swooper.yaml   # 11 M steps as the two stages together
+    overrides: {grasp.yaw_curriculum: true}
   - name: no_phase   # the r_phase ablation: stage 2 without phase rewards
     stage: both
     config: swooper.yaml
