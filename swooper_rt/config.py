@@ -195,6 +195,10 @@ class EstimationConfig:
     source time plus that minimum instead of by arrival. After a stall of the process or a
     Wi-Fi hiccup the queued poses arrive within a millisecond; dated by arrival, poses a few
     cm apart would be fused microseconds apart: tens of m/s of velocity."""
+    rotor_drag_per_s: float = rng(0.25, 0.0, 5.0)
+    """Rotor drag over mass on body x/y (1/s; the Swooper airframe: 0.15 N s/m / 0.598 kg):
+    the inertial tracker's drag velocity through a mocap loss until flight has taught it the
+    drag (estimation/drag.py); 0: none until learned."""
     clock_offset_drift: float = rng(0.001, 0.0, 0.1)
     """How fast (s per s of source time) that running minimum may rise: room for the drift
     between the mocap clock and the runtime's (ppm), far too slow to absorb a backlog."""

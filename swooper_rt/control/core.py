@@ -179,7 +179,7 @@ class FlightCore:
         self.estimator = Estimator(
             cfg.estimation, cfg.drivers.mocap.drone_body, cfg.drivers.mocap.object_body
         )
-        self.inertial = InertialTracker()
+        self.inertial = InertialTracker(cfg.estimation.rotor_drag_per_s)
         self.mission = Mission(
             cfg.mission, auto=auto, airspace=Airspace.of(cfg.mission, cfg.safety)
         )

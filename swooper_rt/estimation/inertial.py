@@ -16,6 +16,10 @@ horizontal, which the inertial velocity cannot see, and the drone drifted at up 
 a second. The gyro bias (0.005 rad/s here) tilts the attitude further after the loss, the
 accelerometer's bias shifts the velocity: both are calibrated at rest on the ground
 (running means: the body is still, its attitude is mocap's) and refined in tracked flight.
+What attitude error is left after a swoop (10-20 mrad) still drifted the velocity by
+0.3-0.7 m/s over a blind descent; through a loss the body-horizontal velocity is therefore
+pulled toward the one rotor drag shows in the accelerometer (estimation/drag.py), which does
+not drift.
 
 World frame z up, body FLU, SI; quaternions ``(w, x, y, z)`` body -> world.
 """
@@ -26,6 +30,7 @@ import math
 from typing import Final
 
 from swooper_rt.estimates import Quat, Vec3
+from swooper_rt.estimation.drag import DragModel
 from swooper_rt.frames import GRAVITY
 from swooper_rt.rotations import quat_integrate_body_rates, rotmat_entries
 from swooper_rt.samples import ImuSample, StateEstimate
@@ -54,6 +59,8 @@ POSITION_GAIN: Final = 2.0
 """1/s: pull of the position toward the estimate's."""
 REST_MIN_WEIGHT: Final = 0.005
 """Per-sample weight of the at-rest running means once they hold 200 samples."""
+DRAG_GAIN: Final = 2.0
+"""1/s: pull of the dead-reckoned body-horizontal velocity toward the one rotor drag says."""
 
 
 class InertialTracker:
@@ -61,7 +68,7 @@ class InertialTracker:
     samples; read :attr:`quaternion`, :attr:`velocity` (m/s, world) and :attr:`position`
     (m, world)."""
 
-    def __init__(self) -> None:
+    def __init__(self, rotor_drag_per_s: float = 0.0) -> None:
         self.quaternion: Quat = (1.0, 0.0, 0.0, 0.0)
         self.velocity: Vec3 = (0.0, 0.0, 0.0)
         self.position: Vec3 = (0.0, 0.0, 0.0)
@@ -72,6 +79,11 @@ class InertialTracker:
         self.impact = False
         """An upward acceleration spike among the last tick's samples."""
         self.initialised = False
+        self.drag = DragModel(rotor_drag_per_s)
+        """Rotor drag, learned in tracked flight: a velocity measurement through a loss."""
+        self.rest_accel_bias: Vec3 = (0.0, 0.0, 0.0)
+        """The accelerometer bias as last calibrated at rest (m/s^2, body FLU): the sensor's
+        own, where :attr:`accel_bias` also absorbs attitude error in flight."""
         self._t = -math.inf
         self._t_pull: float | None = None
         self._rest_samples = 0
@@ -85,8 +97,9 @@ class InertialTracker:
                 return
             self._reset_to(est)
         self.impact = False
+        aided = not fresh
         for s in imu:
-            self._integrate(s)
+            self._integrate(s, aided)
         if not fresh:
             self._t_pull = None
             return
@@ -94,6 +107,8 @@ class InertialTracker:
         if grounded and math.sqrt(vx * vx + vy * vy + vz * vz) < STILL_MPS:
             self._calibrate_at_rest(imu, est)
         else:
+            if not grounded:
+                self.drag.learn(imu, est)
             self._pull(est)
 
     def height_above(self, z: float) -> float:
@@ -109,7 +124,9 @@ class InertialTracker:
         self._t = est.t
         self.initialised = True
 
-    def _integrate(self, s: ImuSample) -> None:
+    def _integrate(self, s: ImuSample, aided: bool) -> None:
+        """Advance by one sample; ``aided``: correct the body-horizontal velocity toward
+        the rotor drag's (mocap lost)."""
         t = s.t
         if t <= self._t:
             return
@@ -128,8 +145,20 @@ class InertialTracker:
         wz = r20 * fx + r21 * fy + r22 * fz - GRAVITY
         vx, vy, vz = self.velocity
         px, py, pz = self.position
-        self.velocity = (vx + wx * dt, vy + wy * dt, vz + wz * dt)
         self.position = (px + vx * dt, py + vy * dt, pz + vz * dt)
+        vx, vy, vz = vx + wx * dt, vy + wy * dt, vz + wz * dt
+        drag = self.drag.velocity(s, self.rest_accel_bias) if aided else None
+        if drag is not None:
+            # the body x, y components of the velocity, pulled toward drag's; world again
+            k = DRAG_GAIN * dt
+            ex = k * (drag[0] - (r00 * vx + r10 * vy + r20 * vz))
+            ey = k * (drag[1] - (r01 * vx + r11 * vy + r21 * vz))
+            vx, vy, vz = (
+                vx + r00 * ex + r01 * ey,
+                vy + r10 * ex + r11 * ey,
+                vz + r20 * ex + r21 * ey,
+            )
+        self.velocity = (vx, vy, vz)
         if wz > IMPACT_MPS2:
             self.impact = True
 
@@ -156,7 +185,7 @@ class InertialTracker:
             bay += k * (fy - g1 - bay)
             baz += k * (fz - g2 - baz)
         self.gyro_bias = (bgx, bgy, bgz)
-        self.accel_bias = (bax, bay, baz)
+        self.accel_bias = self.rest_accel_bias = (bax, bay, baz)
 
     def _pull(self, est: StateEstimate) -> None:
         """Tracked flight: move toward the estimate by the gains times the time since the
