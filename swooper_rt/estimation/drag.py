@@ -13,9 +13,10 @@ bias calibrated at rest for ``c``: a loss early in a flight (the first swoop jus
 not taught the fit anything yet.
 
 Why (docs/reliability.md): through a mocap loss the dead-reckoned velocity drifts by the
-attitude error times g (10-20 mrad after a swoop: 0.1-0.2 m/s^2), 0.3-0.7 m/s within the 4 s
-of a blind descent, and the drone drifted into the table. The drag measurement does not
-drift: its error is the offset's error over ``k`` and the noise, averaged.
+attitude error times g (10-20 mrad after a swoop: 0.1-0.2 m/s^2), 0.3-0.8 m/s (up to 1.7)
+within the 4-6 s of a blind descent, and the drone drifted into the table. The drag
+measurement does not drift: its error is the offset's error over ``k`` and the noise,
+averaged.
 
 Body FLU, SI.
 """
@@ -33,17 +34,18 @@ MEMORY_S: Final = 30.0
 """Time constant of the least squares' forgetting (s)."""
 MAX_RELATIVE_ERROR: Final = 0.2
 """The drag counts as learned once its standard error (from the fit's own residuals) is
-below this fraction of it: hovering alone cannot tell the drag from the offsets, the first
-half second of a swoop can."""
+below this fraction of it: hovering alone cannot tell the drag from the offsets; in the
+twin the first swoop's approach and grasp do."""
 MIN_DRAG_PER_S: Final = 0.05
 """Smallest drag over mass taken as learned (1/s); below it the velocity is not observable."""
 MAX_DRAG_PER_S: Final = 3.0
 """Largest drag over mass taken as plausible (1/s)."""
 CALM_RADPS: Final = 0.5
-"""Body rates above this (rad/s) leave a sample out, in learning and in use: the
-accelerometer sits off the centre of mass, and turning it measures the lever arm's
-acceleration too (in the twin's swoops the fit's residual is 0.05 m/s^2 on calm ticks,
-0.18 m/s^2 over all of them, most of it while pitching into and out of a swoop)."""
+"""Body rates above this (rad/s) leave a sample out, in learning and in use: turning, the
+horizontal specific force is more than drag (an accelerometer off the centre of mass sees
+the lever arm's acceleration; a sample's mean over its interval mixes attitudes). In the
+twin's swoops the fit's residual is 0.05 m/s^2 on calm ticks, 0.18 m/s^2 over all of them,
+most of it while pitching into and out of a swoop."""
 
 
 class _AxisSums:
