@@ -37,7 +37,6 @@ drivers:
 
 estimation:
   position_noise_m: 0.0005    # Vicon-class mocap; raise for noisier systems
-  accel_noise_mps2: 2.0       # KF white-acceleration density: lower = smoother, more lag
 
 rates:
   rates_type: ACTUAL

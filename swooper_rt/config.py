@@ -168,9 +168,6 @@ class EstimationConfig:
     max_position_jump_m: float = rng(0.25, 0.001, 10.0)
     max_speed_mps: float = rng(8.0, 0.1, 50.0)
     position_noise_m: float = rng(0.002, 1e-5, 1.0)
-    accel_noise_mps2: float = rng(8.0, 1e-3, 200.0)
-    """Kalman process noise: white acceleration spectral density (m/s^2 / sqrt(Hz))."""
-    object_tilt_limit_deg: float = rng(30.0, 1.0, 90.0)
     initial_velocity_std_mps: float = rng(1.0, 0.001, 50.0)
     """Kalman prior on velocity at (re-)initialisation (1 sigma, m/s)."""
     quaternion_norm_tolerance: float = rng(0.01, 1e-6, 0.5)
@@ -180,11 +177,12 @@ class EstimationConfig:
     rate_window_s: float = rng(1.0, 0.05, 30.0)
     """Sliding window (runtime clock, s) over which the mocap rate is measured."""
     propagate_attitude_with_gyro: bool = True
-    imu_aided: bool = True
-    """Drive the Kalman prediction with the IMU's specific force (rotated to world, minus g)."""
-    aided_accel_noise_mps2: float = rng(0.5, 1e-3, 200.0)
-    """Process noise when IMU-aided: accelerometer noise, bias and attitude error."""
     """Rotate the last mocap attitude forward with the latest gyro up to the estimate time."""
+    aided_accel_noise_mps2: float = rng(0.5, 1e-3, 200.0)
+    """Kalman process noise, white acceleration spectral density (m/s^2 / sqrt(Hz)), around
+    the prediction driven by the IMU's specific force (rotated to world, minus g):
+    accelerometer noise, bias and attitude error. Without a fresh IMU sample the prediction
+    is constant velocity with the same noise."""
     max_gyro_radps: float = rng(40.0, 1.0, 200.0)
     """IMU samples with a gyro axis beyond this magnitude are rejected (rad/s)."""
     max_accel_mps2: float = rng(320.0, 10.0, 2000.0)

@@ -40,7 +40,7 @@ def rejected(est: Estimator, source: str = "drone") -> dict[str, int]:
 
 
 def test_clean_track_is_all_accepted_and_velocity_follows_truth() -> None:
-    est = Estimator(EstimationConfig(accel_noise_mps2=1.0), "drone", "box")
+    est = Estimator(EstimationConfig(), "drone", "box")
     g = np.random.default_rng(0)
     v = np.array([0.5, -0.2, 0.1])
     for k in range(600):
@@ -202,7 +202,7 @@ def test_ages_freshness_and_validity() -> None:
 
 
 def test_extrapolation_is_capped_at_the_mocap_timeout() -> None:
-    cfg = EstimationConfig(accel_noise_mps2=1.0)
+    cfg = EstimationConfig()
     est = Estimator(cfg, "drone", "box")
     for k in range(300):
         est.add_mocap(pose(k * DT, [k * DT, 0, 1]))

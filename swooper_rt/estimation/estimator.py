@@ -75,8 +75,9 @@ class Estimator:
         self.cfg = cfg
         self.drone_body = drone_body
         self.object_body = object_body
-        q = cfg.aided_accel_noise_mps2 if cfg.imu_aided else cfg.accel_noise_mps2
-        self.kf = ConstantVelocityKF(q, cfg.position_noise_m, cfg.initial_velocity_std_mps)
+        self.kf = ConstantVelocityKF(
+            cfg.aided_accel_noise_mps2, cfg.position_noise_m, cfg.initial_velocity_std_mps
+        )
         self._counts: dict[str, int] = dict.fromkeys(stats_keys(), 0)
         self._rate = gates.RateMonitor(cfg.rate_window_s, cfg.mocap_rate_max_hz)
         self._drone_run = gates.ConsistencyTracker(
@@ -263,7 +264,7 @@ class Estimator:
 
     def _world_accel(self, t: float) -> tuple[float, ...] | None:
         """Acceleration input (m/s^2, world) from the latest fresh IMU sample, or None."""
-        if not self.cfg.imu_aided or t - self._imu.t > self.cfg.imu_timeout_s:
+        if t - self._imu.t > self.cfg.imu_timeout_s:
             return None
         w, x, y, z = self._drone.quaternion
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = rotmat_entries(w, x, y, z)
