@@ -291,7 +291,6 @@ class SafetyConfig:
 class OteConfig:
     hover_throttle: float = rng(0.30, 0.02, 0.95)
     """Initial mixer throttle (0..1) that holds hover; k0 = g / hover_throttle."""
-    forgetting: float = rng(0.998, 0.9, 1.0)
     delay_s: float = rng(0.04, 0.0, 0.5)
     """Command-to-acceleration delay used to pair commands with measurements."""
     gain_min_frac: float = rng(0.6, 0.1, 1.0)
@@ -299,8 +298,8 @@ class OteConfig:
     """Bounds of the estimated gain as fractions of the initial gain."""
     outlier_mps2: float = rng(4.0, 0.1, 100.0)
     min_throttle_update: float = rng(0.1, 0.0, 1.0)
-    forgetting_time_s: float = rng(1.0, 0.0, 60.0)
-    """Forgetting as a time constant: rho = exp(-dt / T) per update; 0 uses ``forgetting``."""
+    forgetting_time_s: float = rng(1.0, 0.01, 60.0)
+    """The estimator's memory as a time constant T (s): rho = exp(-dt / T) per update."""
     thrust_curve_quadratic: float = rng(0.0, 0.0, 1.0)
     """Model a = k * ((1-q) m + q m^2), m = idle + (1-idle) u; q = 0 affine, q = 1 thrust ~ m^2."""
     motor_idle: float = rng(0.055, 0.0, 0.5)

@@ -64,6 +64,13 @@ def test_range_and_enum(tmp_path: Path) -> None:
         load_config(p)
 
 
+def test_the_throttle_estimator_needs_a_memory(tmp_path: Path) -> None:
+    """rho = exp(-dt / forgetting_time_s): a zero time constant is refused, not divided by."""
+    p = write(tmp_path, "x.yaml", "ote:\n  forgetting_time_s: 0\n")
+    with pytest.raises(ConfigError, match=r"ote.forgetting_time_s: expected a value in \[0.01,"):
+        load_config(p)
+
+
 def test_bool_is_not_a_number(tmp_path: Path) -> None:
     p = write(tmp_path, "x.yaml", "mission:\n  d_dist_m: true\n")
     with pytest.raises(ConfigError, match="expected a number, got true"):

@@ -88,7 +88,6 @@ class ThrottleEstimator:
         self._recovery_s = cfg.recovery_s
         self._min_valid_updates = cfg.min_valid_updates
         self._forgetting_time_s = cfg.forgetting_time_s
-        self._forgetting_factor = cfg.forgetting
         # commands sent: times (s) and throttles, oldest first, at most 2 x _COMMAND_BUFFER
         self._cmd_t: list[float] = []
         self._cmd_u: list[float] = []
@@ -228,8 +227,6 @@ class ThrottleEstimator:
 
     def _forgetting(self, t: float) -> float:
         tau = self._forgetting_time_s
-        if tau <= 0.0:
-            return self._forgetting_factor
         if self._last_update_t is None:
             return 1.0
         dt = min(max(t - self._last_update_t, 0.0), tau)
