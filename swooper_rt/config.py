@@ -154,8 +154,6 @@ class RateProfileConfig:
     min_check_us: int = rng(1050, 750, 2250)
     """Betaflight ``min_check`` (CLI range 750..2250; flown only within 886..1999, see
     :mod:`swooper_rt.betaflight.throttle`)."""
-    max_check_us: int = rng(1900, 750, 2250)
-    """Betaflight ``max_check`` (CLI range 750..2250)."""
 
 
 @dataclass(frozen=True)
