@@ -22,9 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-KIB = 1024
-MIB = 1024 * 1024
-
 
 class FileRefused(ValueError):
     """A file that is not read: wrong type, too large, malformed. One line, names the file."""

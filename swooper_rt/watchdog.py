@@ -170,7 +170,6 @@ class Watchdog:
             timeout_s = watchdog_timeout_s()
         self.timeout_s = timeout_s if self.notifier.enabled else None
         self.clock = clock
-        self.kicks_sent = 0
         self._last: float | None = None
 
     @classmethod
@@ -210,5 +209,4 @@ class Watchdog:
         if not self.notifier.watchdog():
             return False
         self._last = now
-        self.kicks_sent += 1
         return True

@@ -742,11 +742,6 @@ def _days_from_civil(year: int, month: int, day: int) -> int:
     return era * 146097 + doe - 719468
 
 
-def encode_set_arming_disabled(disable: bool, disable_runaway_takeoff: bool = False) -> bytes:
-    """MSP_SET_ARMING_DISABLED payload."""
-    return bytes((int(disable), int(disable_runaway_takeoff)))
-
-
 @dataclass(frozen=True, slots=True)
 class ModeRange:
     """One mode activation range: box ``permanent_id`` active while AUX ``aux_index`` is in range.

@@ -52,11 +52,9 @@ STATE_PORT = 9003
 RC_PORT = 9004
 SITL_ACC_1G_LSB = 256.0
 """The SITL's virtual accelerometer scale (real sensors are typically 2048)."""
-SITL_GYRO_LSB_PER_DPS_IN = 16.4
-"""The SITL scales simulator rates by 16.4 LSB/(deg/s) on input but reports RAW_IMU as if it
-were the 2000 dps scale (16.384), a 0.1 % difference."""
+# The SITL scales simulator rates by 16.4 LSB/(deg/s) on input but reports RAW_IMU as if it
+# were the 2000 dps scale (16.384, the links' default gyro_lsb_per_dps): a 0.1 % difference.
 STATE_FORMAT = struct.Struct("<d3d3d4d3d3dd")
-RC_FORMAT = struct.Struct("<d16H")
 MOTOR_FORMAT = struct.Struct("<4f")
 CLOCK_STEP_S = 0.025
 """Timestamp step per state packet (s): above the SITL's 20 ms sim-rate window."""
@@ -568,13 +566,6 @@ def pack_state(t: float, s: SimState) -> bytes:
         *(float(v) for v in s.position),
         s.pressure_pa,
     )
-
-
-def pack_rc(t: float, channels_us: Sequence[int]) -> bytes:
-    """An RC packet for UDP 9004 (only used when the SITL's receiver is the UDP one)."""
-    ch = [int(c) for c in channels_us][:16]
-    ch += [1500] * (16 - len(ch))
-    return RC_FORMAT.pack(t, *ch)
 
 
 def motors_in_betaflight_order(packet: Sequence[float]) -> tuple[float, float, float, float]:

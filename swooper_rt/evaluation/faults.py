@@ -185,10 +185,6 @@ def load_campaign(path: str | Path) -> Campaign:
     return Campaign(scenario, faults, trials, str(path.resolve()))
 
 
-def is_campaign_file(path: Path) -> bool:
-    return path.is_file() and "faults" in _read_yaml(path, path.name)
-
-
 # --------------------------------------------------------------------------- wrappers
 
 
@@ -403,8 +399,3 @@ def end_state(result: dict[str, Any], killed: bool = False) -> str:
     if _any(events, "-> BLIND_DESCENT"):
         return "descended"
     return "landed"
-
-
-def uncontrolled_crash(result: dict[str, Any], killed: bool = False) -> bool:
-    """An impact above the crash speed that no kill caused."""
-    return end_state(result, killed) == "crashed"

@@ -51,7 +51,6 @@ STATUS_TOPIC = b"status"
 
 CommandName = Literal["arm", "takeoff", "grasp", "abort", "land", "disarm", "kill", "status"]
 COMMANDS: tuple[str, ...] = get_args(CommandName)
-REPLY_KEYS = ("v", "id", "cmd", "accepted", "reason", "phase")
 
 _ID_PATTERN = re.compile(r"[A-Za-z0-9_.:\-]{1,64}")
 _REQUEST_KEYS = frozenset({"v", "id", "cmd", "t", "target"})

@@ -113,11 +113,6 @@ class Airframe:
         return self.max_thrust_per_motor_n / (w * w)
 
     @property
-    def torque_constant(self) -> float:
-        """k_m in N m/(rad/s)^2 (rotor drag torque constant)."""
-        return self.thrust_constant * self.torque_per_thrust_m
-
-    @property
     def motor_offset_m(self) -> float:
         """x and y distance of each motor from the body centre (QUADX: arm / sqrt 2)."""
         return self.arm_length_m / math.sqrt(2.0)

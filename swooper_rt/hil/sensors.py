@@ -23,13 +23,6 @@ import numpy as np
 from swooper_rt.hil.scenario import DropoutWindow
 
 
-def specific_force_body(
-    accel_world: np.ndarray, r_body_to_world: np.ndarray, g: float
-) -> np.ndarray:
-    """What an accelerometer reads (m/s^2, body): R^T (a - g_vec) with g_vec = (0, 0, -g)."""
-    return r_body_to_world.T @ (accel_world + np.array([0.0, 0.0, g]))
-
-
 @dataclass
 class MocapModel:
     """Noise, latency and dropouts of the motion-capture system."""

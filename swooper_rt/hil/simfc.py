@@ -99,7 +99,7 @@ class SimFc:
     """The simulated FC. Call :meth:`push_rc` with frames, :meth:`step` every physics step.
 
     The per-step path works on plain floats (it runs at the physics rate);
-    :attr:`motor`, :attr:`iterm` and :attr:`pid_out` are exposed as arrays.
+    :attr:`motor` and :attr:`iterm` are exposed as arrays.
     """
 
     def __init__(
@@ -137,7 +137,6 @@ class SimFc:
         self._iterm = [0.0, 0.0, 0.0]
         self._motor = [0.0, 0.0, 0.0, 0.0]
         self._motor_cmd = [0.0, 0.0, 0.0, 0.0]
-        self._pid = [0.0, 0.0, 0.0]
         self._prev_gyro: Sequence[float] | None = None
         self._alpha_dt = (0.0, 0.0)
         self.tilt = 0.0
@@ -148,18 +147,8 @@ class SimFc:
         return np.array(self._motor)
 
     @property
-    def motor_cmd(self) -> np.ndarray:
-        """Motor outputs (4,) the mixer asks for, before the lag."""
-        return np.array(self._motor_cmd)
-
-    @property
     def iterm(self) -> np.ndarray:
         return np.array(self._iterm)
-
-    @property
-    def pid_out(self) -> np.ndarray:
-        """Last PID sum (3,) per axis roll, pitch, yaw, as a fraction of the motor range."""
-        return np.array(self._pid)
 
     # ------------------------------------------------------------------ inputs
 
@@ -236,7 +225,6 @@ class SimFc:
         self._prev_gyro = gyro
         if not self.armed:
             self._iterm = [0.0, 0.0, 0.0]
-            self._pid = [0.0, 0.0, 0.0]
             self._motor_cmd = [0.0, 0.0, 0.0, 0.0]
         else:
             self._motor_cmd = self._armed_motor_commands(dt, gyro, prev)
@@ -270,7 +258,6 @@ class SimFc:
         if not self.airmode_active:
             scale = min(1.0, throttle / 0.5)
             pid = [v * scale for v in pid]
-        self._pid = pid
         idle = self._idle
         demand = mix_motors(throttle, pid, self._mix, self.airmode_active)
         return [idle + (1.0 - idle) * v for v in demand]

@@ -171,7 +171,6 @@ class Twin:
         self.gripper_width = self.gripper_target
         w.reset_finger_opening(self.opening_m(self.gripper_width))
         self._attach_opening = 0.0
-        self.attach_count = 0
         self._finger_depth = gr.mount_offset_m + gr.finger_length_m
         o = scenario.obj
         self._obj_reach = 0.5 * math.sqrt(sum(s * s for s in o.size_m)) + NEAR_MARGIN_M
@@ -312,7 +311,6 @@ class Twin:
             if left and right:
                 w.attach_object()
                 self._attach_opening = w.finger_opening()
-                self.attach_count += 1
                 m.add(
                     t,
                     "grasp",

@@ -126,9 +126,6 @@ class MocapPublisher:
                     self.published += 1
             self.k += 1
 
-    def next_due(self) -> float:
-        return self._twin.mocap.delivery_time(self.k)
-
     def close(self) -> None:
         self._sock.close(linger=0)
         self._ctx.term()

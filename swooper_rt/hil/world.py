@@ -99,9 +99,6 @@ class World:
         self.table = self._make_table()
         self.obj = self._make_object()
         self.drone = self._make_drone(mass_factor)
-        self.drone_mass = mass_factor * airframe.mass_kg
-        g = airframe.gripper
-        self.finger_z = -(g.mount_offset_m + g.finger_length_m / 2.0)
         self._motor_pos = [
             (sx * airframe.motor_offset_m, sy * airframe.motor_offset_m, 0.0)
             for sx, sy in MOTOR_POS_SIGNS
@@ -249,9 +246,6 @@ class World:
         """(position, quaternion xyzw) of the object, world frame."""
         return p.getBasePositionAndOrientation(self.obj, physicsClientId=self.cid)
 
-    def object_velocity(self) -> tuple[tuple, tuple]:
-        return p.getBaseVelocity(self.obj, physicsClientId=self.cid)
-
     def set_drone_pose(
         self, position: tuple[float, float, float], quat_xyzw: tuple[float, ...]
     ) -> None:
@@ -292,9 +286,6 @@ class World:
     def drone_contacts(self) -> list[tuple]:
         """pybullet contact points with the drone as body A (linkA, bodyB, normalOnB, ...)."""
         return p.getContactPoints(bodyA=self.drone, physicsClientId=self.cid)
-
-    def object_contacts(self) -> list[tuple]:
-        return p.getContactPoints(bodyA=self.obj, physicsClientId=self.cid)
 
     @property
     def object_attached(self) -> bool:
