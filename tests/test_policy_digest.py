@@ -1,9 +1,9 @@
 """One digest over everything that shapes a policy's behaviour, shown by ``check``.
 
-The digest used to cover the weights only: ten times the rate scale in the manifest still
-loaded ("policy ok", same hash) and tilted the drone to 75 deg. Every behaviour key of the
-manifest is now inside it; a rate other than the config's is refused; the shipped files
-carry the new digest, written by tools/redigest_policy.py (never by hand).
+A digest of the weights alone would let ten times the rate scale in the manifest load
+("policy ok", same hash) and tilt the drone to 75 deg. Every behaviour key of the manifest
+is inside it; a rate other than the config's is refused; the shipped files carry the
+digest, written by tools/redigest_policy.py (never by hand).
 """
 
 from __future__ import annotations

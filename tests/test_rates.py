@@ -271,7 +271,7 @@ def test_throttle_out_of_range_is_clamped_and_flagged() -> None:
 @pytest.mark.parametrize("min_check", [886, 900, 999, 1000, 1001, 1050, 1500, 1999])
 def test_throttle_low_is_below_min_check_for_every_flyable_min_check(min_check: int) -> None:
     """Betaflight arms only while the channel is below min_check; zero throttle is sent there,
-    and every flyable min_check builds a curve (885..999 used to raise)."""
+    and every flyable min_check builds a curve (886..999 too)."""
     curve = ThrottleCurve(min_check_us=min_check)
     us, clamped = curve.us_from_throttle(0.0)
     assert us == curve.low_us < min_check and not clamped

@@ -112,7 +112,7 @@ def test_frames_are_valid_and_aux_values_outside_the_range_are_refused() -> None
 
 
 def test_hover_with_rc_rate_zero_encodes() -> None:
-    """``AxisRates("ACTUAL", 0, 0, 67)`` used to divide by zero on a zero rate command."""
+    """``AxisRates("ACTUAL", 0, 0, 67)`` encodes a zero rate command (no division by zero)."""
     profile = RateProfileConfig(rc_rate=(0, 0, 0))
     enc = encoder(profile)
     ch = enc.encode(0.4, np.zeros(3), armed=True)

@@ -6,8 +6,8 @@ limit, truncated to an int16) over MSP_DEBUG. Each profile is set with the CLI a
 firmware restarted; then RC frames go in over MSP_SET_RAW_RC and the reported rates are
 compared with :mod:`swooper_rt.betaflight.rates` at the same channel values, and the
 encoder's choice for a command is compared with its two neighbours as the firmware rates
-them. Profiles cover the corners where rounding the stick used to pick the wrong µs (the
-rate limit, the super-factor floor) and rc_rate 0. Needs the ``sitl`` extra.
+them. Profiles cover the corners where rounding the stick picks the wrong µs (the rate
+limit, the super-factor floor) and rc_rate 0. Needs the ``sitl`` extra.
 """
 
 from __future__ import annotations

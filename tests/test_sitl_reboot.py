@@ -115,8 +115,8 @@ def test_a_failing_script_ends_the_flight_and_is_raised(fake_sitl: list[FakeSess
 
 
 def test_a_firmware_that_exits_at_boot_is_reported_at_once(tmp_path: Path) -> None:
-    """Not after the whole MSP wait (a crashed SITL used to cost 20 s and say only that
-    nothing listened)."""
+    """Not after the whole MSP wait (20 s, and then it would say only that nothing
+    listened)."""
     stand_in = tmp_path / "sitl"
     stand_in.write_text("#!/bin/sh\necho '[system]Init...'\nkill -SEGV $$\n")
     stand_in.chmod(0o755)

@@ -228,7 +228,7 @@ def test_second_sigterm_of_realtime_hil_stops_at_once_with_the_summary(tmp_path:
 
 @pytest.mark.slow
 def test_sigterm_with_curve_keys_exits_0_with_the_summary(tmp_path: Path) -> None:
-    """The deployment's link (CURVE on) used to end every stop in EBADF from select()."""
+    """With the deployment's link (CURVE on) a stop ends cleanly, not in EBADF from select()."""
     from swooper_rt.ground.keys import create_keypair
 
     keys = tmp_path / "keys"
