@@ -7,8 +7,11 @@
 - :mod:`~swooper_rt.betaflight.throttle`: the throttle channel <-> mixer throttle curve;
 - :mod:`~swooper_rt.betaflight.rc`: collective throttle + FLU body rates <-> RC channels (the
   command side's axes and signs), the channel map;
+- :mod:`~swooper_rt.betaflight.transport`: MSP requests over a serial device or socket, one in
+  flight at a time;
 - :mod:`~swooper_rt.betaflight.link`: :class:`~swooper_rt.betaflight.link.BetaflightLink`,
-  the flight-controller driver over MSP (the sensor side's units and signs);
+  the flight-controller driver over MSP (handshake, scheduler; the sensor side's units and
+  signs);
 - :mod:`~swooper_rt.betaflight.sitl`: the real 4.6 firmware as SITL (process, host lock,
   UDP state bridge, provisioning).
 

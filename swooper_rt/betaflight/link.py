@@ -1,13 +1,8 @@
 """The Betaflight flight-controller link over MSP (serial device or ``socket://host:port``).
 
-:class:`BetaflightLink` implements :class:`~swooper_rt.drivers.base.FlightController`.
-Transport: pyserial-asyncio-fast (``create_serial_connection``), so the serial
-device (or the SITL's TCP socket) is watched by the event loop itself; no
-reader thread, no executor hop per frame, and a pty works as well as a UART.
-
-The FC handles one MSP command per serial-task run, so the link never has more
-than one request in flight (:meth:`BetaflightLink.request` holds a lock until
-the reply, an error reply or the timeout). Its scheduler (:meth:`run`) sends
+:class:`BetaflightLink` implements :class:`~swooper_rt.drivers.base.FlightController`
+on an :class:`~swooper_rt.betaflight.transport.MspTransport` (one request in flight at a
+time, the FC's one command per serial-task run). Its scheduler (:meth:`run`) sends
 MSP_SET_RAW_RC at ``rc_rate_hz`` with the latest channels given to
 :meth:`set_rc` (nothing before the first call: the driver never invents
 channels) and polls RAW_IMU at ``imu_rate_hz``; ATTITUDE, ANALOG and STATUS_EX
@@ -32,18 +27,15 @@ Receiver setups (``receiver``):
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 from collections.abc import Mapping, Sequence
 from typing import Any
-
-import serial
-import serial_asyncio_fast
 
 from swooper_rt.betaflight import msp
 from swooper_rt.betaflight.channels import MAX_RC_CHANNELS, clamp_channel_us
 from swooper_rt.betaflight.msp import BoxId, Cmd, MspFrame
 from swooper_rt.betaflight.setup import setup_problems
+from swooper_rt.betaflight.transport import MspError, MspTimeout, MspTransport
 from swooper_rt.clock import Clock
 from swooper_rt.config import Config, FcDriverConfig, RateProfileConfig
 from swooper_rt.drivers.base import DriverError
@@ -52,14 +44,6 @@ from swooper_rt.samples import FcStatus, ImuSample, Inbox
 
 LINK_LOST_AFTER = 3
 """Consecutive failed transactions (each after its retries) that mark the link lost."""
-
-
-class MspError(DriverError):
-    """The FC answered with an MSP error reply, or did not answer in time."""
-
-
-class MspTimeout(MspError):
-    """No reply within the timeout, after all retries."""
 
 
 def gyro_to_rad_s(raw: Sequence[int], lsb_per_dps: float) -> tuple[float, float, float]:
@@ -101,22 +85,6 @@ def decode_multiple(payload: bytes, cmds: Sequence[int]) -> dict[int, bytes]:
     return out
 
 
-class _Protocol(asyncio.Protocol):
-    """Feeds received bytes to the parser and hands frames to the link."""
-
-    def __init__(self, link: BetaflightLink) -> None:
-        self.link = link
-        self.lost = asyncio.Event()
-
-    def data_received(self, data: bytes) -> None:
-        for frame in self.link._parser.feed(data):
-            self.link._on_frame(frame)
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        self.lost.set()
-        self.link._on_connection_lost(exc)
-
-
 class BetaflightLink:
     """MSP link to a Betaflight FC; see the module docstring for what it sends when.
 
@@ -129,17 +97,12 @@ class BetaflightLink:
     ) -> None:
         self.cfg = cfg
         self.expected_rates = expected_rates
-        self._parser = msp.MspParser()
-        self._transport: asyncio.Transport | None = None
-        self._protocol: _Protocol | None = None
-        self._lock = asyncio.Lock()
-        self._pending: tuple[int, asyncio.Future[MspFrame]] | None = None
+        self.transport = MspTransport(cfg.port, cfg.baudrate, cfg.request_timeout_s, cfg.retries)
         self._channels: tuple[int, ...] | None = None
         self._rc_fresh = False
         self._failures = 0
         self._link_ok = True
         self._multiple_ok = True
-        self._closed = False
         self.info: dict[str, Any] = {}
         self.arm_box_index: int | None = None
         self.failsafe_box_index: int | None = None
@@ -147,14 +110,7 @@ class BetaflightLink:
         self.last_status: msp.Status | None = None
         self.last_attitude: tuple[float, float, float] | None = None
         self.last_battery_v: float | None = None
-        self.last_imu: ImuSample | None = None
         self._counts: dict[str, int] = {
-            "requests": 0,
-            "replies": 0,
-            "timeouts": 0,
-            "retries": 0,
-            "error_replies": 0,
-            "unexpected_frames": 0,
             "decode_errors": 0,
             "rc_sent": 0,
             "rc_late": 0,
@@ -169,36 +125,12 @@ class BetaflightLink:
 
     async def open(self) -> None:
         """Open the serial device or socket (DriverError when it cannot be opened)."""
-        if self._transport is not None:
-            return
-        loop = asyncio.get_running_loop()
-        try:
-            self._transport, _ = await serial_asyncio_fast.create_serial_connection(
-                loop, lambda: _Protocol(self), self.cfg.port, baudrate=self.cfg.baudrate
-            )
-        except (OSError, serial.SerialException, ValueError) as e:
-            raise DriverError(f"fc: cannot open {self.cfg.port}: {e}") from e
-        self._protocol = self._transport.get_protocol()  # type: ignore[assignment]
-        self._closed = False
+        await self.transport.open()
 
     @property
     def connected(self) -> bool:
         """Whether the port is open (False after :meth:`close` or when the device went away)."""
-        return self._transport is not None
-
-    def _on_frame(self, frame: MspFrame) -> None:
-        pending = self._pending
-        if pending is not None and frame.cmd == pending[0] and frame.direction != "<":
-            fut = pending[1]
-            if not fut.done():
-                fut.set_result(frame)
-                return
-        self._counts["unexpected_frames"] += 1
-
-    def _on_connection_lost(self, exc: Exception | None) -> None:
-        self._transport = None
-        if self._pending is not None and not self._pending[1].done():
-            self._pending[1].set_exception(DriverError(f"fc: connection lost ({exc})"))
+        return self.transport.connected
 
     async def request(
         self,
@@ -207,53 +139,13 @@ class BetaflightLink:
         timeout_s: float | None = None,
         retries: int | None = None,
     ) -> MspFrame:
-        """Send one MSP v1 command and return its reply; one request in flight at a time.
-
-        Retries on timeout; raises :class:`MspTimeout` when every attempt timed
-        out, :class:`MspError` on an error reply, DriverError when not connected.
-        """
-        timeout_s = self.cfg.request_timeout_s if timeout_s is None else timeout_s
-        retries = self.cfg.retries if retries is None else retries
-        wire = msp.encode(cmd, payload)
-        async with self._lock:
-            loop = asyncio.get_running_loop()
-            for attempt in range(retries + 1):
-                if self._transport is None:
-                    raise DriverError(f"fc: not connected to {self.cfg.port}")
-                fut: asyncio.Future[MspFrame] = loop.create_future()
-                self._pending = (cmd, fut)
-                self._transport.write(wire)
-                self._counts["requests"] += 1
-                if attempt:
-                    self._counts["retries"] += 1
-                try:
-                    frame = await asyncio.wait_for(fut, timeout_s)
-                except TimeoutError:
-                    self._counts["timeouts"] += 1
-                    for late in self._parser.resync():
-                        self._on_frame(late)
-                    if fut.done() and not fut.cancelled() and fut.exception() is None:
-                        frame = fut.result()
-                    else:
-                        continue
-                finally:
-                    self._pending = None
-                self._counts["replies"] += 1
-                if frame.direction == "!":
-                    self._counts["error_replies"] += 1
-                    raise MspError(f"fc: MSP command {cmd} refused (error reply)")
-                return frame
-            raise MspTimeout(f"fc: no reply to MSP command {cmd} after {retries + 1} attempts")
+        """One MSP command and its reply (:meth:`MspTransport.request
+        <swooper_rt.betaflight.transport.MspTransport.request>`)."""
+        return await self.transport.request(cmd, payload, timeout_s, retries)
 
     async def close(self) -> None:
         """Close the port (safe to call twice). Sends nothing: the FC's failsafe takes over."""
-        self._closed = True
-        transport, self._transport = self._transport, None
-        if transport is not None:
-            transport.close()
-            if self._protocol is not None:
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._protocol.lost.wait(), 1.0)
+        await self.transport.close()
 
     # ------------------------------------------------------------------ handshake
 
@@ -372,7 +264,6 @@ class BetaflightLink:
             gyro=gyro_to_rad_s(raw.gyro, self.cfg.gyro_lsb_per_dps),
             accel=acc_to_m_s2(raw.acc, self.cfg.acc_1g_lsb),
         )
-        self.last_imu = sample
         self._counts["imu_samples"] += 1
         return sample
 
@@ -461,13 +352,13 @@ class BetaflightLink:
         now = clock.now()
         due = {k: now for k, p in periods.items() if p > 0}
         task = asyncio.current_task()
-        while not self._closed:
+        while not self.transport.closed:
             if task is not None and task.cancelling():
                 # Python 3.11's wait_for can swallow a cancel that arrives as its reply
                 # does; the request counter still shows it, so honour it here
                 raise asyncio.CancelledError
             now = clock.now()
-            if self._transport is None:
+            if not self.transport.connected:
                 if self._link_ok:
                     self._link_ok = False
                     self._counts["link_lost"] += 1
@@ -525,10 +416,9 @@ class BetaflightLink:
 
     @property
     def stats(self) -> Mapping[str, int]:
-        """Link counters plus the parser's (prefixed ``msp_``)."""
-        out = dict(self._counts)
-        out.update({f"msp_{k}": v for k, v in self._parser.stats.items()})
-        return out
+        """Link counters plus the transport's (requests, replies, ...; the parser's prefixed
+        ``msp_``)."""
+        return {**self.transport.stats, **self._counts}
 
 
 def build(cfg: Config, plant: object = None) -> BetaflightLink:
