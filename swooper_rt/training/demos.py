@@ -707,7 +707,8 @@ def parse_pilot_kwargs(items: list[str]) -> dict[str, float]:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m swooper_rt.training.demos``: one subcommand a stage."""
     ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.demos")
     ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
     ap.add_argument(
@@ -758,63 +759,89 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--model", required=True)
     s.add_argument("--out", required=True)
     s.add_argument("--log-std", type=float, default=-2.0)
+    return ap
+
+
+def _print_json(value: Any) -> None:
+    print(json.dumps(value, indent=1, default=str))
+
+
+def _run_expert(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    _print_json(evaluate_expert(cfg, a.episodes, a.seed, pk))
+
+
+def _run_evaluate(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    _print_json(evaluate_policy_file(a.policy, cfg, a.episodes, a.seed))
+
+
+def _run_collect(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    obs, act, stats = collect(cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk)
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(a.out, obs=obs, act=act)
+    _print_json({"samples": len(obs), **stats})
+
+
+def _run_bc(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    obs, act = load_data(a.data)
+    model, vn = make_model(cfg, obs, a.seed)
+    fit = bc_fit(model, vn, obs, act, a.epochs, a.batch, a.lr, seed=a.seed, log=_log)
+    prov = {"bc": {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}}
+    save_bc(model, vn, cfg, a.out, prov)
+    (Path(a.out) / "bc.json").write_text(json.dumps(fit, indent=1))
+    _print_json(fit)
+
+
+def _run_dagger(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    obs, act = load_data(a.data)
+    model, vn = load_bc(a.model, cfg)
+    out = Path(a.out)
+    d = DaggerSpec(a.rounds, a.samples, a.beta, a.epochs, a.lr, a.seed)
+    obs, act, report = dagger(model, vn, cfg, obs, act, d, pk, out)
+    prov = {"dagger": [{"round": r["round"], "samples": r["fit"]["samples"]} for r in report]}
+    save_bc(model, vn, cfg, out, prov)
+    (out / "dagger.json").write_text(json.dumps(report, indent=1))
+    _print_json(report[-1])
+
+
+def _run_pipeline(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    _print_json(pipeline(cfg, a.out, pk, a.seed))
+
+
+def _run_finetune(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    _print_json(finetune(a.model, cfg, a.out, a.steps, a.log_std, a.critic_steps, a.lr, a.seed))
+
+
+def _run_stage1(a: argparse.Namespace, cfg: TrainingConfig, pk: dict[str, float]) -> None:
+    model, vn = load_bc(a.model, cfg)
+    dst = Path(a.out) / "stage1"
+    save_bc(model, vn, cfg, dst, {"source": str(a.model)}, a.log_std)
+    (dst / "stage.json").write_text(json.dumps({"steps": 0, "wall_time_s": 0.0}))
+    shutil.rmtree(dst / "checkpoints", ignore_errors=True)
+    print(str(dst))
+
+
+_SUBCOMMANDS: dict[str, Callable[[argparse.Namespace, TrainingConfig, dict[str, float]], None]] = {
+    "expert": _run_expert,
+    "evaluate": _run_evaluate,
+    "collect": _run_collect,
+    "bc": _run_bc,
+    "dagger": _run_dagger,
+    "pipeline": _run_pipeline,
+    "finetune": _run_finetune,
+    "stage1": _run_stage1,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
     a = ap.parse_args(argv)
     cfg = load_training_config(a.config)
     try:
         pk = parse_pilot_kwargs(a.pilot)
     except ValueError as exc:
         ap.error(str(exc))
-
-    if a.cmd == "expert":
-        print(json.dumps(evaluate_expert(cfg, a.episodes, a.seed, pk), indent=1))
-        return 0
-    if a.cmd == "evaluate":
-        r = evaluate_policy_file(a.policy, cfg, a.episodes, a.seed)
-        print(json.dumps(r, indent=1))
-        return 0
-    if a.cmd == "collect":
-        obs, act, stats = collect(cfg, a.samples, a.seed, noise=a.noise, pilot_kwargs=pk)
-        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(a.out, obs=obs, act=act)
-        print(json.dumps({"samples": len(obs), **stats}, indent=1))
-        return 0
-    if a.cmd == "bc":
-        obs, act = load_data(a.data)
-        model, vn = make_model(cfg, obs, a.seed)
-        fit = bc_fit(model, vn, obs, act, a.epochs, a.batch, a.lr, seed=a.seed, log=_log)
-        prov = {"bc": {k: v for k, v in fit.items() if k != "train_loss_per_epoch"}}
-        save_bc(model, vn, cfg, a.out, prov)
-        (Path(a.out) / "bc.json").write_text(json.dumps(fit, indent=1))
-        print(json.dumps(fit, indent=1))
-        return 0
-    if a.cmd == "dagger":
-        obs, act = load_data(a.data)
-        model, vn = load_bc(a.model, cfg)
-        out = Path(a.out)
-        d = DaggerSpec(a.rounds, a.samples, a.beta, a.epochs, a.lr, a.seed)
-        obs, act, report = dagger(model, vn, cfg, obs, act, d, pk, out)
-        prov = {"dagger": [{"round": r["round"], "samples": r["fit"]["samples"]} for r in report]}
-        save_bc(model, vn, cfg, out, prov)
-        (out / "dagger.json").write_text(json.dumps(report, indent=1))
-        print(json.dumps(report[-1], indent=1))
-        return 0
-    if a.cmd == "pipeline":
-        r = pipeline(cfg, a.out, pk, a.seed)
-        print(json.dumps(r, indent=1, default=str))
-        return 0
-    if a.cmd == "finetune":
-        r = finetune(a.model, cfg, a.out, a.steps, a.log_std, a.critic_steps, a.lr, a.seed)
-        print(json.dumps(r, indent=1, default=str))
-        return 0
-    if a.cmd == "stage1":
-        model, vn = load_bc(a.model, cfg)
-        dst = Path(a.out) / "stage1"
-        save_bc(model, vn, cfg, dst, {"source": str(a.model)}, a.log_std)
-        (dst / "stage.json").write_text(json.dumps({"steps": 0, "wall_time_s": 0.0}))
-        shutil.rmtree(dst / "checkpoints", ignore_errors=True)
-        print(str(dst))
-        return 0
-    return 2
+    _SUBCOMMANDS[a.cmd](a, cfg, pk)
+    return 0
 
 
 if __name__ == "__main__":
