@@ -1,4 +1,4 @@
-"""The small interfaces the core talks to; hardware, HIL twin and fakes implement them.
+"""The interfaces of the three parts; the hardware drivers and the plant drivers implement them.
 
 Like python-can's ``Bus``: the control loop never knows which backend it runs
 on. Every driver converts to SI and project frames at its own edge
