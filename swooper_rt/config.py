@@ -562,7 +562,7 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _read_yaml(path: Path, display: str) -> dict:
+def read_yaml(path: Path, display: str) -> dict:
     """The top-level mapping of a YAML file, read bounded and strictly (swooper_rt/yamlfile.py:
     size, nesting, repeated keys, YAML 1.2 numbers)."""
     try:
@@ -590,7 +590,7 @@ def _load_raw(path: Path, seen: tuple[Path, ...] = ()) -> tuple[dict, tuple[str,
     display = path.name
     if path.resolve() in seen:
         raise ConfigError(display, "base", "circular base files")
-    raw = _read_yaml(path, display)
+    raw = read_yaml(path, display)
     base_name = raw.pop("base", None)
     convert(raw, Config, display, "")  # validate this file on its own
     _check_kinds(raw, display)

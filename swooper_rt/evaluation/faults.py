@@ -44,7 +44,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from swooper_rt.config import ConfigError, _read_yaml, convert, rng
+from swooper_rt.config import ConfigError, convert, read_yaml, rng
 from swooper_rt.control.commands import Command, OperatorCommand
 from swooper_rt.control.core import TickResult
 from swooper_rt.control.phases import Phase
@@ -162,7 +162,7 @@ def load_campaign(path: str | Path) -> Campaign:
     """Read a campaign file: ``scenario`` (file or name), ``trials``, ``faults: [...]``."""
     path = Path(path)
     file = path.name
-    raw = _read_yaml(path, file)
+    raw = read_yaml(path, file)
     extra = sorted(set(raw) - {"scenario", "trials", "faults", "name", "description"})
     if extra:
         raise ConfigError(file, extra[0], "unknown key in a fault campaign")

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from swooper_rt.config import ConfigError, _read_yaml
+from swooper_rt.config import ConfigError, read_yaml
 from swooper_rt.hil.scenario import SCENARIOS_DIR, Scenario, load_scenarios
 
 
@@ -32,7 +32,7 @@ def resolve_set_path(name_or_path: str | Path) -> Path:
 
 def is_set_file(path: Path) -> bool:
     """Whether a YAML file is a set file (a mapping with a ``scenarios`` key)."""
-    raw = _read_yaml(path, path.name)
+    raw = read_yaml(path, path.name)
     return "scenarios" in raw
 
 

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from swooper_rt.config import ConfigError, Vec3, _read_yaml, convert, rng
+from swooper_rt.config import ConfigError, Vec3, convert, read_yaml, rng
 from swooper_rt.frames import GRAVITY
 
 MOTOR_POS_SIGNS: tuple[tuple[float, float], ...] = ((-1, -1), (1, -1), (-1, 1), (1, 1))
@@ -154,7 +154,7 @@ def _cross_check(a: Airframe, file: str) -> None:
 def load_airframe(path: str | Path) -> Airframe:
     """Load and validate an airframe file."""
     path = Path(path)
-    raw = _read_yaml(path, path.name)
+    raw = read_yaml(path, path.name)
     af = convert(raw, Airframe, path.name, "")
     _cross_check(af, path.name)
     return Airframe(**{**af.__dict__, "source": str(path.resolve())})

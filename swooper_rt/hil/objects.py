@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from swooper_rt.config import CONFIG_DIR, ConfigError, Vec3, _read_yaml, convert, rng
+from swooper_rt.config import CONFIG_DIR, ConfigError, Vec3, convert, read_yaml, rng
 
 OBJECTS_DIR = CONFIG_DIR / "objects"
 RELEASE_MARGIN_M = 0.01
@@ -52,7 +52,7 @@ def load_object(name_or_path: str, search: tuple[Path, ...] = ()) -> ObjectSpec:
         candidates += [folder / name_or_path, folder / f"{name_or_path}.yaml"]
     for c in candidates:
         if c.is_file():
-            spec = convert(_read_yaml(c, c.name), ObjectSpec, c.name, "")
+            spec = convert(read_yaml(c, c.name), ObjectSpec, c.name, "")
             return (
                 spec if spec.name != "object" else ObjectSpec(**{**spec.__dict__, "name": c.stem})
             )

@@ -23,8 +23,8 @@ from swooper_rt.config import (
     MissionConfig,
     SafetyConfig,
     Vec3,
-    _read_yaml,
     convert,
+    read_yaml,
     rng,
 )
 from swooper_rt.geometry import Airspace, scene_problems
@@ -201,7 +201,7 @@ def load_scenarios(path: str | Path, _within: tuple[Path, ...] = ()) -> list[Sce
     if path.resolve() in _within:
         chain = " -> ".join(p.name for p in (*_within, path.resolve()))
         raise ConfigError(path.name, "scenarios", f"a set that includes itself ({chain})")
-    raw = _read_yaml(path, path.name)
+    raw = read_yaml(path, path.name)
     if "scenarios" not in raw:
         return [scenario_from_raw(raw, path.name, path.parent, str(path.resolve()))]
     extra = sorted(set(raw) - {"scenarios", "name", "description"})

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from swooper_rt.config import CONFIG_DIR, Vec3, _read_yaml, convert, rng
+from swooper_rt.config import CONFIG_DIR, Vec3, convert, read_yaml, rng
 from swooper_rt.control.contract import ActionScaling
 from swooper_rt.frames import GRAVITY
 
@@ -286,7 +286,7 @@ def action_scaling(cfg: TrainingConfig) -> ActionScaling:
 def load_training_config(path: str | Path | None = None) -> TrainingConfig:
     """Load ``config/training/swooper.yaml`` (or ``path``); errors name file and key."""
     p = Path(path) if path is not None else CONFIG_DIR / "training" / "swooper.yaml"
-    raw = _read_yaml(p, p.name)
+    raw = read_yaml(p, p.name)
     cfg = convert(raw, TrainingConfig, p.name, "")
     cfg = TrainingConfig(**{**cfg.__dict__, "source": str(p.resolve())})
     check_obs_scale(cfg)

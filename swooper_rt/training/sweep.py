@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_type_hints
 
-from swooper_rt.config import CONFIG_DIR, ConfigError, _read_yaml, convert, rng
+from swooper_rt.config import CONFIG_DIR, ConfigError, convert, read_yaml, rng
 from swooper_rt.files import FileRefused, read_bytes, read_text
 from swooper_rt.training.config import PpoConfig, TrainingConfig, load_training_config
 
@@ -125,7 +125,7 @@ def load_sweep(path: str | Path) -> Sweep:
     checked against :class:`TrainingConfig`. ConfigError names the file and the key."""
     p = Path(path)
     file = p.name
-    raw = _read_yaml(p, file)
+    raw = read_yaml(p, file)
     unknown = sorted(set(raw) - set(TOP_KEYS))
     if unknown:
         raise ConfigError(file, unknown[0], f"unknown key (known keys: {', '.join(TOP_KEYS)})")
