@@ -1,5 +1,5 @@
 """The whole tick (:meth:`FlightCore.step` in the lockstep loop) with garbage mixed into a
-nominal sample stream from the fake drivers.
+nominal sample stream from the point-mass plant's drivers.
 
 Every tick, the samples the drivers delivered are passed on together with seeded
 garbage: malformed and non-finite mocap poses, replays of earlier poses, poses of

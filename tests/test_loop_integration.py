@@ -1,4 +1,4 @@
-"""The whole loop in lockstep against fake drivers: timing, phase sequence, failsafe ladder."""
+"""The whole loop in lockstep on the point-mass plant: timing, phase sequence, failsafe ladder."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def test_phase_sequence_and_grasp(nominal) -> None:
     assert pilots == {"classical"}
     assert {r.pilot for r in results if r.phase == Phase.HOVER} == {"fallback"}
     assert all(r.level == Level.NOMINAL for r in results)
-    # the RC channels were decoded by the fake FC: disarmed at the end
+    # the RC channels were decoded by the plant's FC: disarmed at the end
     assert results[-1].armed is False and plant.armed is False
 
 

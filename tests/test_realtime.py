@@ -174,7 +174,7 @@ def test_wall_clock_runtime_holds_the_requests_only_while_it_runs(
         held.append(dev.read_bytes() == struct.pack("=i", 0))
         return len(held) >= 5
 
-    rt, _ = ground_runtime(config_dir)  # the fake drivers on the wall clock (no ground link)
+    rt, _ = ground_runtime(config_dir)  # the point-mass plant on the wall clock (no ground link)
 
     async def main() -> None:
         await rt.start()
