@@ -33,7 +33,7 @@ def cfg():
 def test_estimate_inverts_the_observation(cfg):
     env = make_env(cfg, 4, seed=3)
     obs = env.reset()
-    pd, yd = env._desired()
+    pd, yd = env.desired()
     for i in range(4):
         est = estimate_from_observation(obs[i], pd[i], float(yd[i]), 0.0)
         again = build_observation(est, pd[i], float(yd[i]), obs[i, 12:])
@@ -101,7 +101,7 @@ def test_bc_reduces_loss_and_exports(cfg, tmp_path):
 def test_env_observation_is_in_the_desired_yaw_frame(cfg):
     env = make_env(cfg, 4, seed=5)
     obs = env.reset()
-    pd, yd = env._desired()
+    pd, yd = env.desired()
     for i in range(4):
         c, s = np.cos(yd[i]), np.sin(yd[i])
         e = env.history[i, -1 - env.mocap_delay[i], 0:3] - pd[i]

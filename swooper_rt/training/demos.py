@@ -123,7 +123,7 @@ class ExpertFleet:
         """Expert actions (N, 5), clipped to [-1, 1], for the observations ``obs`` (N, 17)."""
         env = self.env
         m = env.mission
-        pd, yd = env._desired()
+        pd, yd = env.desired()
         out = np.empty((env.num_envs, ACT_DIM))
         for i, pilot in enumerate(self.pilots):
             t = float(env.t[i])

@@ -78,7 +78,11 @@ class SwoopVecEnv(VecEnv):
     """N drones of one task (see module doc). Infos of finished episodes carry
     ``episode`` (r, l), ``is_success``, ``crash``, ``grasped`` (the fingers closed on the
     object), ``grasp_detected`` (the mission confirmed it), ``grasp_speed`` (m/s at the
-    grasp), ``knocked``, ``dropped``, ``object`` (its name) and ``abort_reason``."""
+    grasp), ``knocked``, ``dropped``, ``object`` (its name) and ``abort_reason``.
+
+    About 400 lines: SB3's ``VecEnv`` interface, the episode resets of both tasks and the
+    one batched step that joins the parts (``RcLink``, ``BatchFc``, ``RigidBodies``,
+    ``GraspScene``, ``BatchMission``, the reward terms), each in its own module."""
 
     render_mode: str | None = None
 
@@ -279,13 +283,15 @@ class SwoopVecEnv(VecEnv):
             s += self.rng.normal(0.0, 1.0, s.shape) * noise
         return s
 
-    def _desired(self) -> tuple[np.ndarray, np.ndarray]:
+    def desired(self) -> tuple[np.ndarray, np.ndarray]:
+        """The desired position (N, 3) m, world, and yaw (N,) rad of every drone now: the fly
+        target, or the mission's desired pose."""
         if self.task == "fly":
             return self.p_des, self.yaw_des
         return self.mission.desired()
 
     def _obs(self, s: np.ndarray) -> np.ndarray:
-        pd, yd = self._desired()
+        pd, yd = self.desired()
         return build_observation_batch(
             s[:, 0:3], s[:, 3:6], s[:, 6:9], s[:, 9:12], pd, yd, self.prev_action
         ).astype(np.float32)
@@ -398,7 +404,7 @@ class SwoopVecEnv(VecEnv):
         s = self._observed_state()
         b = self.body
         w = self.cfg.reward
-        pd, yd = self._desired()
+        pd, yd = self.desired()
         yaw_true = np.arctan2(b.r[:, 1, 0], b.r[:, 0, 0])
         reward = fly_reward(b.p - pd, yaw_true - yd, b.w, action, self.prev_action, self.weights)
         reward += self.alive_bonus
