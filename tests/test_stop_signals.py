@@ -266,16 +266,22 @@ def test_the_daemon_lands_on_sigterm_and_returns_0() -> None:
 
     rt, plant = point_mass_runtime(fake_config(), WallClock())
     seen: list = []
+    first_tick: list[float] = []
+    hovered: list[bool] = []
 
     def sink(r: TickResult) -> None:
-        if r.phase == Phase.HOVER and not seen:
+        first_tick[:] = first_tick or [r.t]
+        # the stop comes in HOVER, or after 30 s without it (so the test cannot hang)
+        if not seen and (r.phase == Phase.HOVER or r.t - first_tick[0] > 30.0):
             seen.append(r.t)
+            hovered.append(r.phase == Phase.HOVER)
             os.kill(os.getpid(), signal.SIGTERM)
         seen[1:] = [r] if seen else []
 
     rt.loop.sinks.append(sink)
     t0 = time.monotonic()
     assert run_realtime(serve(rt, Watchdog.from_env({}))) == 0
+    assert hovered == [True]
     last = seen[-1]
     assert seen and last.phase == Phase.DISARMED and not last.armed
     assert plant.p[2] < 0.05 and time.monotonic() - t0 < 30
