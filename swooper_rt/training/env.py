@@ -485,10 +485,10 @@ class SwoopVecEnv(VecEnv):
         r += phase_reward(lift_now, 3, w)
         r += grasp_speed_reward(grasp_now, sc.grasp_speed, w)
         if w.close_within_m is None:
-            self.close_gate = self.done_phase[:, 1]
+            self.close_gate = self.done_phase[:, 1].copy()  # not a view: resets write it
         else:
             near = np.linalg.norm(self.body.p - m.grasp_point, axis=1) < w.close_within_m
-            self.close_gate = self.close_gate | (near & (m.phase <= GRASP))
+            self.close_gate |= near & (m.phase <= GRASP)
         r += gripper_reward(action[:, 4], self.prev_action[:, 4], self.close_gate, w)
         r += np.where(sc.attached, w.hold_w, 0.0)
         success |= (m.phase == TERMINAL) & sc.attached
