@@ -117,10 +117,22 @@ class Runtime:
     fc_info: dict = field(default_factory=dict)
     realtime: RealtimeReport | None = None
     """What the host granted the last wall-clock run (``cfg.realtime``); None in lockstep."""
-    stop: StopControl | None = None
-    """The stop requests (SIGTERM, SIGINT) of the last run: a landing in the air."""
+    stop: StopControl = field(init=False)
+    """The stop requests (SIGTERM, SIGINT): a landing in the air, see :meth:`catching_stops`."""
     plant: Plant | None = None
     """The simulated world the ``plant`` drivers read (HIL, tests); None on the drone."""
+
+    def __post_init__(self) -> None:
+        self.stop = StopControl(
+            self.core.land_for_stop, self.clock.now, self.cfg.safety.stop_land_timeout_s
+        )
+
+    def catching_stops(self) -> contextlib.AbstractContextManager[bool]:
+        """SIGTERM and SIGINT go to :attr:`stop` while inside (it yields whether the handlers
+        could be installed). :meth:`run` catches them itself; a caller wraps the drivers'
+        start (and a ground link's) in it too, so a stop before the first tick ends the
+        run cleanly instead of killing the process."""
+        return signal_handlers(self.stop.request)
 
     def command(self, kind: Command | str, target: tuple[float, float, float, float] | None = None):
         """An operator command now (``kind`` by name or enum; ``target`` for a grasp)."""
@@ -143,16 +155,17 @@ class Runtime:
             await self._run(stop_when)
 
     async def _run(self, stop_when: Callable[[TickResult], bool] | None) -> None:
-        stop = StopControl(
-            self.core.land_for_stop, self.clock.now, self.cfg.safety.stop_land_timeout_s
-        )
-        self.stop = stop
+        stop = self.stop
+        if stop.requested:
+            log.info("%s before the first tick: stopping", stop.reason)
+            await self.shutdown()
+            return
 
         def until(r: TickResult) -> bool:
             asked = stop_when is not None and stop_when(r)
             return stop.done(r) or asked
 
-        with signal_handlers(stop.request):
+        with self.catching_stops():
             await self._run_tasks(until)
 
     async def _run_tasks(self, stop_when: Callable[[TickResult], bool]) -> None:
@@ -304,16 +317,15 @@ async def serve(rt: Runtime, wd: Any) -> int:
     report ready, fly until SIGTERM/SIGINT (in the air: land first), exit code 0."""
     cfg = rt.cfg
     server = None
-    early: list[str] = []  # a stop while the drivers start: nothing has flown yet
     try:
-        with signal_handlers(early.append):
+        with rt.catching_stops():
             await rt.start()
             if cfg.ground.enabled:
                 from swooper_rt.ground.wiring import attach_ground_link
 
                 server = await attach_ground_link(rt)
-        if early:
-            log.info("%s while starting: stopping before the first tick", early[0])
+        if rt.stop.requested:
+            log.info("%s while starting: stopping before the first tick", rt.stop.reason)
             await rt.shutdown()
             return 0
         return await _fly(rt, wd)

@@ -82,6 +82,11 @@ class StopControl:
             log.info("%s: stopping", reason)
             self.state = StopState.NOW
 
+    @property
+    def requested(self) -> bool:
+        """Whether a stop was requested."""
+        return self.requests > 0
+
     def done(self, r: TickResult) -> bool:
         """Whether the run should stop after this tick."""
         if self.state is StopState.RUNNING:

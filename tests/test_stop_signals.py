@@ -8,6 +8,7 @@ and a Ctrl-C do, and read its JSON result and flight log.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -145,6 +146,27 @@ def test_a_run_off_the_main_thread_still_flies(config_dir: Path) -> None:
     th.start()
     th.join(120)
     assert out and out[0].success
+
+
+def test_a_signal_while_a_hil_run_starts_ends_it_on_the_ground(config_dir: Path) -> None:
+    """A stop that comes while the drivers start (before the first tick) is the run's stop,
+    not the default action of the signal (a killed process, no result, no flight log)."""
+    cfg = load_config(config_dir / "hil.yaml")
+
+    def setup(rt, twin) -> None:
+        start = rt.mocap.start
+
+        async def start_then_signal() -> None:
+            os.kill(os.getpid(), signal.SIGTERM)
+            await asyncio.sleep(0.05)  # a start that takes time (an FC link, a relay)
+            await start()
+
+        rt.mocap.start = start_then_signal
+
+    r = run_mission(cfg, load_scenario(find_scenario("default")), seed=0, setup=setup)
+    assert r.stopped_by == "SIGTERM" and r.stopped_safely, r.reason
+    assert r.final_phase == "IDLE" and not r.grasped and not r.crashed
+    assert r.timing.get("ticks", 0) == 0, r.timing
 
 
 # ----------------------------------------------------------------------------- subprocess
@@ -285,13 +307,12 @@ def test_the_daemon_lands_on_sigterm_and_returns_0() -> None:
     last = seen[-1]
     assert seen and last.phase == Phase.DISARMED and not last.armed
     assert plant.p[2] < 0.05 and time.monotonic() - t0 < 30
-    assert rt.stop is not None and rt.stop.reason == "SIGTERM" and not rt.stop.timed_out
+    assert rt.stop.reason == "SIGTERM" and not rt.stop.timed_out
 
 
 def test_a_sigterm_while_the_daemon_starts_stops_it_cleanly() -> None:
     """A stop during the drivers' start (the FC link can take seconds) is not a kill: the
     daemon shuts down before its first tick and returns 0 (its sinks then close)."""
-    import asyncio
 
     from swooper_rt.app import serve
     from swooper_rt.clock import WallClock, run_realtime

@@ -97,17 +97,18 @@ def run_mission(
         setup(rt, twin)
 
     async def main() -> None:
-        await rt.start()
-        if ground:
-            from swooper_rt.ground.wiring import attach_ground_link
+        with rt.catching_stops():
+            await rt.start()
+            if ground:
+                from swooper_rt.ground.wiring import attach_ground_link
 
-            server = await attach_ground_link(rt)
-            print(
-                f"ground link: commands {server.command_endpoint}, "
-                f"status {server.status_endpoint} (swooper-ctl --endpoint ...)",
-                file=sys.stderr,
-                flush=True,
-            )
+                server = await attach_ground_link(rt)
+                print(
+                    f"ground link: commands {server.command_endpoint}, "
+                    f"status {server.status_endpoint} (swooper-ctl --endpoint ...)",
+                    file=sys.stderr,
+                    flush=True,
+                )
         await rt.run(stop_when=watch)
 
     try:

@@ -158,7 +158,7 @@ def score(
         events=watch.log + [f"{e.t:7.3f} twin {e.kind}" for e in events],
         timing={k: round(v, 3) for k, v in rt.loop.stats.summary().items()},
         realtime=None if rt.realtime is None else rt.realtime.to_dict(),
-        stopped_by=rt.stop.reason if rt.stop is not None else "",
+        stopped_by=rt.stop.reason,
     )
 
 
