@@ -214,8 +214,8 @@ class TwinServer:
                 self.serial.run_once(self.twin.t)
                 n_serial = max(n_serial + 1, int(now / p_serial))
             self.mocap.publish_due(self.twin.physics_time)
+            self._control()  # the servo pulse reaches the twin within one physics step
             if now >= n_report * p_report:
-                self._control()
                 self._report()
                 n_report = int(now / p_report) + 1
             nxt = min(n_phys * p_phys, n_serial * p_serial, n_report * p_report)
@@ -322,8 +322,9 @@ class TwinProxy:
 class ServoPulseForward:
     """The daemon's servo line as the twin's servo sees it: the ``gpiozero`` gripper (on a
     mock pin: no GPIO here) asks for a pulse width, which goes to the twin process when it
-    changes (:meth:`forward`, called by the HIL harness's pump every 10 ms; the servo takes
-    100 ms to close). The daemon's drivers stay exactly the drone's."""
+    changes (:meth:`forward`, called after every tick and by the harness's pump, which
+    covers the start and the shutdown; the twin's servo then takes 100 ms to close). The
+    daemon's drivers stay exactly the drone's."""
 
     def __init__(self, gripper: object, conn: multiprocessing.connection.Connection) -> None:
         if not isinstance(gripper, ServoGripper):
@@ -412,6 +413,11 @@ def run_wire_mission(
         rt = build_runtime(wcfg, WallClock(), pilot=choice, auto=True, sinks=sinks)
         rt.core.set_terminal(scenario.terminal_point(wcfg.mission))
         servo = ServoPulseForward(rt.gripper, conn)
+        # at the tick, as a PWM line changes when the driver sets it: forwarded only by the
+        # pump (every 10 ms) and read by the twin at 30 Hz, the close came up to 43 ms
+        # after the command, and the classical grasp (one tick of margin at 1.3 m/s) missed
+        # in 3 of 5 missions in a row
+        rt.loop.sinks.append(lambda r: servo.forward())
         watch = MissionWatch(proxy, rt, max_mission_s=wcfg.hil.max_mission_s)  # type: ignore[arg-type]
         t_start = 0.0
 
@@ -422,7 +428,7 @@ def run_wire_mission(
             while True:
                 proxy.pump()
                 servo.forward()
-                await asyncio.sleep(0.01)
+                await asyncio.sleep(1.0 / TRUTH_RATE_HZ)
 
         async def main() -> None:
             nonlocal t_start
