@@ -17,6 +17,7 @@ from swooper_rt.config import MocapDriverConfig
 from swooper_rt.drivers.base import DriverError, MocapSource
 from swooper_rt.drivers.mocap import (
     MALFORMED_REASONS,
+    MAX_BATCH,
     PAYLOAD,
     PAYLOAD_SIZE,
     MalformedPose,
@@ -358,3 +359,34 @@ async def test_close_while_running_ends_the_task_quietly(pub: tuple[zmq.Socket, 
     await drv.close()
     await asyncio.wait_for(task, 2.0)
     assert task.exception() is None
+
+
+async def test_a_queued_flood_is_taken_in_batches_that_let_the_loop_run(
+    pub: tuple[zmq.Socket, str],
+) -> None:
+    """Everything queued arrives, in order, but never more than MAX_BATCH per turn of the
+    event loop: a flood of poses cannot hold the control tick back."""
+    sock, endpoint = pub
+    clock = ManualClock(5.0)
+    drv, inbox, task = await connected(sock, endpoint, clock)
+    base = drv.stats["received"]
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    n = 3 * MAX_BATCH + 5
+    for k in range(1, n + 1):
+        sock.send_multipart(encode_pose("drone", k, float(k), (0, 0, 1), (1, 0, 0, 0)))
+    await asyncio.sleep(0.3)  # all of it in the SUB socket's queue, none taken yet
+    seen_between: list[int] = []
+
+    async def other_work() -> None:
+        while drv.stats["received"] < base + n:
+            seen_between.append(drv.stats["received"] - base)
+            await asyncio.sleep(0)
+
+    task = asyncio.create_task(drv.run(inbox, clock))
+    await asyncio.wait_for(other_work(), 5.0)
+    mocap, _, _ = inbox.drain()
+    assert [s.seq for s in mocap] == list(range(1, n + 1))
+    assert seen_between[:3] == [MAX_BATCH, 2 * MAX_BATCH, 3 * MAX_BATCH]
+    await stop(drv, task)

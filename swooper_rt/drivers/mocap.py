@@ -20,15 +20,21 @@ infinity cannot hide in non-standard JSON, and it is several times cheaper
 to encode and decode (measured numbers in docs/mocap.md).
 
 The driver :class:`ZmqMocap` connects a SUB socket (no CONFLATE, so every
-pose arrives in order; ``RCVHWM`` bounds the queue), receives with
-``zmq.asyncio``, dates each pose ``t = clock.now() - latency_s`` and puts a
-:class:`~swooper_rt.samples.PoseSample` into the inbox. A malformed message
-is counted by reason and dropped; the task never dies of its input.
+pose arrives in order; ``RCVHWM`` bounds the queue), watches the socket's file
+descriptor in the event loop and, at each wake-up, takes every queued message
+(at most ``MAX_BATCH``, then it yields), dates each pose ``t = clock.now() -
+latency_s`` and puts a :class:`~swooper_rt.samples.PoseSample` into the inbox. A
+malformed message is counted by reason and dropped; the task never dies of its
+input. One wake-up per burst rather than one awaited ``zmq.asyncio`` receive per
+pose: the relay sends the drone and the object back to back, and the
+per-message future of ``zmq.asyncio`` was the largest share of the daemon's own
+CPU in a wire-HIL run (docs/performance.md).
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import struct
 from collections import Counter, deque
@@ -37,7 +43,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import zmq
-import zmq.asyncio
 
 from swooper_rt.clock import Clock
 from swooper_rt.config import Config, MocapDriverConfig
@@ -50,6 +55,9 @@ KNOWN_FLAGS = FLAG_HAS_QUALITY
 PAYLOAD = struct.Struct("<BBHId3d4df")
 PAYLOAD_SIZE = PAYLOAD.size
 MAX_TOPIC_BYTES = 255
+MAX_BATCH = 64
+"""Messages :class:`ZmqMocap` takes per wake-up before it lets the event loop run (a flood
+cannot hold the tick back; at 150 Hz per body a wake-up finds one or two)."""
 QUATERNION_NORM_TOLERANCE = 0.1
 
 MALFORMED_REASONS = (
@@ -208,7 +216,7 @@ class ZmqMocap:
     context; otherwise the driver owns one.
     """
 
-    def __init__(self, cfg: MocapDriverConfig, context: zmq.asyncio.Context | None = None) -> None:
+    def __init__(self, cfg: MocapDriverConfig, context: zmq.Context | None = None) -> None:
         if cfg.drone_body == cfg.object_body:
             raise DriverError(
                 f"drivers.mocap: drone_body and object_body are both {cfg.drone_body!r}"
@@ -216,7 +224,8 @@ class ZmqMocap:
         self._cfg = cfg
         self._own_context = context is None
         self._context = context
-        self._socket: zmq.asyncio.Socket | None = None
+        self._socket: zmq.Socket | None = None
+        self._watch: tuple[asyncio.AbstractEventLoop, int, asyncio.Event] | None = None
         self._bodies = (cfg.drone_body, cfg.object_body)
         self._counts: Counter[str] = Counter()
         self._meters = {b: RateMeter(cfg.rate_window_s) for b in self._bodies}
@@ -228,7 +237,7 @@ class ZmqMocap:
         if self._socket is not None:
             return
         if self._context is None:
-            self._context = zmq.asyncio.Context()
+            self._context = zmq.Context()
         sock = self._context.socket(zmq.SUB)
         try:
             sock.setsockopt(zmq.RCVHWM, self._cfg.rcvhwm)
@@ -244,26 +253,56 @@ class ZmqMocap:
         self._socket = sock
 
     async def run(self, inbox: Inbox, clock: Clock) -> None:
-        """Receive poses and deliver them into ``inbox``, dated on ``clock``, until closed."""
+        """Receive poses and deliver them into ``inbox``, dated on ``clock``, until closed.
+
+        ZMQ's descriptor is edge-triggered: readable means "look at the socket", so each
+        wake-up drains the queue until ZMQ says it is empty."""
         if self._socket is None:
             await self.start()
         sock = self._socket
         assert sock is not None
-        while True:
+        loop = asyncio.get_running_loop()
+        readable = asyncio.Event()
+        fd = sock.getsockopt(zmq.FD)
+        loop.add_reader(fd, readable.set)
+        self._watch = (loop, fd, readable)
+        try:
+            while self._socket is not None:
+                readable.clear()
+                if self._take_queued(sock, inbox, clock) == MAX_BATCH:
+                    await asyncio.sleep(0)  # more queued: let the tick run first
+                    continue
+                await readable.wait()
+        finally:
+            self._unwatch()
+
+    def _take_queued(self, sock: zmq.Socket, inbox: Inbox, clock: Clock) -> int:
+        """Deliver up to ``MAX_BATCH`` queued messages; how many were taken. Reading
+        ``EVENTS`` also re-arms the descriptor for the next message."""
+        for n in range(MAX_BATCH):
             try:
-                frames = await sock.recv_multipart(copy=True)
-            except asyncio.CancelledError:
-                task = asyncio.current_task()
-                if self._socket is None and task is not None and not task.cancelling():
-                    return  # close() cancelled the pending receive
-                raise
+                if self._socket is None or not sock.getsockopt(zmq.EVENTS) & zmq.POLLIN:
+                    return n
+                frames = sock.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return n
             except zmq.ZMQError as e:
                 if self._socket is None:
-                    return
+                    return n
                 raise DriverError(f"mocap: receive on {self._cfg.endpoint!r} failed: {e}") from e
             sample = self.accept(frames, clock.now())
             if sample is not None:
                 inbox.put_mocap(sample)
+        return MAX_BATCH
+
+    def _unwatch(self) -> None:
+        """Stop watching the descriptor (before it closes: a closed fd in select is EBADF)."""
+        if self._watch is not None:
+            loop, fd, readable = self._watch
+            self._watch = None
+            with contextlib.suppress(Exception):
+                loop.remove_reader(fd)
+            readable.set()
 
     def accept(self, frames: Sequence[bytes], now: float) -> PoseSample | None:
         """Validate one received message at receive time ``now`` (s); the sample or None."""
@@ -305,8 +344,9 @@ class ZmqMocap:
     async def close(self) -> None:
         """Close the socket (and the driver's own context); safe to call twice."""
         if self._socket is not None:
-            self._socket.close(linger=0)
-            self._socket = None
+            self._unwatch()
+            sock, self._socket = self._socket, None
+            sock.close(linger=0)
         if self._own_context and self._context is not None:
             self._context.term()
             self._context = None
