@@ -103,7 +103,7 @@ def test_non_finite_action_and_kill() -> None:
     assert sup.kill(0.1, "operator kill") == ["safety HOLD -> DISARM: operator kill"]
     assert sup.level == Level.DISARM
     assert sup.report(Fault.NONFINITE_ACTION, 0.2) == []  # levels only go up in flight
-    sup.reset(1.0)
+    sup.reset()
     assert sup.level == Level.NOMINAL
 
 

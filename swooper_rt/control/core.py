@@ -371,7 +371,7 @@ class FlightCore:
         level = self.supervisor.level
         after_fault = out.phase == Phase.DISARMED and level != Level.NOMINAL
         if after_fault and (level < Level.DISARM or not was_flying):
-            self.supervisor.reset(t)
+            self.supervisor.reset()
         return out
 
     def _fly(

@@ -112,7 +112,6 @@ class Mission:
         self.targets = Targets()
         self.grasped = False
         self.lift_done = False
-        self.t_grasp: float | None = None
         self.t_armed = -math.inf
         self._pending: list[OperatorCommand] = []
         self._events: list[str] = []
@@ -322,7 +321,6 @@ class Mission:
         self.home = est.position
         self.hold_yaw = est.euler[2]
         self.grasped = self.lift_done = False
-        self.t_grasp = None
         self.t_armed = t
         self._enter(Phase.ARMED, t, "operator arm")
 
@@ -427,7 +425,6 @@ class Mission:
             self._enter(Phase.GRASP, t, f"approach done ({dist:.3f} m)")
         if self._grasp.held(t, est, obj, gripper_width, g.grasp_point):
             self.grasped = True
-            self.t_grasp = t
             self._enter(Phase.LIFT, t, "grasp detected")
         elif self.phase == Phase.GRASP and t - self.t_phase > cfg.grasp_timeout_s:
             self.abort(t, est, "grasp timeout")

@@ -31,5 +31,3 @@ FLYING_PHASES: Final = frozenset(
      Phase.LAND, Phase.ABORT}
 )  # fmt: skip
 """The phases in which the drone is (or may be) off the ground, motors spinning."""
-GROUND_PHASES: Final = frozenset(Phase) - FLYING_PHASES
-"""IDLE, ARMED, DISARMED: on the ground, thrust zero."""

@@ -156,15 +156,13 @@ class Supervisor:
         self.score = 0.0
         self._t_last: float | None = None
         self._overruns: list[float] = []
-        self.t_level = 0.0
         self.counts: dict[Fault, int] = dict.fromkeys(Fault, 0)
         """How often each fault was seen (in flight: each tick it lasts counts)."""
 
-    def reset(self, t: float) -> None:
+    def reset(self) -> None:
         """Back to NOMINAL; only when disarmed on the ground."""
         self.level = Level.NOMINAL
         self.score = 0.0
-        self.t_level = t
         self._overruns.clear()
 
     def report(self, fault: Fault, t: float, reason: str | None = None) -> list[str]:
@@ -207,7 +205,6 @@ class Supervisor:
             # the one step down the ladder: mocap is back, so land with it instead of blind
             state.transitions.append("safety BLIND_DESCENT -> LAND: mocap back")
             self.level = Level.LAND
-            self.t_level = t
         age = est.mocap_age
         if age > cfg.mocap_lost_s:
             self._fault(state, Fault.MOCAP_LOST, t, f"mocap lost ({age:.2f} s)")
@@ -255,5 +252,4 @@ class Supervisor:
         if level > self.level:
             state.transitions.append(f"safety {self.level.name} -> {level.name}: {reason}")
             self.level = level
-            self.t_level = t
             self.score = 0.0
