@@ -101,6 +101,8 @@ class TimingStats:
             "overruns": self.overruns,
             "missed_deadlines": self.missed_deadlines,
             "step_errors": self.step_errors,
+            "driver_errors": self.driver_errors,
+            "sink_errors": self.sink_errors,
             "period_ms_p50": pct(self.periods, 50) * 1e3,
             "period_ms_p99": pct(self.periods, 99) * 1e3,
             "compute_us_p50": pct(self.compute, 50) * 1e6,

@@ -125,3 +125,27 @@ def test_step_exception_is_contained(config_dir) -> None:
     # the FC still got a complete, disarmed channel set
     assert len(rt.fc.channels) == cfg.drivers.fc.n_channels
     assert rt.fc.channels[cfg.drivers.fc.arm_channel] == cfg.drivers.fc.disarm_us
+
+
+def test_a_failing_sink_or_driver_output_is_counted_and_reported(config_dir) -> None:
+    """A telemetry sink or a driver output that raises costs nothing but a count: the tick
+    still returns its result, and the run's timing summary reports both counts."""
+    cfg = fake_config(config_dir)
+    rt, _, _ = point_mass_runtime(cfg)
+
+    def broken_sink(r) -> None:
+        raise ValueError("injected sink failure")
+
+    rt.loop.sinks.append(broken_sink)
+    assert rt.loop.tick(0.0) is not None
+    set_rc = rt.fc.set_rc
+
+    def failing_set_rc(channels) -> None:
+        raise OSError("injected write failure")
+
+    rt.fc.set_rc = failing_set_rc  # type: ignore[method-assign]
+    assert rt.loop.tick(1 / 30) is not None
+    rt.fc.set_rc = set_rc  # type: ignore[method-assign]
+    summary = rt.loop.stats.summary()
+    assert summary["sink_errors"] == 2 and summary["driver_errors"] == 1
+    assert summary["ticks"] == 2 and summary["step_errors"] == 0
