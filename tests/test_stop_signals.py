@@ -331,3 +331,22 @@ def test_a_sigterm_while_the_daemon_starts_stops_it_cleanly() -> None:
     rt.fc.start = slow_start  # type: ignore[method-assign]
     assert run_realtime(serve(rt, Watchdog.from_env({}))) == 0
     assert rt.loop.last is None  # not one tick
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workers", [1, 2])
+def test_sigterm_stops_an_evaluation_with_a_clear_line(tmp_path: Path, workers: int) -> None:
+    """``swooper-rt eval`` is a batch job: a stop ends it (the mission in flight lands in
+    this process; a pool's unstarted trials are cancelled), exit 128 + 15, one line."""
+    code, _, err, dt = _signal_process(
+        ["eval", "--scenarios", "table1", "--trials", "4", "--seed", "0",
+         "--workers", str(workers), "--no-progress", "--out", str(tmp_path / "ev")],
+        "TAKEOFF -> HOVER",
+        [signal.SIGTERM],
+        tmp_path,
+    )  # fmt: skip
+    assert code == 128 + signal.SIGTERM, err[-3000:]
+    assert "eval: stopped by SIGTERM after" in err and "of 20 missions" in err
+    assert "Traceback" not in err
+    assert not list((tmp_path / "ev").iterdir())  # nothing half-written
+    assert dt < 30.0

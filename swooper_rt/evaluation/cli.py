@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -117,7 +119,12 @@ def _check_policy(args: argparse.Namespace, cfg: Any, controllers: list[str]) ->
 def eval_main(args: argparse.Namespace) -> int:
     """Entry of ``swooper-rt eval``."""
     from swooper_rt.evaluation.faults import load_campaign
-    from swooper_rt.evaluation.runner import plan_trials, run_trials, summarize
+    from swooper_rt.evaluation.runner import (
+        EvaluationStopped,
+        plan_trials,
+        run_trials,
+        summarize,
+    )
     from swooper_rt.evaluation.sets import load_scenario_set, unique_names
 
     out_dir = check_out_dir(args.out) if args.out else None
@@ -152,9 +159,13 @@ def eval_main(args: argparse.Namespace) -> int:
             swoop_speeds=_speeds(args.swoop_speeds), fault=fault,
         )  # fmt: skip
         title = f"Evaluation of {args.scenarios}"
-    records = run_trials(
-        plan, args.workers, progress=not args.no_progress, desc="eval", ray_address=args.ray
-    )
+    try:
+        records = run_trials(
+            plan, args.workers, progress=not args.no_progress, desc="eval", ray_address=args.ray
+        )
+    except EvaluationStopped as stop:
+        print(f"eval: {stop} (no results written)", file=sys.stderr)
+        return 128 + signal.Signals[stop.signal_name].value
     summary = summarize(records)
     summary.update(
         seed=args.seed, randomize=not args.no_randomize, controllers=controllers,

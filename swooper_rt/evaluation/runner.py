@@ -9,9 +9,11 @@ controllers (``--compare``) meets the same twin and the same perturbations.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 import sys
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any
@@ -176,6 +178,41 @@ def run_trial(trial: Trial) -> dict[str, Any]:
     return rec
 
 
+class EvaluationStopped(Exception):
+    """SIGTERM or SIGINT stopped an evaluation; ``done`` of ``total`` trials had finished."""
+
+    def __init__(self, signal_name: str, done: int, total: int) -> None:
+        super().__init__(f"stopped by {signal_name} after {done} of {total} missions")
+        self.signal_name = signal_name
+        self.done = done
+        self.total = total
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _signals_stop(done: Callable[[], int], total: int) -> Iterator[None]:
+    """SIGTERM and SIGINT raise :class:`EvaluationStopped` in this (main) thread while
+    inside, then the previous handlers are back. (A mission flown in this process takes
+    the signals over while it flies, as the runtime does: it lands, and its record says
+    ``stopped_by``.)"""
+
+    def stop(signum: int, frame: Any) -> None:
+        raise EvaluationStopped(signal.Signals(signum).name, done(), total)
+
+    try:
+        previous = {s: signal.signal(s, stop) for s in STOP_SIGNALS}
+    except ValueError:  # not the main thread: leave the signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
 def run_trials(
     trials: Sequence[Trial],
     workers: int = 2,
@@ -185,9 +222,15 @@ def run_trials(
 ) -> list[dict[str, Any]]:
     """Fly all trials (in a pool of ``workers`` processes; 1 = in this process; or, with
     ``ray_address``, as Ray tasks: ``"local"`` a Ray of ``workers`` CPUs here, else an
-    existing cluster), results in trial order. A progress bar goes to stderr."""
+    existing cluster), results in trial order. A progress bar goes to stderr. SIGTERM or
+    SIGINT stops it: :class:`EvaluationStopped` (no further trial starts; workers' trials
+    are cancelled)."""
     bar = _progress(len(trials), desc) if progress else None
     results: list[dict[str, Any] | None] = [None] * len(trials)
+
+    def done() -> int:
+        return sum(r is not None for r in results)
+
     try:
         if ray_address is not None:
             from swooper_rt import distributed
@@ -201,20 +244,37 @@ def run_trials(
                         bar.update(1)
         elif workers <= 1:
             for i, t in enumerate(trials):
-                results[i] = run_trial(t)
+                with _signals_stop(done, len(trials)):  # per trial: a mission resets them
+                    rec = run_trial(t)
+                results[i] = rec
                 if bar is not None:
                     bar.update(1)
+                if rec.get("stopped_by"):  # the signal came while the mission flew
+                    raise EvaluationStopped(rec["stopped_by"], done(), len(trials))
         else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=_pool_context()) as pool:
-                futures = {pool.submit(run_trial, t): i for i, t in enumerate(trials)}
-                for f in as_completed(futures):
-                    results[futures[f]] = f.result()
-                    if bar is not None:
-                        bar.update(1)
+            pool = ProcessPoolExecutor(
+                max_workers=workers, mp_context=_pool_context(), initializer=_worker_signals
+            )
+            try:
+                with _signals_stop(done, len(trials)):
+                    futures = {pool.submit(run_trial, t): i for i, t in enumerate(trials)}
+                    for f in as_completed(futures):
+                        results[futures[f]] = f.result()
+                        if bar is not None:
+                            bar.update(1)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
         if bar is not None:
             bar.close()
     return [r for r in results if r is not None]
+
+
+def _worker_signals() -> None:
+    """A pool worker leaves SIGINT (a Ctrl-C reaches the whole process group) to the
+    evaluation's process, which stops and cancels what has not started."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _pool_context() -> Any:
