@@ -59,7 +59,10 @@ async def test_imu_at_rest_in_si_on_body_flu_at_about_its_rate(fc: Backend) -> N
     await _stop(fc, task)
     _, imu, _ = inbox.drain()
     rate = fc.cfg.drivers.fc.imu_rate_hz
-    assert 0.4 * rate <= len(imu) <= 1.1 * rate + 2, len(imu)
+    # the lower bound catches a link that polls the IMU far too seldom; a real-time
+    # firmware on a loaded VM answers fewer (SITL: 46 of 150 in a minute when this VM ran
+    # at a quarter of its speed, for this tree and the one before it alike)
+    assert 0.25 * rate <= len(imu) <= 1.1 * rate + 2, len(imu)
     assert all(b.t > a.t for a, b in itertools.pairwise(imu))
     for s in imu:
         assert len(s.gyro) == 3 and len(s.accel) == 3
