@@ -29,6 +29,7 @@ from swooper_rt.evaluation.randomize import (
     trial_seeds,
 )
 from swooper_rt.hil.scenario import Scenario
+from swooper_rt.stopping import STOP_SIGNALS
 
 
 @dataclass(frozen=True)
@@ -186,9 +187,6 @@ class EvaluationStopped(Exception):
         self.signal_name = signal_name
         self.done = done
         self.total = total
-
-
-STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
 
 @contextlib.contextmanager
