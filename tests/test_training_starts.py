@@ -90,6 +90,24 @@ def test_near_starts_sit_behind_the_grasp_point_facing_it() -> None:
     assert np.all(env.width == 1.0) and not env.scene.attached.any()
 
 
+def test_moving_near_starts_fly_at_the_grasp_point_at_the_drawn_speed() -> None:
+    cfg = load_training_config()
+    g = dataclasses.replace(
+        cfg.grasp, near_start_frac=1.0, near_start_m=(0.5, 1.0), near_start_speed_mps=(1.0, 1.5)
+    )
+    env = SwoopVecEnv(dataclasses.replace(cfg, grasp=g), "grasp", n_envs=256, seed=4)
+    env.reset()
+    to_grasp = env.mission.grasp_point - env.body.p
+    speed = np.linalg.norm(env.body.v, axis=1)
+    assert np.all((speed >= 1.0) & (speed <= 1.5))
+    assert speed.max() - speed.min() > 0.3, "the speed is drawn, not fixed"
+    cos = np.sum(env.body.v * to_grasp, axis=1) / (speed * np.linalg.norm(to_grasp, axis=1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-9)
+    hover = grasp_env(1.0)
+    hover.reset()
+    assert np.all(np.linalg.norm(hover.body.v, axis=1) < 0.5), "by default a near start hovers"
+
+
 def test_near_start_fraction_and_default_off() -> None:
     for frac in (0.0, 0.3):
         env = grasp_env(frac, n=2000)

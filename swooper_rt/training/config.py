@@ -171,6 +171,9 @@ class GraspTaskConfig:
     """Height above the grasp point, drawn in [0, near_start_up_m] (m)."""
     near_start_yaw_deg: float = rng(10.0, 0.0, 180.0)
     """Heading error from the grasp yaw, drawn uniform +- (deg)."""
+    near_start_speed_mps: tuple[float, float] = rng([0.0, 0.0], 0.0, 3.0)
+    """Speed range (m/s) of a near start, drawn uniform, along the line to the grasp point
+    (the swoop's last metre; [0, 0]: a hover)."""
     bootstrap_mission_end: bool = False
     """Episodes that end by the mission (TERMINAL reached, or an approach/grasp/lift
     timeout) are bootstrapped like the time limit (``TimeLimit.truncated``: PPO adds the

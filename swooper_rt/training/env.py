@@ -241,7 +241,8 @@ class SwoopVecEnv(VecEnv):
 
     def _place_near_grasp_point(self, idx: np.ndarray) -> None:
         """Start episodes ``idx`` behind their grasp point, facing it along the grasp yaw
-        (``grasp.near_start_*``), instead of at the hand-over hover."""
+        and flying towards it at ``near_start_speed_mps`` (``grasp.near_start_*``),
+        instead of at the hand-over hover."""
         k = len(idx)
         if k == 0:
             return
@@ -255,6 +256,11 @@ class SwoopVecEnv(VecEnv):
         yaw_err = np.radians(self._uniform(-g.near_start_yaw_deg, g.near_start_yaw_deg, k))
         self.body.p[idx] = p
         self.body.q[idx] = yaw_quat_batch(heading + yaw_err)
+        if g.near_start_speed_mps[1] > 0.0:  # no draw for hover starts: seeds' runs repeat
+            to_grasp = self.mission.grasp_point[idx] - p
+            dist = np.linalg.norm(to_grasp, axis=1, keepdims=True)
+            speed = self._uniform(*g.near_start_speed_mps, k)[:, None]
+            self.body.v[idx] = speed * to_grasp / np.maximum(dist, 1e-9)
 
     def _refresh_rot(self, idx: np.ndarray) -> None:
         self.body.r[idx] = rotmat_batch(self.body.q[idx])
