@@ -236,6 +236,30 @@ def test_a_run_is_done_only_with_a_whole_summary_of_its_own_config(tmp_path: Pat
     assert training_done(job) is None
 
 
+def test_a_run_recorded_before_a_config_key_existed_is_done_while_the_key_is_default(
+    tmp_path: Path,
+) -> None:
+    from swooper_rt.training.sweep import training_done
+    from swooper_rt.training.train import config_dict
+
+    sweep = load_sweep(sweep_file(tmp_path, TWO_SETTINGS + "twin: {trials: 0}\n"))
+    job = plan_runs(sweep, tmp_path / "out")[0]
+    folder = Path(job.folder)
+    folder.mkdir(parents=True)
+    (folder / "policy.npz").write_bytes(b"weights")
+    older = config_dict(job.config)
+    del older["grasp"]["near_start_speed_mps"]  # as written by code without the key
+    summary = {"stage": "both", "steps": 1024, "config": older}
+    (folder / "summary.json").write_text(json.dumps(summary, default=str))
+    assert training_done(job)["steps"] == 1024
+    moving = dataclasses.replace(job.config.grasp, near_start_speed_mps=(0.5, 1.5))
+    changed = dataclasses.replace(job, config=dataclasses.replace(job.config, grasp=moving))
+    assert training_done(changed) is None, "the run did not have the key's new value"
+    older["grasp"]["near_start_m"] = [0.0, 2.0]
+    (folder / "summary.json").write_text(json.dumps(summary, default=str))
+    assert training_done(job) is None, "a recorded key still has to match"
+
+
 def test_a_failing_run_is_reported_and_the_others_finish(tmp_path: Path, monkeypatch, capsys):
     import swooper_rt.training.train as train_module
 

@@ -294,8 +294,21 @@ def _read_json(path: Path) -> dict[str, Any] | None:
     return data if isinstance(data, dict) else None
 
 
+def with_defaults(recorded: Any, defaults: Any) -> Any:
+    """``recorded`` (a run's config as its summary holds it) with every key it lacks taken
+    from ``defaults``: a key added to the training config after the run was made has its
+    default, which is the behaviour the run had (new keys default to the old behaviour)."""
+    if not isinstance(recorded, dict) or not isinstance(defaults, dict):
+        return recorded
+    merged = {k: with_defaults(v, defaults.get(k)) for k, v in recorded.items()}
+    for k, v in defaults.items():
+        merged.setdefault(k, v)
+    return merged
+
+
 def training_done(job: RunJob) -> dict[str, Any] | None:
     """The run's training summary if it finished with this job's config and stage."""
+    from swooper_rt.training.config import TrainingConfig
     from swooper_rt.training.train import config_dict
 
     folder = Path(job.folder)
@@ -304,7 +317,8 @@ def training_done(job: RunJob) -> dict[str, Any] | None:
         return None
     if summary.get("stage") != job.stage:
         return None
-    if summary.get("config") != _normalised(config_dict(job.config)):
+    defaults = _normalised(config_dict(TrainingConfig()))
+    if with_defaults(summary.get("config"), defaults) != _normalised(config_dict(job.config)):
         return None
     return summary
 
