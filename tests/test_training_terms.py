@@ -29,6 +29,7 @@ from swooper_rt.training.rewards import (
     grasp_speed_reward,
     gripper_reward,
     phase_reward,
+    swoop_velocity_reward,
 )
 
 W = RewardConfig()
@@ -131,6 +132,19 @@ def test_grasp_speed_reward_hand_computed() -> None:
     # paid on the grasp step only, capped at 1.5 m/s; a grasp without a speed pays nothing
     np.testing.assert_allclose(grasp_speed_reward(now, speed, w), [80.0, 150.0, 0.0, 0.0])
     assert not grasp_speed_reward(now, speed, W).any()  # weight 0 (the default): off
+
+
+def test_swoop_velocity_reward_hand_computed() -> None:
+    w = dataclasses.replace(W, swoop_speed_mps=1.2, swoop_w=2.0)
+    to_grasp = np.array([[0.6, 0.0, 0.0], [0.0, 0.3, 0.4], [1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    v = np.array([[1.2, 0.0, 0.0], [0.0, 0.0, 0.0], [0.6, 0.0, 0.0], [-1.2, 0.0, 0.0]])
+    # on the reference (1.2 m/s at the grasp point): 0; hovering: the full cost; half the
+    # speed: half; flying away: capped at the full cost
+    r = swoop_velocity_reward(to_grasp, v, np.ones(4, dtype=bool), w)
+    np.testing.assert_allclose(r, [0.0, -2.0, -1.0, -2.0])
+    off = swoop_velocity_reward(to_grasp, v, np.array([True, False, True, True]), w)
+    assert off[1] == 0.0, "nothing once the grasp is detected"
+    assert not swoop_velocity_reward(to_grasp, v, np.ones(4, dtype=bool), W).any()  # off
 
 
 def test_gripper_reward_hand_computed() -> None:

@@ -70,6 +70,13 @@ class RewardConfig:
     cloned policy traded the expert's 1.2 m/s swoop for a 0.75 m/s one."""
     grasp_speed_cap_mps: float = rng(1.5, 0.1, 10.0)
     """Speed (m/s) above which the grasp-speed term pays no more."""
+    swoop_speed_mps: float = rng(0.0, 0.0, 5.0)
+    """Stage 2: the swoop's reference speed v_s (m/s) towards the grasp point before the
+    grasp is detected (not in the paper; 0: off). Per step
+    ``-swoop_w min(|v - v_s u|, v_s) / v_s``, u the unit vector from the drone to the grasp
+    point: a tracker that stops at its target pays the most there."""
+    swoop_w: float = rng(1.0, 0.0, 100.0)
+    """Weight of the swoop-velocity term (its largest cost per step)."""
     fly_terms_in_grasp: bool = True
     """Stage 2 keeps the r_fly shaping terms (position, yaw, rates, smoothness) with r_grasp."""
     phase_rewards: bool = True
@@ -155,6 +162,9 @@ class GraspTaskConfig:
     object_min_m: Vec3 = rng([0.6, -0.8, -0.45], -5.0, 5.0)
     object_max_m: Vec3 = rng([1.3, 0.8, -0.1], -5.0, 5.0)
     object_yaw_deg: float = rng(60.0, 0.0, 180.0)
+    object_yaw_center_deg: float = rng(0.0, -180.0, 180.0)
+    """Centre (deg, relative to the hover heading) of the object's yaw range +-
+    ``object_yaw_deg``."""
     yaw_curriculum: bool = False
     """The object's yaw range (relative to the hover heading) follows the yaw curriculum
     (``curriculum:``, judged on mission successes) up to ``object_yaw_deg``: the

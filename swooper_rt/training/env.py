@@ -57,6 +57,7 @@ from swooper_rt.training.rewards import (
     grasp_speed_reward,
     gripper_reward,
     phase_reward,
+    swoop_velocity_reward,
 )
 from swooper_rt.training.scene import GraspScene
 
@@ -228,7 +229,9 @@ class SwoopVecEnv(VecEnv):
             yaw_range = g.object_yaw_deg
             if g.yaw_curriculum:
                 yaw_range = min(yaw_range, self.curriculum.range_deg)
-            oyaw = yaw0 + np.radians(self._uniform(-yaw_range, yaw_range, k))
+            oyaw = yaw0 + np.radians(
+                g.object_yaw_center_deg + self._uniform(-yaw_range, yaw_range, k)
+            )
             self.scene.place(idx, kind, opos, oyaw)
             terminal = opos + _rotate_xy(
                 np.tile(self.rt.mission.terminal_offset_m, (k, 1)), heading
@@ -490,6 +493,8 @@ class SwoopVecEnv(VecEnv):
         r = phase_reward(approach_now, 1, w) + phase_reward(grasp_now, 2, w)
         r += phase_reward(lift_now, 3, w)
         r += grasp_speed_reward(grasp_now, sc.grasp_speed, w)
+        approaching = m.phase <= GRASP
+        r += swoop_velocity_reward(m.grasp_point - self.body.p, self.body.v, approaching, w)
         if w.close_within_m is None:
             self.close_gate = self.done_phase[:, 1].copy()  # not a view: resets write it
         else:

@@ -1,15 +1,18 @@
 """A policy file flown deterministically in the training environment.
 
 ``python -m swooper_rt.training.evaluate POLICY.npz [--task fly|grasp] [--episodes N]
-[--yaw-range DEG] [--config FILE] [--json]``: one episode per drone, randomisation as
-configured; the same NumPy network the runtime flies (``Policy.mlp.forward_batch``),
-so this is the training-side figure of the cross-simulator check (the twin's is
-``swooper-rt eval``).
+[--yaw-range DEG] [--scenarios SET] [--config FILE] [--json]``: one episode per drone,
+randomisation as configured; the same NumPy network the runtime flies
+(``Policy.mlp.forward_batch``), so this is the training-side figure of the cross-simulator
+check (the twin's is ``swooper-rt eval``). With ``--scenarios`` (a set or file of
+``config/scenarios``, e.g. ``table1``) each scenario's object, position and yaw are flown
+``--episodes`` times, the twin's trials in the training environment.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -17,10 +20,13 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.config import ConfigError
+from swooper_rt.config import CONFIG_DIR, ConfigError
 from swooper_rt.control.policy import Policy, PolicyError, load_policy
+from swooper_rt.evaluation.sets import load_scenario_set
+from swooper_rt.hil.objects import load_object
+from swooper_rt.hil.scenario import Perturbations, Scenario
 from swooper_rt.training.config import TrainingConfig, load_training_config
-from swooper_rt.training.env import SwoopVecEnv
+from swooper_rt.training.env import SwoopVecEnv, runtime_config
 
 
 def evaluate_in_env(
@@ -88,6 +94,74 @@ def evaluate_in_env(
     }
 
 
+def scenario_config(cfg: TrainingConfig, scenario: Scenario) -> TrainingConfig:
+    """``cfg`` whose grasp episodes are ``scenario``'s: its object at its position and yaw
+    relative to the hover, every episode from the hover (no near starts), and as long as
+    the mission's own time budget (approach, grasp and lift timeouts), which is what the
+    twin's mission allows. ConfigError for what the training environment cannot lay out
+    (an object that is not a shipped file, a terminal point of its own, perturbations)."""
+    spec = scenario.spec
+    try:
+        shipped = load_object(spec.object, (CONFIG_DIR / "objects",))
+    except ConfigError:
+        shipped = None
+    file = scenario.source or scenario.name
+    if shipped != scenario.obj:
+        raise ConfigError(
+            file, "object", f"{spec.object!r} is not a shipped config/objects file (the "
+            "training environment draws only those)",
+        )  # fmt: skip
+    for key, twin_only in (
+        ("terminal_m", spec.terminal_m is not None),
+        ("perturbations", spec.perturbations != Perturbations()),
+    ):
+        if twin_only:
+            raise ConfigError(file, key, "flown only in the twin, not in the training env")
+    m = runtime_config(cfg).mission
+    budget = m.approach_timeout_s + m.grasp_timeout_s + m.lift_timeout_s
+    grasp = dataclasses.replace(
+        cfg.grasp,
+        objects=(spec.object,),
+        object_min_m=tuple(spec.object_position_m),
+        object_max_m=tuple(spec.object_position_m),
+        object_yaw_center_deg=spec.object_yaw_deg,
+        object_yaw_deg=0.0,
+        yaw_curriculum=False,
+        near_start_frac=0.0,
+        table_size_m=tuple(spec.table_size_m),
+        episode_s=max(cfg.grasp.episode_s, budget),
+    )
+    return dataclasses.replace(cfg, grasp=grasp)
+
+
+def evaluate_scenarios_in_env(
+    policy: Policy, cfg: TrainingConfig, scenarios: list[Scenario], trials: int, seed: int = 0
+) -> list[dict[str, Any]]:
+    """Per scenario: ``trials`` grasp episodes of its layout (:func:`scenario_config`), the
+    :func:`evaluate_in_env` figures and the scenario's name. Every layout is checked
+    (ConfigError) before the first flies."""
+    cfgs = [scenario_config(cfg, sc) for sc in scenarios]
+    return [
+        {"scenario": sc.name, **evaluate_in_env(policy, c, "grasp", trials, seed)}
+        for sc, c in zip(scenarios, cfgs, strict=True)
+    ]
+
+
+def scenario_lines(results: list[dict[str, Any]]) -> list[str]:
+    """One line per scenario and a total: successes, knocks, crashes, grasp speed."""
+    lines = []
+    for r in results:
+        n = r["episodes"]
+        lines.append(
+            f"{r['scenario']:16s} success {round(r['success_rate'] * n):3d}/{n}  knocks "
+            f"{round(r['knock_rate'] * n):3d}  crashes {round(r['crash_rate'] * n):3d}  "
+            f"grasp speed {r['mean_grasp_speed_mps']:.2f} m/s"
+        )
+    ok = sum(round(r["success_rate"] * r["episodes"]) for r in results)
+    lines.append(f"{'total':16s} success {ok}/{sum(r['episodes'] for r in results)}")
+    return lines
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m swooper_rt.training.evaluate")
     ap.add_argument("policy")
@@ -95,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--yaw-range", type=float, default=None, help="fly: yaw range (deg)")
+    ap.add_argument("--scenarios", default=None, help="grasp: a scenario set, e.g. table1")
     ap.add_argument("--config", default=None, help="training config (default: the shipped one)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
@@ -103,6 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load_training_config(a.config)
         policy = load_policy(a.policy)
+        if a.scenarios is not None:
+            scenarios = load_scenario_set(a.scenarios)
+            results = evaluate_scenarios_in_env(policy, cfg, scenarios, a.episodes, a.seed)
+            print(json.dumps(results) if a.json else "\n".join(scenario_lines(results)))
+            return 0
     except (ConfigError, PolicyError) as exc:
         print(f"{ap.prog}: {exc}", file=sys.stderr)
         return 2

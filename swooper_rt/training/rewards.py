@@ -11,7 +11,8 @@ Stage 2, Learning-to-grasp: ``l5^i`` on the first completion of phase i
 (1 approach, 2 grasp, 3 lift), gripper instruction
 ``l6 a_gp (0.5 - I{approach done})``, gripper smoothness
 ``-l7 |a_gp - a_gp_prev|``, -10 on a crash; optionally (not in the paper)
-``grasp_speed_w min(|v|, grasp_speed_cap_mps)`` at the grasp event. Norms are Euclidean; yaw errors
+``grasp_speed_w min(|v|, grasp_speed_cap_mps)`` at the grasp event and the swoop-velocity
+term ``-swoop_w min(|v - v_s u|, v_s) / v_s`` before it. Norms are Euclidean; yaw errors
 are wrapped to [-pi, pi).
 """
 
@@ -80,3 +81,18 @@ def grasp_speed_reward(newly_grasped: np.ndarray, speed: np.ndarray, w: RewardCo
         return np.zeros(len(newly_grasped))
     capped = np.minimum(np.nan_to_num(speed, nan=0.0), w.grasp_speed_cap_mps)
     return np.where(newly_grasped, w.grasp_speed_w * capped, 0.0)
+
+
+def swoop_velocity_reward(
+    to_grasp: np.ndarray, velocity: np.ndarray, approaching: np.ndarray, w: RewardConfig
+) -> np.ndarray:
+    """``-swoop_w min(|v - v_s u|, v_s) / v_s`` (N,) where ``approaching``, else 0:
+    ``to_grasp`` (N, 3) m from the drone to the grasp point, ``velocity`` (N, 3) m/s (both
+    world), u = to_grasp / |to_grasp|, v_s = ``swoop_speed_mps`` (0: off, 0 everywhere)."""
+    vs = w.swoop_speed_mps
+    if vs == 0.0:
+        return np.zeros(len(approaching))
+    dist = np.linalg.norm(to_grasp, axis=1, keepdims=True)
+    ref = vs * to_grasp / np.maximum(dist, 1e-9)
+    miss = np.minimum(np.linalg.norm(velocity - ref, axis=1), vs) / vs
+    return np.where(approaching, -w.swoop_w * miss, 0.0)
