@@ -202,3 +202,40 @@ def test_the_close_instruction_starts_within_close_within_m_of_the_grasp_point()
         seen_gate_first += int((env.done_phase[:, 1] & ~want).sum())
     assert want.sum() >= N // 2
     assert seen_gate_first > 0  # the 10 cm approach gate came first and did not count
+
+
+def test_the_thrust_gain_estimate_follows_the_true_gain_and_a_held_object() -> None:
+    """The runtime's estimate (``randomization.ote_tracking_s``) relaxes from its hand-over
+    error to the true gain, and to the lower gain of a drone holding the pouch (90 g)."""
+    cfg = load_training_config()
+    cfg = dataclasses.replace(
+        cfg,
+        grasp=dataclasses.replace(cfg.grasp, near_start_frac=0.0, objects=("pouch",)),
+        randomization=dataclasses.replace(cfg.randomization, ote_tracking_s=0.1),
+    )
+    untracked = dataclasses.replace(cfg.randomization, ote_tracking_s=0.0)
+    env = SwoopVecEnv(cfg, "grasp", n_envs=N, seed=2)
+    fixed = SwoopVecEnv(dataclasses.replace(cfg, randomization=untracked), "grasp", N, seed=2)
+    obs, obs_fixed = env.reset(), fixed.reset()
+    start = env.link.k_est.copy()
+    alone = env.full_thrust / env.body.mass
+    assert np.abs(start / alone - 1.0).max() > 0.02, "a hand-over error to follow"
+    fleet, fleet_fixed = ExpertFleet(env), ExpertFleet(fixed)
+    held_for = np.zeros(N, dtype=int)
+    first_fixed = np.ones(N, dtype=bool)
+    checked = 0
+    for k in range(240):
+        obs, _, done, _ = env.step_actions(fleet.act(obs))
+        obs_fixed, _, done_fixed, _ = fixed.step_actions(fleet_fixed.act(obs_fixed))
+        if k == 14:  # 0.5 s, five time constants, before any grasp
+            assert not env.scene.attached.any()
+            np.testing.assert_allclose(env.link.k_est, alone, rtol=0.05 * np.exp(-4.0))
+        first = ~(done | (held_for < 0))
+        first_fixed &= ~done_fixed
+        np.testing.assert_allclose(fixed.link.k_est[first_fixed], start[first_fixed])
+        held_for = np.where(done, -1, np.where(env.scene.attached, held_for + 1, 0))
+        steady = first & (held_for >= 15)
+        with_pouch = env.full_thrust / (env.body.mass + 0.09)
+        np.testing.assert_allclose(env.link.k_est[steady], with_pouch[steady], rtol=0.01)
+        checked += int(steady.sum())
+    assert checked > 0, "the expert held the pouch for half a second at least once"

@@ -78,6 +78,7 @@ def test_a_scenario_lays_out_its_object_pose_and_the_missions_time_budget() -> N
     assert c.grasp.objects == ("foam_block",) and c.grasp.near_start_frac == 0.0
     m = c.grasp  # the mission may take 8 + 2 + 10 s; the training episode 12 s
     assert m.episode_s == 20.0 > cfg.grasp.episode_s
+    assert c.randomization.ote_tracking_s == 1.0  # the runtime's ote.forgetting_time_s
     env = SwoopVecEnv(c, "grasp", n_envs=64, seed=1)
     env.reset()
     heading = np.arctan2(env.body.r[:, 1, 0], env.body.r[:, 0, 0])

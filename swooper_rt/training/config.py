@@ -119,6 +119,11 @@ class RandomizationConfig:
     """Age of the state the policy sees (s)."""
     ote_gain_error_frac: float = rng(0.05, 0.0, 0.5)
     """Error of the runtime's thrust-gain estimate at hand-over (uniform +-)."""
+    ote_tracking_s: float = rng(0.0, 0.0, 60.0)
+    """Time constant (s) with which the runtime's thrust-gain estimate follows the true
+    gain in flight, a held object's mass included, as its recursive least squares does
+    with ``ote.forgetting_time_s`` (0: the hand-over error and the gain stay as they were
+    at the start of the episode)."""
 
 
 @dataclass(frozen=True)

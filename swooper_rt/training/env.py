@@ -173,6 +173,8 @@ class SwoopVecEnv(VecEnv):
         self.near_steps = np.zeros(n, dtype=np.int64)
         self.knock_now = np.zeros(n, dtype=bool)
         """Objects knocked over in the current step."""
+        self.full_thrust = np.zeros(n)
+        """Collective thrust (N) of each drone at full motor output."""
 
     def _uniform(self, lo: float, hi: float, k: int) -> np.ndarray:
         return self.rng.uniform(lo, hi, k)
@@ -203,6 +205,7 @@ class SwoopVecEnv(VecEnv):
         thr = (hover_shape - a.motor_idle) / (1.0 - a.motor_idle)
         self.fc.reset(idx, thr, gain)
         self.link.reset(idx, full * ote, lat)
+        self.full_thrust[idx] = full * mass  # N at full motor output
         self.mocap_delay[idx] = np.minimum(np.round(md / self.dt), self.substeps - 1).astype(int)
         self.t[idx] = 0.0
         self.steps[idx] = 0
@@ -345,8 +348,12 @@ class SwoopVecEnv(VecEnv):
     # ------------------------------------------------------------------ stepping
 
     def _command(self, action: np.ndarray) -> None:
-        """Send the action's thrust and rates as RC channels (latency + jitter); the
-        gripper's width is the servo's new target."""
+        """Send the action's thrust and rates as RC channels (latency + jitter) with the
+        runtime's gain estimate; the gripper's width is the servo's new target."""
+        tau = self.cfg.randomization.ote_tracking_s
+        if tau > 0.0:
+            true_gain = self.full_thrust / (self.body.mass + self.scene.held_mass())
+            self.link.k_est = ote_estimate_step(self.link.k_est, true_gain, self.period, tau)
         thrust, rates, grip = decode_action_batch(action, self.scaling)
         dr = self.cfg.randomization
         jitter = self.rng.uniform(0.0, dr.jitter_s, self.num_envs) if dr.enabled else 0.0
@@ -531,6 +538,15 @@ def episode_truncated(
     if bootstrap_mission_end:
         return done & ~crashed
     return timeout & ~(crashed | success | ended)
+
+
+def ote_estimate_step(
+    estimate: np.ndarray, true_gain: np.ndarray, dt: float, tau: float
+) -> np.ndarray:
+    """The runtime's thrust-gain estimate (N,) m/s^2 at full motor output ``dt`` s later:
+    relaxed towards ``true_gain`` with time constant ``tau`` s, the memory of its recursive
+    least squares with forgetting (``control/ote.py``)."""
+    return estimate + (true_gain - estimate) * (1.0 - math.exp(-dt / tau))
 
 
 def _rotate_xy(off: np.ndarray, heading: np.ndarray) -> np.ndarray:

@@ -96,10 +96,12 @@ def evaluate_in_env(
 
 def scenario_config(cfg: TrainingConfig, scenario: Scenario) -> TrainingConfig:
     """``cfg`` whose grasp episodes are ``scenario``'s: its object at its position and yaw
-    relative to the hover, every episode from the hover (no near starts), and as long as
-    the mission's own time budget (approach, grasp and lift timeouts), which is what the
-    twin's mission allows. ConfigError for what the training environment cannot lay out
-    (an object that is not a shipped file, a terminal point of its own, perturbations)."""
+    relative to the hover, every episode from the hover (no near starts), as long as the
+    mission's own time budget (approach, grasp and lift timeouts), which is what the
+    twin's mission allows, and with the runtime's thrust-gain estimate following the
+    true gain (``ote.forgetting_time_s``) as it does in the twin. ConfigError for what the
+    training environment cannot lay out (an object that is not a shipped file, a terminal
+    point of its own, perturbations)."""
     spec = scenario.spec
     try:
         shipped = load_object(spec.object, (CONFIG_DIR / "objects",))
@@ -117,7 +119,8 @@ def scenario_config(cfg: TrainingConfig, scenario: Scenario) -> TrainingConfig:
     ):
         if twin_only:
             raise ConfigError(file, key, "flown only in the twin, not in the training env")
-    m = runtime_config(cfg).mission
+    rt = runtime_config(cfg)
+    m = rt.mission
     budget = m.approach_timeout_s + m.grasp_timeout_s + m.lift_timeout_s
     grasp = dataclasses.replace(
         cfg.grasp,
@@ -131,7 +134,8 @@ def scenario_config(cfg: TrainingConfig, scenario: Scenario) -> TrainingConfig:
         table_size_m=tuple(spec.table_size_m),
         episode_s=max(cfg.grasp.episode_s, budget),
     )
-    return dataclasses.replace(cfg, grasp=grasp)
+    tracking = dataclasses.replace(cfg.randomization, ote_tracking_s=rt.ote.forgetting_time_s)
+    return dataclasses.replace(cfg, grasp=grasp, randomization=tracking)
 
 
 def evaluate_scenarios_in_env(
