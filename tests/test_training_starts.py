@@ -235,3 +235,31 @@ def test_a_fly_episode_ending_on_target_is_cut_by_its_time_limit_not_terminal() 
     infos = run_episode(env, near)
     assert infos[0]["is_success"] and infos[0]["TimeLimit.truncated"]
     assert not infos[1]["is_success"] and infos[1]["TimeLimit.truncated"]
+
+
+def test_training_can_give_the_grasp_less_time_than_the_mission() -> None:
+    """Hovering open-fingered at the grasp point: the approach gate passes at once, and
+    the grasp times out after ``grasp.grasp_timeout_s`` (0.3 s), not the mission's 2 s."""
+    cfg = load_training_config()
+    cfg = dataclasses.replace(
+        cfg, randomization=dataclasses.replace(cfg.randomization, enabled=False)
+    )
+    g = dataclasses.replace(
+        cfg.grasp, near_start_frac=1.0, near_start_m=(0.0, 0.0), near_start_up_m=0.0,
+        near_start_yaw_deg=0.0, objects=("foam_block",),
+    )  # fmt: skip
+    timeouts: dict[float | None, list[float]] = {}
+    for timeout in (None, 0.3):
+        c = dataclasses.replace(cfg, grasp=dataclasses.replace(g, grasp_timeout_s=timeout))
+        env = SwoopVecEnv(c, "grasp", n_envs=4, seed=1)
+        env.reset()
+        first = np.ones(4, dtype=bool)
+        timeouts[timeout] = []
+        for k in range(45):  # 1.5 s
+            _, _, done, infos = env.step_actions(np.tile(HOVER, (4, 1)))
+            for i in np.flatnonzero(done & first):
+                if infos[i]["abort_reason"] == "grasp timeout":
+                    timeouts[timeout].append((k + 1) / 30.0)
+            first &= ~done
+    assert timeouts[0.3] == pytest.approx([0.3 + 1 / 15] * 4, abs=0.04)
+    assert timeouts[None] == [], "the mission's own 2 s are longer than this flight"

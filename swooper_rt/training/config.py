@@ -196,6 +196,10 @@ class GraspTaskConfig:
     positive per-step rewards (alive bonus, gripper instruction, precision terms) a grasp
     attempt that times out, and even a success, forfeits the rest of the episode, and
     stage 2 learned to hover short of the grasp point until the approach timeout."""
+    grasp_timeout_s: float | None = rng(None, 0.1, 60.0)
+    """Training's own grasp timeout (s from the approach gate to the detected grasp; None:
+    the mission's ``mission.grasp_timeout_s``, 2 s). Shorter, a policy that stops at the
+    grasp point before it closes runs out of time; the runtime keeps its own."""
     contact_ends_episode: bool = True
     """Touching the table or knocking the object ends the episode as a crash (``reward.crash``).
     False: a knock costs ``reward.crash`` once and the episode goes on (no grasp is possible

@@ -113,7 +113,10 @@ class SwoopVecEnv(VecEnv):
         self.fc = BatchFc(a, n)
         self.body = RigidBodies(n, a.inertia_kgm2, a.drag_n_per_mps)
         self.geo = GripperBoxes.from_airframe(a)
-        self.mission = BatchMission(self.rt.mission, n)
+        mission = self.rt.mission
+        if cfg.grasp.grasp_timeout_s is not None:
+            mission = dataclasses.replace(mission, grasp_timeout_s=cfg.grasp.grasp_timeout_s)
+        self.mission = BatchMission(mission, n)
         objects: list[ObjectSpec] = [
             load_object(name, (CONFIG_DIR / "objects",)) for name in cfg.grasp.objects
         ]
