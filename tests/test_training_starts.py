@@ -103,9 +103,10 @@ def test_moving_near_starts_fly_at_the_grasp_point_at_the_drawn_speed() -> None:
     assert speed.max() - speed.min() > 0.3, "the speed is drawn, not fixed"
     cos = np.sum(env.body.v * to_grasp, axis=1) / (speed * np.linalg.norm(to_grasp, axis=1))
     np.testing.assert_allclose(cos, 1.0, atol=1e-9)
-    hover = grasp_env(1.0)
+    still = dataclasses.replace(g, near_start_speed_mps=(0.0, 0.0))
+    hover = SwoopVecEnv(dataclasses.replace(cfg, grasp=still), "grasp", n_envs=256, seed=4)
     hover.reset()
-    assert np.all(np.linalg.norm(hover.body.v, axis=1) < 0.5), "by default a near start hovers"
+    assert np.all(np.linalg.norm(hover.body.v, axis=1) < 0.5), "[0, 0]: a near start hovers"
 
 
 def test_near_start_fraction_and_default_off() -> None:

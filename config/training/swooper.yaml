@@ -19,7 +19,7 @@ reward: {l1: 1.0, l2: 0.5, l3: 0.1, l4: 0.4, l5: 10.0, l6: 4.0, l7: 1.0, crash: 
          precision_w: 1.0, precision_sigma_m: 0.1,
          yaw_precision_w: 1.0, yaw_precision_sigma_deg: 20, yaw_precision_ramp: [0.0, 0.0],
          grasp_precision_scale: 0.0, table_contact: -2.0,
-         close_within_m: 0.05, hold_w: 1.0}
+         close_within_m: 0.05, hold_w: 1.0, grasp_speed_w: 100.0}
 randomization:
   enabled: true
   mass_frac: 0.2
@@ -44,7 +44,8 @@ grasp:
   object_max_m: [1.3, 0.8, -0.1]
   object_yaw_deg: 60
   near_start_frac: 0.5
-  near_start_m: [0.0, 0.3]
+  near_start_m: [0.2, 1.0]
+  near_start_speed_mps: [0.0, 1.5]   # the swoop's last metre, towards the grasp point
   near_start_up_m: 0.05
   near_start_yaw_deg: 10
   contact_ends_episode: true
