@@ -207,7 +207,8 @@ def test_grasp_speed_term_pays_when_the_mission_detects_the_grasp(cfg):
     fast = dataclasses.replace(
         cfg, reward=dataclasses.replace(cfg.reward, grasp_speed_w=100.0, grasp_speed_cap_mps=1.0)
     )
-    plain_env, fast_env = make_env(cfg, 8, seed=5), make_env(fast, 8, seed=5)
+    plain = dataclasses.replace(cfg, reward=dataclasses.replace(cfg.reward, grasp_speed_w=0.0))
+    plain_env, fast_env = make_env(plain, 8, seed=5), make_env(fast, 8, seed=5)
     obs, _ = plain_env.reset(), fast_env.reset()
     fleet = ExpertFleet(plain_env, pilot_kwargs={"settle_max_s": 0.3})
     paid = []
