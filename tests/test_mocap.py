@@ -385,8 +385,14 @@ async def test_a_queued_flood_is_taken_in_batches_that_let_the_loop_run(
             await asyncio.sleep(0)
 
     task = asyncio.create_task(drv.run(inbox, clock))
-    await asyncio.wait_for(other_work(), 5.0)
+    try:
+        await asyncio.wait_for(other_work(), 5.0)
+    finally:
+        await stop(drv, task)
     mocap, _, _ = inbox.drain()
     assert [s.seq for s in mocap] == list(range(1, n + 1))
-    assert seen_between[:3] == [MAX_BATCH, 2 * MAX_BATCH, 3 * MAX_BATCH]
-    await stop(drv, task)
+    # the other task ran between batches, each at most MAX_BATCH poses, and saw the queue
+    # taken in whole batches while it lasted
+    steps = np.diff([0, *seen_between, n])
+    assert steps.max() <= MAX_BATCH
+    assert {MAX_BATCH, 2 * MAX_BATCH, 3 * MAX_BATCH} <= set(seen_between)
