@@ -117,9 +117,7 @@ class SwoopVecEnv(VecEnv):
         if cfg.grasp.grasp_timeout_s is not None:
             mission = dataclasses.replace(mission, grasp_timeout_s=cfg.grasp.grasp_timeout_s)
         self.mission = BatchMission(mission, n)
-        objects: list[ObjectSpec] = [
-            load_object(name, (CONFIG_DIR / "objects",)) for name in cfg.grasp.objects
-        ]
+        objects = [shipped_object(name) for name in cfg.grasp.objects]
         self.scene = GraspScene(objects, self.geo, cfg.grasp.table_size_m, n)
         """The objects (``grasp.objects``, drawn uniformly per episode) and their tables."""
         self.curriculum = YawCurriculum(cfg.curriculum)
@@ -203,12 +201,12 @@ class SwoopVecEnv(VecEnv):
         b.q[idx] = yaw_quat_batch(yaw0)
         b.mass[idx] = mass
         b.inertia[idx] = np.asarray(a.inertia_kgm2) * (mass / a.mass_kg)[:, None]
-        full = 4.0 * a.max_thrust_per_motor_n * gain / mass  # m/s^2 at full motor output
+        self.full_thrust[idx] = 4.0 * a.max_thrust_per_motor_n * gain  # N at full output
+        full = self.full_thrust[idx] / mass  # m/s^2 at full motor output
         hover_shape = GRAVITY / full
         thr = (hover_shape - a.motor_idle) / (1.0 - a.motor_idle)
         self.fc.reset(idx, thr, gain)
         self.link.reset(idx, full * ote, lat)
-        self.full_thrust[idx] = full * mass  # N at full motor output
         self.mocap_delay[idx] = np.minimum(np.round(md / self.dt), self.substeps - 1).astype(int)
         self.t[idx] = 0.0
         self.steps[idx] = 0
@@ -541,6 +539,11 @@ def episode_truncated(
     if bootstrap_mission_end:
         return done & ~crashed
     return timeout & ~(crashed | success | ended)
+
+
+def shipped_object(name: str) -> ObjectSpec:
+    """The object file ``config/objects/<name>.yaml`` (ConfigError if there is none)."""
+    return load_object(name, (CONFIG_DIR / "objects",))
 
 
 def ote_estimate_step(

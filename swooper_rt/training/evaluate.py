@@ -20,13 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from swooper_rt.config import CONFIG_DIR, ConfigError
+from swooper_rt.config import ConfigError
 from swooper_rt.control.policy import Policy, PolicyError, load_policy
 from swooper_rt.evaluation.sets import load_scenario_set
-from swooper_rt.hil.objects import load_object
 from swooper_rt.hil.scenario import Perturbations, Scenario
 from swooper_rt.training.config import TrainingConfig, load_training_config
-from swooper_rt.training.env import SwoopVecEnv, runtime_config
+from swooper_rt.training.env import SwoopVecEnv, runtime_config, shipped_object
 
 
 def evaluate_in_env(
@@ -104,7 +103,7 @@ def scenario_config(cfg: TrainingConfig, scenario: Scenario) -> TrainingConfig:
     point of its own, perturbations)."""
     spec = scenario.spec
     try:
-        shipped = load_object(spec.object, (CONFIG_DIR / "objects",))
+        shipped = shipped_object(spec.object)
     except ConfigError:
         shipped = None
     file = scenario.source or scenario.name

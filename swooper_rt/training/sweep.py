@@ -308,7 +308,6 @@ def with_defaults(recorded: Any, defaults: Any) -> Any:
 
 def training_done(job: RunJob) -> dict[str, Any] | None:
     """The run's training summary if it finished with this job's config and stage."""
-    from swooper_rt.training.config import TrainingConfig
     from swooper_rt.training.train import config_dict
 
     folder = Path(job.folder)
