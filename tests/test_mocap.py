@@ -391,8 +391,9 @@ async def test_a_queued_flood_is_taken_in_batches_that_let_the_loop_run(
         await stop(drv, task)
     mocap, _, _ = inbox.drain()
     assert [s.seq for s in mocap] == list(range(1, n + 1))
-    # the other task ran between batches, each at most MAX_BATCH poses, and saw the queue
-    # taken in whole batches while it lasted
+    # the other task ran between batches of at most MAX_BATCH poses (a batch may be
+    # shorter: a non-blocking receive can find the queue momentarily empty while ZMQ's
+    # I/O thread still moves messages into it), so n poses took at least four turns
     steps = np.diff([0, *seen_between, n])
     assert steps.max() <= MAX_BATCH
-    assert {MAX_BATCH, 2 * MAX_BATCH, 3 * MAX_BATCH} <= set(seen_between)
+    assert len(set(seen_between) - {0}) >= n // MAX_BATCH
